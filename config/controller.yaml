@@ -1,0 +1,44 @@
+# Controller parameters of the paper, Section IV-A.
+idob:
+  # Pole placement of the identity DOB, eqs. (10)-(11) [1/s].
+  # Joint 1 gets the first three, joint 2 the next three, joint 3 the last three.
+  poles: [-40, -41, -42, -43, -44, -45, -46, -47, -48]
+pfc:
+  coincidence_points: 3       # n, eq. (29): step, ramp and parabola base functions
+  t_ref: [1.0, 1.0, 1.0]      # target closed-loop response time per joint [s], eq. (28)
+ik:
+  weights: [1.0e2, 1.0e2, 1.0e1]  # W_e, eq. (20)
+  damping_bias: 1.0e-8            # lambda, eq. (21)
+  # q(k) of eq. (16), see docs/method.md: "estimate" = the IDOB estimate q_hat(k) (one LM
+  # step from the arm's pose each cycle); "reference" = the previous set point q_ref(k-1)
+  # (the IK integrates the set point, at most increment_limit rad/s).
+  anchor: estimate
+  offset_limit: 1.0               # anchor "estimate": max |q_tilde| per joint [rad]
+  increment_limit: 3.14159265     # anchor "reference": |q_tilde| <= this * T_s [rad/s] (30 rpm)
+  singular_bias: 1.0              # gain of the "+ X_e" term of eq. (19); 0 = plain Sugihara
+  elbow: up                       # branch of q0_ref: up = elbow on the +y side of the base-wrist line (q2 < 0)
+force:
+  gain_per_newton: 10.0           # K_f = 10 * F_x^ref [1/m]
+  gain_floor: 1.0                 # K_f never below this [N/m]
+  lowpass_time_constant: 0.05     # load-cell low-pass [s]
+  max_reference: 50.0             # largest F_x^ref accepted [N]
+hpfc:                             # conventional HPFC, eqs. (41)-(44)
+  pinv_rcond: 1.0e-6
+  gain_sets:
+    2N:
+      k_phx: [30, 30, 30]
+      k_dhx: [10.954451150103322, 10.954451150103322, 10.954451150103322]  # 2 sqrt(30)
+      k_phf: [40, 40, 40]
+    5N:
+      k_phx: [30, 30, 30]
+      k_dhx: [10.954451150103322, 10.954451150103322, 10.954451150103322]
+      k_phf: [20, 20, 20]
+drac:                             # DOB-based resolved acceleration control, eqs. (45)-(46)
+  pinv_rcond: 1.0e-6
+  gain_sets:
+    2N:
+      k_px: [15, 15, 15]
+      k_dx: [7.745966692414834, 7.745966692414834, 7.745966692414834]      # 2 sqrt(15)
+    5N:
+      k_px: [30, 30, 30]
+      k_dx: [10.954451150103322, 10.954451150103322, 10.954451150103322]   # 2 sqrt(30)

@@ -1,0 +1,79 @@
+"""The ``hpfc`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+
+from hpfc_hil.config import ConfigError, load_controller, load_robot
+from hpfc_hil.control import CONTROLLER_NAMES
+from hpfc_hil.demo import demo
+
+log = logging.getLogger("hpfc")
+
+EXIT_OK, EXIT_USAGE, EXIT_CONFIG = 0, 2, 3
+
+
+def _positive(name: str, hi: float):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} = {text!r}; accepted: a number in (0, {hi:g}]"
+            ) from None
+        if not (math.isfinite(v) and 0 < v <= hi):
+            raise argparse.ArgumentTypeError(f"{name} = {text!r}; accepted: a number in (0, {hi:g}]")
+        return v
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hpfc", description=__doc__)
+    p.add_argument("--config-dir", type=Path, default=None, help="directory with robot.yaml, controller.yaml")
+    p.add_argument("-v", "--verbose", action="store_true")
+    sub = p.add_subparsers(dest="command", required=True)
+    d = sub.add_parser(
+        "demo",
+        help="run a controller on the in-process nominal plant (IV-B in short) and print figures",
+    )
+    d.add_argument("--controller", choices=CONTROLLER_NAMES, default="proposed")
+    d.add_argument("--fx", type=_positive("--fx", 50.0), default=2.0, help="F_x^ref [N] (default 2)")
+    d.add_argument("--position-seconds", type=_positive("--position-seconds", 600.0), default=4.0)
+    d.add_argument("--force-seconds", type=_positive("--force-seconds", 600.0), default=4.0)
+    d.add_argument("--json", action="store_true", help="print the figures as JSON")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
+    )
+    try:
+        robot = load_robot(args.config_dir / "robot.yaml" if args.config_dir else None)
+        cfg = load_controller(args.config_dir / "controller.yaml" if args.config_dir else None)
+    except ConfigError as e:
+        print(f"hpfc: config error: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.command == "demo":
+        figures = demo(robot, cfg, args.controller, args.fx, args.position_seconds, args.force_seconds)
+        if args.json:
+            print(json.dumps({"controller": args.controller, "fx_ref": args.fx, **figures}))
+        else:
+            print(
+                f"{args.controller} on the nominal plant: joint move {args.position_seconds:g} s, "
+                f"then F_x^ref = {args.fx:g} N for {args.force_seconds:g} s"
+            )
+            for k, v in figures.items():
+                print(f"  {k:28s} {v:10.4f}")
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

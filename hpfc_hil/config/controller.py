@@ -1,0 +1,104 @@
+"""Controller parameters: IDOB, PFC, IK, force law, and the two baselines' gain sets.
+
+Defaults in ``config/controller.yaml`` are the paper's Section IV-A.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from hpfc_hil.config.schema import ConfigError, choice, number, vector
+
+
+@dataclass(frozen=True)
+class IdobConfig:
+    poles: tuple[float, ...] = vector(
+        9,
+        lt=0.0,
+        ge=-5000.0,
+        doc="continuous-time poles [1/s]; joint i gets poles[3i:3i+3] (eqs. 10-11)",
+    )
+
+    def __post_init__(self) -> None:
+        for j in range(3):
+            trio = self.poles[3 * j : 3 * j + 3]
+            if len(set(trio)) != 3:
+                raise ConfigError(
+                    f"poles[{3 * j}:{3 * j + 3}]",
+                    list(trio),
+                    "three distinct negative poles per joint",
+                    "repeats a pole",
+                )
+
+
+@dataclass(frozen=True)
+class PfcConfig:
+    coincidence_points: int = number(ge=1, le=3, doc="n in eq. (29); one base function each")
+    t_ref: tuple[float, ...] = vector(3, ge=0.01, le=60.0, doc="target response time [s] (28)")
+
+
+@dataclass(frozen=True)
+class IkConfig:
+    weights: tuple[float, ...] = vector(3, gt=0.0, le=1e6, doc="W_e = diag(w1, w2, w3) (20)")
+    damping_bias: float = number(ge=0.0, le=1.0, doc="λ in eq. (21)")
+    increment_limit: float = number(
+        gt=0.0, le=100.0, doc="anchor 'reference': max set-point speed, |q̃| <= this · T_s [rad/s]"
+    )
+    anchor: str = choice("estimate", "reference", doc="q(k) of eq. (16): q̂(k) or q^ref(k-1)")
+    offset_limit: float = number(gt=0.0, le=10.0, doc="anchor 'estimate': max |q̃| [rad]")
+    singular_bias: float = number(ge=0.0, le=10.0, doc="gain of the '+X_e' term of eq. (19)")
+    elbow: str = choice("up", "down", doc="q0_ref branch: up = elbow on the +y side (q2 < 0)")
+
+
+@dataclass(frozen=True)
+class ForceConfig:
+    gain_per_newton: float = number(gt=0.0, le=1e6, doc="K_f = gain_per_newton · F_x^ref [1/m]")
+    gain_floor: float = number(gt=0.0, le=1e6, doc="lower bound on K_f [N/m] (F_x^ref → 0)")
+    lowpass_time_constant: float = number(gt=0.0, le=10.0, doc="load-cell low-pass [s]")
+    max_reference: float = number(gt=0.0, le=1e4, doc="largest accepted F_x^ref [N]")
+
+
+@dataclass(frozen=True)
+class HpfcGains:
+    """Conventional HPFC, eqs. (41)-(44)."""
+
+    k_phx: tuple[float, ...] = vector(3, ge=0.0, le=1e6)
+    k_dhx: tuple[float, ...] = vector(3, ge=0.0, le=1e6)
+    k_phf: tuple[float, ...] = vector(3, ge=0.0, le=1e6)
+
+
+@dataclass(frozen=True)
+class DracGains:
+    """DOB-based resolved acceleration control, eqs. (45)-(46)."""
+
+    k_px: tuple[float, ...] = vector(3, ge=0.0, le=1e6)
+    k_dx: tuple[float, ...] = vector(3, ge=0.0, le=1e6)
+
+
+@dataclass(frozen=True)
+class HpfcConfig:
+    pinv_rcond: float = number(gt=0.0, lt=1.0, doc="relative cut-off of J⁺ singular values")
+    gain_sets: Mapping[str, HpfcGains]  # type: ignore[misc]
+
+
+@dataclass(frozen=True)
+class DracConfig:
+    pinv_rcond: float = number(gt=0.0, lt=1.0, doc="relative cut-off of J⁺ singular values")
+    gain_sets: Mapping[str, DracGains]  # type: ignore[misc]
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    idob: IdobConfig
+    pfc: PfcConfig
+    ik: IkConfig
+    force: ForceConfig
+    hpfc: HpfcConfig
+    drac: DracConfig
+
+
+def critical_damping(kp: tuple[float, ...]) -> tuple[float, ...]:
+    """K_d = 2·√K_p, the paper's rule for K_dhx and K_dx."""
+    return tuple(2.0 * math.sqrt(k) for k in kp)

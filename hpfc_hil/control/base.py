@@ -1,0 +1,106 @@
+"""What the three controllers share: the IDOB, the load-cell low-pass, the acceleration
+control τ = J_n q̈^ref + τ̂_d (eq. 35; the reading of eqs. 41/45 too) and the saturation at
+plant and observer input. Each controller only decides q̈^ref.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from hpfc_hil.config import ControllerConfig, RobotConfig
+from hpfc_hil.control.force_law import ForceLowPass, force_gain, implicit_x_reference
+from hpfc_hil.control.idob import IdentityDisturbanceObserver, ObserverEstimate
+from hpfc_hil.control.saturation import saturate
+from hpfc_hil.control.types import Command, ControlInternals, Measurement, References, Vec3
+from hpfc_hil.kinematics import PlanarArm3
+
+
+class Controller(Protocol):
+    """One interface for the proposed method and both baselines."""
+
+    name: str
+
+    def reset(self, q0: Vec3) -> None:
+        """Initial IDOB state from q0 (Section IV-A: q0_ref) and clear filters."""
+
+    def update(self, meas: Measurement, refs: References) -> Command:
+        """One control period: measurement and references in, saturated torques out."""
+
+
+class IdobAccelerationController:
+    """Base: IDOB + low-pass in, τ = sat(J_n q̈^ref + τ̂_d) out, observer fed sat(τ)."""
+
+    name = "base"
+
+    def __init__(self, robot: RobotConfig, cfg: ControllerConfig):
+        self.robot = robot
+        self.cfg = cfg
+        self.Ts = robot.sample_time
+        self.arm = PlanarArm3.from_lengths(robot.links.lengths)
+        jn = robot.nominal_inertia
+        self.j_n: Vec3 = (jn[0], jn[1], jn[2])
+        tl = robot.torque_limits
+        self.tau_limit: Vec3 = (tl[0], tl[1], tl[2])
+        self.observer = IdentityDisturbanceObserver(robot.nominal_inertia, self.Ts, cfg.idob.poles)
+        self.lowpass = ForceLowPass(cfg.force.lowpass_time_constant, self.Ts)
+        self._fcfg = cfg.force
+
+    def reset(self, q0: Vec3) -> None:
+        self.observer.reset(q0)
+        self.lowpass.reset(0.0)
+
+    def force_gain(self, fx_ref: float) -> float:
+        """K_f = 10 F_x^ref (configurable rule), eq. (13)."""
+        return force_gain(fx_ref, self._fcfg.gain_per_newton, self._fcfg.gain_floor)
+
+    def _sense(self, meas: Measurement) -> tuple[ObserverEstimate, float]:
+        est = self.observer.correct(meas.q)
+        return est, self.lowpass.update(meas.force)
+
+    def _force_x_reference(self, x_hat: float, refs: References, f_filt: float) -> float:
+        return implicit_x_reference(x_hat, refs.fx, f_filt, self.force_gain(refs.fx))
+
+    def _joint_pd(self, est: ObserverEstimate, q_ref: Vec3, kp: Vec3, kd: Vec3) -> Vec3:
+        """q̈^ref = K_p (q^ref - q̂) - K_d q̇̂ per joint: how the baselines make the joint-space
+        move to q0_ref (docs/method.md: a workspace law cannot leave the stretched pose)."""
+        q, dq = est.q, est.dq
+        return tuple(kp[i] * (q_ref[i] - q[i]) - kd[i] * dq[i] for i in range(3))  # type: ignore[return-value]
+
+    def _actuate(
+        self,
+        est: ObserverEstimate,
+        ddq: Vec3,
+        q_ref: Vec3,
+        X_hat: Vec3,
+        X_ref: Vec3,
+        f_filt: float,
+        constrained: tuple[bool, bool, bool] = (False, False, False),
+        ddq_unconstrained: Vec3 | None = None,
+    ) -> Command:
+        td = est.tau_d
+        jn = self.j_n
+        tau_raw = (jn[0] * ddq[0] + td[0], jn[1] * ddq[1] + td[1], jn[2] * ddq[2] + td[2])
+        tau, clipped = saturate(tau_raw, self.tau_limit)
+        self.observer.predict(tau)
+        du = ddq if ddq_unconstrained is None else ddq_unconstrained
+        tau_unc = (jn[0] * du[0] + td[0], jn[1] * du[1] + td[1], jn[2] * du[2] + td[2])
+        sat = (
+            constrained[0] or clipped[0],
+            constrained[1] or clipped[1],
+            constrained[2] or clipped[2],
+        )
+        return Command(
+            tau,
+            ControlInternals(
+                q_hat=est.q,
+                dq_hat=est.dq,
+                tau_d_hat=td,
+                q_ref=q_ref,
+                X_hat=X_hat,
+                X_ref=X_ref,
+                force_filtered=f_filt,
+                ddq_ref=ddq,
+                tau_unconstrained=tau_unc,
+                saturated=sat,
+            ),
+        )
