@@ -38,10 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config-dir", type=Path, default=None, help="directory with robot.yaml, controller.yaml")
     p.add_argument("-v", "--verbose", action="store_true")
     sub = p.add_subparsers(dest="command", required=True)
-    d = sub.add_parser(
-        "demo",
-        help="run a controller on the in-process nominal plant (IV-B in short) and print figures",
-    )
+    demo_help = "run a controller on the in-process nominal plant (IV-B in short) and print figures"
+    d = sub.add_parser("demo", help=demo_help, description=demo_help)
     d.add_argument("--controller", choices=CONTROLLER_NAMES, default="proposed")
     d.add_argument("--fx", type=_positive("--fx", 50.0), default=2.0, help="F_x^ref [N] (default 2)")
     d.add_argument("--position-seconds", type=_positive("--position-seconds", 600.0), default=4.0)
