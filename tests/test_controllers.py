@@ -112,6 +112,22 @@ def test_observer_is_fed_the_saturated_torque(robot, ctrl_cfg, name):
     assert worst < 1e-6
 
 
+@pytest.mark.parametrize("name", ["hpfc", "drac"])
+def test_baselines_workspace_move_from_the_singular_pose_needs_the_observer_start(robot, ctrl_cfg, name):
+    """Section IV-A: with the IDOB started at q0_ref the baselines' workspace move from the
+    stretched pose reaches X0_ref; started at 0 they "run out of control by singular
+    point" — here: J⁺ has no x row at q = 0, so they never leave it."""
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    ends = {}
+    for label, obs0 in (("q0_ref", q0), ("zero", (0.0, 0.0, 0.0))):
+        ctrl = make_controller(name, robot, ctrl_cfg, "2N")
+        plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_x=None))
+        phases = [Phase(5.0, References(RefMode.WORKSPACE, X=X0_REF))]
+        ends[label] = run_closed_loop(ctrl, plant, phases, q_observer0=obs0).X[-1]
+    assert ends["q0_ref"] == pytest.approx(X0_REF, abs=1e-3)
+    assert ends["zero"] == pytest.approx((0.6, 0.0, 0.0), abs=1e-6)
+
+
 def test_proposed_workspace_mode_reaches_a_new_pose(robot, ctrl_cfg):
     q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
     ctrl = ProposedController(robot, ctrl_cfg)

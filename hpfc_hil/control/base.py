@@ -61,8 +61,9 @@ class IdobAccelerationController:
         return implicit_x_reference(x_hat, refs.fx, f_filt, self.force_gain(refs.fx))
 
     def _joint_pd(self, est: ObserverEstimate, q_ref: Vec3, kp: Vec3, kd: Vec3) -> Vec3:
-        """q̈^ref = K_p (q^ref - q̂) - K_d q̇̂ per joint: how the baselines make the joint-space
-        move to q0_ref (docs/method.md: a workspace law cannot leave the stretched pose)."""
+        """q̈^ref = K_p (q^ref - q̂) - K_d q̇̂ per joint: what the baselines do with a joint
+        reference (JOINT mode), so that all three controllers can make the same joint-space
+        move to q0_ref (docs/method.md)."""
         q, dq = est.q, est.dq
         return tuple(kp[i] * (q_ref[i] - q[i]) - kd[i] * dq[i] for i in range(3))  # type: ignore[return-value]
 
