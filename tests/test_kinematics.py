@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from hpfc_hil.kinematics import PlanarArm3, UnreachableError
@@ -52,10 +52,10 @@ def test_stretched_pose_is_singular():
 @given(X=st.tuples(st.floats(0.2, 0.5), st.floats(-0.2, 0.2), st.floats(-1.0, 1.0)))
 @settings(max_examples=50, deadline=None)
 def test_closed_form_ik_round_trip_and_branch(elbow, X):
-    try:
-        q = ARM.ik_closed_form(X, elbow)
-    except UnreachableError:
-        return
+    wrist = math.hypot(X[0] - 0.2 * math.cos(X[2]), X[1] - 0.2 * math.sin(X[2]))
+    # away from the two degenerate wrist distances (0: q1 undefined; 0.4: q2 = 0 on both branches)
+    assume(1e-3 < wrist < 0.4 - 1e-6)
+    q = ARM.ik_closed_form(X, elbow)
     assert ARM.fk(q) == pytest.approx(X, abs=1e-12)
     assert (q[1] < 0) if elbow == "up" else (q[1] > 0)
 
