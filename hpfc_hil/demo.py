@@ -9,42 +9,18 @@ wall with y and φ held. Later the same sequence runs through the CAN stack.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 
 import numpy as np
 
 from hpfc_hil.config import ControllerConfig, RobotConfig
 from hpfc_hil.control import Controller, Measurement, References, RefMode, make_controller
 from hpfc_hil.kinematics import PlanarArm3, Vec3
+from hpfc_hil.trace import Phase, Trace, TraceRecorder, cycles, references_per_cycle
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 log = logging.getLogger(__name__)
 
 X0_REF: Vec3 = (0.45, 0.0, 0.0)
-
-
-@dataclass(frozen=True)
-class Phase:
-    """Hold ``refs`` for ``duration`` seconds."""
-
-    duration: float
-    refs: References
-
-
-@dataclass
-class Trace:
-    """Full-rate record of a run (one row per cycle)."""
-
-    t: np.ndarray
-    q: np.ndarray
-    tau: np.ndarray
-    force: np.ndarray
-    force_filtered: np.ndarray
-    X: np.ndarray
-    X_ref: np.ndarray
-    tau_d_hat: np.ndarray
-    saturated: np.ndarray
-    mode: np.ndarray
 
 
 def q0_reference(robot: RobotConfig, elbow: str, X0: Vec3 = X0_REF) -> Vec3:
@@ -70,31 +46,13 @@ def run_closed_loop(
     """Run the phases in lockstep: measure → update → plant.step, one T_s per cycle."""
     plant.reset(q_start)
     controller.reset(q_observer0 if q_observer0 is not None else q_start)
-    Ts = plant.Ts
-    n = sum(round(p.duration / Ts) for p in phases)
-    rec = {k: np.zeros((n, 3)) for k in ("q", "tau", "X", "X_ref", "tau_d_hat", "saturated")}
-    t = np.arange(n) * Ts
-    force = np.zeros(n)
-    force_f = np.zeros(n)
-    mode = np.zeros(n, dtype=np.int8)
-    k = 0
-    for phase in phases:
-        for _ in range(round(phase.duration / Ts)):
-            meas = Measurement(plant.joint_angles(), plant.load_cell())
-            cmd = controller.update(meas, phase.refs)
-            plant.step(cmd.tau)
-            it = cmd.internals
-            rec["q"][k] = meas.q
-            rec["tau"][k] = cmd.tau
-            rec["X"][k] = plant.arm.fk(meas.q)
-            rec["X_ref"][k] = it.X_ref
-            rec["tau_d_hat"][k] = it.tau_d_hat
-            rec["saturated"][k] = it.saturated
-            force[k] = meas.force
-            force_f[k] = it.force_filtered
-            mode[k] = int(phase.refs.mode)
-            k += 1
-    return Trace(t=t, force=force, force_filtered=force_f, mode=mode, **rec)
+    rec = TraceRecorder(cycles(phases, plant.Ts), plant.Ts, plant.arm)
+    for refs in references_per_cycle(phases, plant.Ts):
+        meas = Measurement(plant.joint_angles(), plant.load_cell())
+        cmd = controller.update(meas, refs)
+        plant.step(cmd.tau)
+        rec.add(meas, cmd, refs)
+    return rec.trace()
 
 
 def demo(

@@ -112,6 +112,11 @@ def vector(
     return dataclasses.field(metadata=md)
 
 
+def text(*, default: Any = dataclasses.MISSING, doc: str = "") -> Any:
+    """A free string field."""
+    return dataclasses.field(default=default, metadata={"doc": doc})
+
+
 def choice(*options: str, default: Any = dataclasses.MISSING, doc: str = "") -> Any:
     """A string field restricted to ``options``."""
     return dataclasses.field(default=default, metadata={"choices": options, "doc": doc})
@@ -234,7 +239,9 @@ def _describe_type(tp: Any, md: Mapping[str, Any]) -> str:
         length = md.get("length")
         want = f"exactly {length}" if length is not None else f"at least {md.get('min_length', 1)}"
         elem = (
-            Bounds(**{**dataclasses.asdict(bounds), "integer": elem_tp is int})
+            "mappings"
+            if dataclasses.is_dataclass(elem_tp)
+            else Bounds(**{**dataclasses.asdict(bounds), "integer": elem_tp is int})
             .describe()
             .replace("a finite number", "finite numbers")
             .replace("an integer", "integers")

@@ -1,0 +1,191 @@
+"""The cyclic path: SYNC out, TPDOs in, RPDO out — raw python-can frames, SI units.
+
+``ArmIO`` is the bus's only reader once bring-up is done. Each cycle:
+
+* :meth:`ArmIO.sync` sends SYNC;
+* :meth:`ArmIO.read` collects the TPDOs of this cycle (three drives, the load cell) and
+  whatever else arrived (EMCY, heartbeats, garbage), and returns an :class:`ArmReading`
+  in SI units with, per node, whether its TPDO arrived this cycle and how many cycles old
+  its value is;
+* :meth:`ArmIO.write` turns joint torques [N m] into per mille of rated torque, clamped at
+  each drive's max torque (a non-finite value is sent as 0), and sends the RPDO(s).
+
+Frames with a COB-ID nobody expects, and TPDOs of the wrong length, are ignored and
+counted; nothing they carry reaches the controller.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from dataclasses import dataclass
+
+import can
+
+from drivers.bus_config import EMCY_BASE, HEARTBEAT_BASE, BusConfig
+from drivers.pdo import BusLayouts, encode_torques, layouts_for
+from hpfc_hil.kinematics import Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class EmcyEvent:
+    node_id: int
+    code: int
+    register: int
+    cycle: int
+
+
+@dataclass(frozen=True, slots=True)
+class ArmReading:
+    cycle: int
+    q: Vec3  #: joint angles [rad]
+    force: float  #: load cell [N]
+    statusword: tuple[int, int, int]
+    torque_actual: Vec3  #: what each drive applies [N m]
+    fresh: tuple[bool, bool, bool, bool]  #: TPDO of drive 1, 2, 3, load cell arrived this cycle
+    age: tuple[int, int, int, int]  #: cycles since each value was last updated
+    cell_counter: int
+    cell_status: int
+    emcy: tuple[EmcyEvent, ...]  #: EMCYs received this cycle
+
+    @property
+    def complete(self) -> bool:
+        return all(self.fresh)
+
+
+@dataclass
+class IoCounters:
+    unknown: int = 0
+    malformed: int = 0
+    emcy: int = 0
+    heartbeats: int = 0
+    frames_in: int = 0
+    frames_out: int = 0
+
+
+class ArmIO:
+    def __init__(self, bus: can.BusABC, cfg: BusConfig, layouts: BusLayouts | None = None):
+        self.bus, self.cfg = bus, cfg
+        self.layouts = layouts or layouts_for(cfg)
+        self.counters = IoCounters()
+        self.cycle = 0
+        lay = self.layouts
+        self._tpdo = {p.cob_id: (i, p.struct) for i, p in enumerate(lay.drive_tpdo)}
+        self._cell_cob, self._cell_struct = lay.load_cell_tpdo.cob_id, lay.load_cell_tpdo.struct
+        self._emcy = {EMCY_BASE + d.node_id: d.node_id for d in cfg.drives}
+        self._emcy[EMCY_BASE + cfg.load_cell.node_id] = cfg.load_cell.node_id
+        self._hb = {HEARTBEAT_BASE + n for n in [*self._emcy.values()]}
+        self._scale_q = tuple(1.0 / d.counts_per_rad for d in cfg.drives)
+        self._nm_per_pm = tuple(d.joint_torque_per_permille for d in cfg.drives)
+        self._max_pm = tuple(d.max_torque_permille for d in cfg.drives)
+        self._n_per_count = cfg.load_cell.newton_per_count
+        self._q = [0.0, 0.0, 0.0]
+        self._sw = [0, 0, 0]
+        self._tq = [0.0, 0.0, 0.0]
+        self._force = 0.0
+        self._counter = 0
+        self._status = 0
+        self._age = [10**9] * 4  # nothing received yet
+        self.last_heartbeat: dict[int, tuple[int, int]] = {}  #: node -> (cycle, NMT state)
+        self._sync = can.Message(arbitration_id=cfg.sync_cob_id, data=b"", is_extended_id=False)
+
+    def sync(self) -> None:
+        self.cycle += 1
+        self.bus.send(self._sync)
+        self.counters.frames_out += 1
+
+    def _take(self, msg: can.Message, fresh: list[bool], emcy: list[EmcyEvent]) -> None:
+        self.counters.frames_in += 1
+        cob, data = msg.arbitration_id, msg.data
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self.counters.unknown += 1
+            return
+        hit = self._tpdo.get(cob)
+        if hit is not None:
+            i, st = hit
+            if len(data) != st.size:
+                self.counters.malformed += 1
+                return
+            sw, pos, tq = st.unpack(data)
+            self._sw[i], self._q[i], self._tq[i] = sw, pos * self._scale_q[i], tq * self._nm_per_pm[i]
+            fresh[i] = True
+        elif cob == self._cell_cob:
+            if len(data) != self._cell_struct.size:
+                self.counters.malformed += 1
+                return
+            counts, self._counter, self._status = self._cell_struct.unpack(data)
+            self._force = counts * self._n_per_count
+            fresh[3] = True
+        elif cob in self._emcy:
+            if len(data) != 8:
+                self.counters.malformed += 1
+                return
+            code, reg = struct.unpack_from("<HB", data)
+            emcy.append(EmcyEvent(self._emcy[cob], code, reg, self.cycle))
+            self.counters.emcy += 1
+        elif cob in self._hb and len(data) == 1:
+            self.last_heartbeat[cob - HEARTBEAT_BASE] = (self.cycle, data[0])
+            self.counters.heartbeats += 1
+        else:
+            self.counters.unknown += 1
+
+    def read(self, timeout: float = 0.0) -> ArmReading:
+        """Collect this cycle's frames: until all four TPDOs are in, or ``timeout`` [s] has
+        passed (0: only what is already waiting)."""
+        fresh = [False, False, False, False]
+        emcy: list[EmcyEvent] = []
+        deadline = time.monotonic() + timeout
+        while True:
+            msg = self.bus.recv(0.0)
+            if msg is None:
+                if all(fresh):
+                    break
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                msg = self.bus.recv(left)
+                if msg is None:
+                    break
+            self._take(msg, fresh, emcy)
+        for i in range(4):
+            self._age[i] = 0 if fresh[i] else self._age[i] + 1
+        q = self._q
+        return ArmReading(
+            cycle=self.cycle,
+            q=(q[0], q[1], q[2]),
+            force=self._force,
+            statusword=(self._sw[0], self._sw[1], self._sw[2]),
+            torque_actual=(self._tq[0], self._tq[1], self._tq[2]),
+            fresh=(fresh[0], fresh[1], fresh[2], fresh[3]),
+            age=(self._age[0], self._age[1], self._age[2], self._age[3]),
+            cell_counter=self._counter,
+            cell_status=self._status,
+            emcy=tuple(emcy),
+        )
+
+    def permille(self, tau: Vec3) -> tuple[int, int, int]:
+        """Joint torques [N m] → 0x6071 per mille, clamped at max torque; NaN → 0."""
+        out = [0, 0, 0]
+        for i in range(3):
+            t = tau[i]
+            if not math.isfinite(t):
+                continue
+            lim = self._max_pm[i]
+            out[i] = max(-lim, min(lim, round(t / self._nm_per_pm[i])))
+        return (out[0], out[1], out[2])
+
+    def write(self, tau: Vec3) -> tuple[int, int, int]:
+        pm = self.permille(tau)
+        for cob, data in encode_torques(self.layouts, pm):
+            self.bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+            self.counters.frames_out += 1
+        return pm
+
+    def heartbeat(self) -> None:
+        """The master's heartbeat (NMT state operational)."""
+        msg = can.Message(
+            arbitration_id=HEARTBEAT_BASE + self.cfg.master_node_id, data=b"\x05", is_extended_id=False
+        )
+        self.bus.send(msg)
+        self.counters.frames_out += 1

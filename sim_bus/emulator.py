@@ -1,0 +1,241 @@
+"""The arm emulator on a CAN bus: three CiA 402 drives and the load cell answering as
+real ones would, around a plant model.
+
+One SYNC is one physics step (lockstep). On SYNC k each device in NMT *operational*
+samples and sends its TPDO (position and force as they are at SYNC k), each drive then
+latches the target torque it received since SYNC k-1 (clamped at 0x6072, zero unless
+*operation enabled*), and the plant advances one period under those torques. So a torque
+sent in cycle k acts from SYNC k+1 on, as in a real drive in CST mode.
+
+Time inside the emulator is counted in SYNCs: heartbeats, the master-heartbeat consumer
+and the RPDO timeout are all in cycles, so a lockstep run is deterministic.
+
+Two ways to run it:
+
+* in process: :meth:`ArmEmulator.service` handles every frame waiting on its bus and
+  returns — the lockstep runner calls it after the master has sent its frames;
+* on its own: :meth:`ArmEmulator.run` loops on the bus until stopped (another thread, or
+  ``hpfc sim`` in another process).
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+import threading
+from dataclasses import dataclass
+from typing import Protocol
+
+import can
+
+from drivers.bus_config import EMCY_BASE, HEARTBEAT_BASE, BusConfig
+from drivers.cia402 import CONSUMER_HEARTBEAT, PRODUCER_HEARTBEAT
+from hpfc_hil.kinematics import Vec3
+from sim_bus.devices import EMCY_HEARTBEAT, EMCY_INJECTED, EMCY_RPDO_TIMEOUT, EmulatedDrive, EmulatedLoadCell
+from sim_bus.faults import FaultInjector, FaultPlan
+
+log = logging.getLogger(__name__)
+
+NMT_BOOT, NMT_STOPPED, NMT_OPERATIONAL, NMT_PREOP = 0x00, 0x04, 0x05, 0x7F
+
+
+class Plant(Protocol):
+    Ts: float
+
+    def step(self, tau: Vec3) -> None: ...
+    def joint_angles(self) -> Vec3: ...
+    def load_cell(self) -> float: ...
+
+
+@dataclass
+class EmulatorStats:
+    frames_in: int = 0
+    frames_out: int = 0
+    syncs: int = 0
+    unknown: int = 0  #: frames with a COB-ID no device listens to
+    malformed: int = 0  #: frames for a device with the wrong length or content
+    emcy_sent: int = 0
+
+
+class _SdoSink:
+    """What canopen's SdoServer sends through (``network.send_message``)."""
+
+    def __init__(self, emu: ArmEmulator):
+        self._emu = emu
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        self._emu._send(can_id, bytes(data))
+
+
+class ArmEmulator:
+    def __init__(self, bus: can.BusABC, cfg: BusConfig, plant: Plant, faults: FaultPlan | None = None):
+        self.bus, self.cfg, self.plant = bus, cfg, plant
+        self.drives = [EmulatedDrive(d, serial=1000 + i) for i, d in enumerate(cfg.drives)]
+        self.load_cell = EmulatedLoadCell(cfg.load_cell, serial=2000)
+        self.faults = FaultInjector(faults)
+        self.stats = EmulatorStats()
+        self.cycle = 0
+        self.nmt: dict[int, int] = {}
+        self._sdo: dict[int, object] = {}
+        sink = _SdoSink(self)
+        for dev in (*self.drives, self.load_cell):
+            dev.store.sdo.network = sink  # type: ignore[assignment]
+            self._sdo[0x600 + dev.store.node_id] = dev.store.sdo
+            self.nmt[dev.store.node_id] = NMT_BOOT
+        self._master_hb_cob = HEARTBEAT_BASE + cfg.master_node_id
+        self._master_hb_age: int | None = None  # cycles since the master's heartbeat
+        self._stop = threading.Event()
+
+    # --- bus -----------------------------------------------------------------------------
+    def _send(self, can_id: int, data: bytes) -> None:
+        node = self._node_of(can_id)
+        if node is not None and self.faults.silenced(node, self.cycle):
+            return
+        self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        self.stats.frames_out += 1
+
+    @staticmethod
+    def _node_of(can_id: int) -> int | None:
+        return can_id & 0x7F if can_id >= 0x80 else None
+
+    def power_on(self) -> None:
+        """Boot-up: every node goes to pre-operational and says so (0x700 + id, 0x00)."""
+        for node in self.nmt:
+            self.nmt[node] = NMT_PREOP
+            self._send(HEARTBEAT_BASE + node, bytes([NMT_BOOT]))
+
+    def service(self, timeout: float = 0.0) -> int:
+        """Handle every frame waiting on the bus (waiting up to ``timeout`` for the first)."""
+        n = 0
+        msg = self.bus.recv(timeout)
+        while msg is not None:
+            self.handle(msg)
+            n += 1
+            msg = self.bus.recv(0.0)
+        return n
+
+    def run(self, poll: float = 0.05) -> None:
+        """Serve the bus until :meth:`stop` (for a thread or a process of its own)."""
+        self._stop.clear()
+        while not self._stop.is_set():
+            self.service(poll)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def start_thread(self) -> threading.Thread:
+        t = threading.Thread(target=self.run, name="arm-emulator", daemon=True)
+        t.start()
+        return t
+
+    # --- frames --------------------------------------------------------------------------
+    def handle(self, msg: can.Message) -> None:
+        self.stats.frames_in += 1
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self.stats.unknown += 1
+            return
+        cob, data = msg.arbitration_id, bytes(msg.data)
+        if cob == 0x000:
+            self._on_nmt(data)
+        elif cob == self.cfg.sync_cob_id:
+            self._on_sync()
+        elif cob in self._sdo:
+            node = cob - 0x600
+            if self.faults.silenced(node, self.cycle):
+                return
+            if len(data) != 8:
+                self.stats.malformed += 1
+                return
+            self._sdo[cob].on_request(cob, bytearray(data), msg.timestamp)  # type: ignore[attr-defined]
+        elif cob == self._master_hb_cob:
+            self._master_hb_age = 0
+        else:
+            taken = False
+            for d in self.drives:
+                if d.rpdo.enabled and d.rpdo.cob_id == cob and self.nmt[d.cfg.node_id] == NMT_OPERATIONAL:
+                    taken = True
+                    if not d.receive_rpdo(data):
+                        self.stats.malformed += 1
+            if not taken:
+                self.stats.unknown += 1
+
+    def _on_nmt(self, data: bytes) -> None:
+        if len(data) != 2:
+            self.stats.malformed += 1
+            return
+        cs, target = data
+        new = {0x01: NMT_OPERATIONAL, 0x02: NMT_STOPPED, 0x80: NMT_PREOP, 0x81: NMT_PREOP, 0x82: NMT_PREOP}
+        if cs not in new:
+            self.stats.malformed += 1
+            return
+        for node in self.nmt:
+            if target in (0, node):
+                self.nmt[node] = new[cs]
+                if cs in (0x81, 0x82):
+                    self._send(HEARTBEAT_BASE + node, bytes([NMT_BOOT]))
+
+    def _emcy(self, node: int, code: int) -> None:
+        self._send(EMCY_BASE + node, struct.pack("<HB5x", code, 0x01))
+        self.stats.emcy_sent += 1
+
+    def _on_sync(self) -> None:
+        self.cycle += 1
+        self.stats.syncs += 1
+        k = self.cycle
+        q = self.plant.joint_angles()
+        # faults raised by the plan, and the watchdogs
+        for f in self.faults.drive_faults_at(k):
+            for d in self.drives:
+                if d.cfg.node_id == f.node_id and d.sm.fault(EMCY_INJECTED, f.cause_cycles > 0):
+                    self._emcy(f.node_id, EMCY_INJECTED)
+        hb_limit = None
+        if self._master_hb_age is not None:
+            self._master_hb_age += 1
+        for d in self.drives:
+            node = d.cfg.node_id
+            if not self.faults.fault_cause_present(node, k):
+                d.sm.clear_cause()
+            if self.nmt[node] != NMT_OPERATIONAL:
+                continue
+            d.rpdo_age += 1
+            if (
+                d.sm.torque_enabled
+                and d.rpdo_age > self.cfg.rpdo_timeout_cycles
+                and d.sm.fault(EMCY_RPDO_TIMEOUT)
+            ):
+                self._emcy(node, EMCY_RPDO_TIMEOUT)
+            consumer = d.store[CONSUMER_HEARTBEAT, 1]
+            hb_limit = self._cycles(consumer & 0xFFFF)
+            if (
+                d.sm.torque_enabled
+                and hb_limit
+                and self._master_hb_age is not None
+                and self._master_hb_age > hb_limit
+                and d.sm.fault(EMCY_HEARTBEAT)
+            ):
+                self._emcy(node, EMCY_HEARTBEAT)
+        # sample and send TPDOs (state at SYNC k)
+        self.load_cell.frozen = self.faults.load_cell_frozen(k)
+        self.load_cell.sample(self.plant.load_cell())
+        for d, qi in zip(self.drives, q, strict=True):
+            d.sample(qi)
+        for dev in (*self.drives, self.load_cell):
+            node = dev.store.node_id
+            if self.nmt[node] == NMT_OPERATIONAL and dev.tpdo.enabled:
+                for cob, data in self.faults.tpdo(node, k, dev.tpdo.cob_id, dev.tpdo.pack()):
+                    self._send(cob, data)
+        for cob, data in self.faults.due(k):
+            self._send(cob, data)
+        # heartbeats (producer time in ms, counted in cycles)
+        for dev in (*self.drives, self.load_cell):
+            period = self._cycles(dev.store[PRODUCER_HEARTBEAT, 0])
+            if period and k % period == 0:
+                self._send(HEARTBEAT_BASE + dev.store.node_id, bytes([self.nmt[dev.store.node_id]]))
+        # latch targets, fault reaction completes, physics
+        tau = tuple(d.latch() * d.cfg.joint_torque_per_permille for d in self.drives)
+        for d in self.drives:
+            d.sm.tick()
+        self.plant.step(tau)  # type: ignore[arg-type]
+
+    def _cycles(self, ms: int) -> int:
+        return round(ms * 1e-3 / self.plant.Ts) if ms else 0
