@@ -118,7 +118,7 @@ class PdoChannel:
             if index in _DUMMIES:
                 fmt += "x" * (bits // 8)
             else:
-                signed = self.store._var(index, sub).data_type in _SIGNED
+                signed = self.store.data_type(index, sub) in _SIGNED
                 fmt += _CODES[bits, signed]
                 objs.append((index, sub))
         self._struct = struct.Struct(fmt)
@@ -131,15 +131,17 @@ class PdoChannel:
 
     def pack(self) -> bytes:
         assert self._struct is not None
-        return self._struct.pack(*(self.store[o] for o in self.objects))
+        v = self.store.values
+        return self._struct.pack(*[v[o] for o in self.objects])
 
     def unpack_into_store(self, data: bytes) -> bool:
         """Write an RPDO's values into the mapped objects; False if the length is wrong."""
         assert self._struct is not None
         if len(data) != self._struct.size:
             return False
+        values = self.store.values
         for obj, v in zip(self.objects, self._struct.unpack(data), strict=True):
-            self.store[obj] = v
+            values[obj] = v
         return True
 
 
@@ -192,6 +194,7 @@ class EmulatedDrive:
         self.store.on_write(ds.MAX_TORQUE, 0, self._on_max_torque)
         self.applied_permille = 0
         self.rpdo_age = 0  #: SYNC cycles since the last RPDO
+        self._counts_per_rad = cfg.counts_per_rad
         self._sync_statusword()
 
     def _on_controlword(self, cw: int) -> None:
@@ -221,12 +224,13 @@ class EmulatedDrive:
     def latch(self) -> int:
         """At SYNC: the target received since the last SYNC becomes the applied torque,
         clamped at 0x6072; zero unless operation is enabled."""
-        if not self.sm.torque_enabled or self.store[ds.MODES_DISPLAY, 0] != ds.MODE_CST:
+        v = self.store.values
+        if not self.sm.torque_enabled or v[ds.MODES_DISPLAY, 0] != ds.MODE_CST:
             self.applied_permille = 0
         else:
-            lim = self.store[ds.MAX_TORQUE, 0]
-            self.applied_permille = max(-lim, min(lim, self.store[ds.TARGET_TORQUE, 0]))
-        self.store[ds.TORQUE_ACTUAL, 0] = self.applied_permille
+            lim = v[ds.MAX_TORQUE, 0]
+            self.applied_permille = max(-lim, min(lim, v[ds.TARGET_TORQUE, 0]))
+        v[ds.TORQUE_ACTUAL, 0] = self.applied_permille
         return self.applied_permille
 
     def joint_torque(self) -> float:
@@ -234,8 +238,9 @@ class EmulatedDrive:
 
     def sample(self, q: float) -> None:
         """At SYNC: position actual (encoder quantisation) and statusword."""
-        self.store[ds.POSITION_ACTUAL, 0] = round(q * self.cfg.counts_per_rad)
-        self._sync_statusword()
+        v = self.store.values
+        v[ds.POSITION_ACTUAL, 0] = round(q * self._counts_per_rad)
+        v[ds.STATUSWORD, 0] = self.sm.statusword
 
 
 class EmulatedLoadCell:
@@ -257,10 +262,11 @@ class EmulatedLoadCell:
         self.frozen = False
 
     def sample(self, force: float) -> None:
+        v = self.store.values
         if self.frozen:
-            self.store[0x2002, 0] |= 0x02
+            v[0x2002, 0] |= 0x02
             return
         counts = round(force / self.cfg.newton_per_count)
-        self.store[0x2000, 0] = max(-(2**31), min(2**31 - 1, counts))
-        self.store[0x2001, 0] = (self.store[0x2001, 0] + 1) & 0xFF
-        self.store[0x2002, 0] = 0
+        v[0x2000, 0] = max(-(2**31), min(2**31 - 1, counts))
+        v[0x2001, 0] = (v[0x2001, 0] + 1) & 0xFF
+        v[0x2002, 0] = 0

@@ -104,6 +104,14 @@ class ObjectStore:
         self._var(*key)
         self._values[key] = value
 
+    @property
+    def values(self) -> dict[tuple[int, int], int]:
+        """The value table itself, for the device's cyclic hot path (no checks)."""
+        return self._values
+
+    def data_type(self, index: int, subindex: int) -> int:
+        return self._var(index, subindex).data_type
+
     def has(self, index: int, subindex: int = 0) -> bool:
         return (index, subindex) in self._vars
 

@@ -59,25 +59,9 @@ class RigidArmPlant:
         self.opt = options or PlantOptions()
         self.Ts = robot.sample_time
         self.arm = PlanarArm3.from_lengths(robot.links.lengths)
-        l1, l2, l3 = robot.links.lengths
-        m1, m3, m5 = robot.links.masses
-        m2, m4 = robot.links.motor_masses
-        # (link index, distance along the link, mass, rotational inertia about its COM)
-        self._points = (
-            (0, l1 / 2, m1, m1 * l1 * l1 / 12),
-            (0, l1, m2, 0.0),
-            (1, l2 / 2, m3, m3 * l2 * l2 / 12),
-            (1, l2, m4, 0.0),
-            (2, l3 / 2, m5, m5 * l3 * l3 / 12),
-        )
-        self._l = (l1, l2, l3)
-        self._rotor = (0.0, 0.0, 0.0)
-        M_rb = self.mass_matrix(self.opt.reference_pose)
-        self._rotor = tuple(
-            self.opt.inertia_scale * robot.nominal_inertia[i] - float(M_rb[i, i]) for i in range(3)
-        )
-        if min(self._rotor) < 0:
-            raise ValueError("inertia_scale too small: rigid-body inertia alone exceeds it")
+        self._points = mass_points(robot)
+        self._l = tuple(robot.links.lengths)
+        self._rotor = reflected_inertia(robot, self.opt.reference_pose, self.opt.inertia_scale)
         self.q: Vec3 = (0.0, 0.0, 0.0)
         self.dq: Vec3 = (0.0, 0.0, 0.0)
         self.t = 0.0
@@ -92,35 +76,7 @@ class RigidArmPlant:
 
     # --- dynamics -----------------------------------------------------------------
     def _mass_and_bias(self, q: Vec3, dq: Vec3) -> tuple[list[list[float]], list[float]]:
-        """M(q) and h(q, q̇) = Σ m Jvᵀ J̇v q̇, in scalar arithmetic (3x3 is too small
-        for numpy to pay off)."""
-        th = (q[0], q[0] + q[1], q[0] + q[1] + q[2])
-        om = (dq[0], dq[0] + dq[1], dq[0] + dq[1] + dq[2])
-        cs = [(math.cos(t), math.sin(t)) for t in th]
-        M = [[0.0] * 3 for _ in range(3)]
-        h = [0.0, 0.0, 0.0]
-        for i in range(3):
-            M[i][i] = self._rotor[i]
-        for k, d, m, ic in self._points:
-            # column j of Jv = Σ_{i=j..k} len_i u'(θ_i); J̇v q̇ = -Σ_{i<=k} len_i ω_i² u(θ_i)
-            jx = [0.0, 0.0, 0.0]
-            jy = [0.0, 0.0, 0.0]
-            ax = ay = 0.0
-            accx = accy = 0.0
-            for i in range(k, -1, -1):
-                length = d if i == k else self._l[i]
-                c, s_ = cs[i]
-                ax -= length * s_
-                ay += length * c
-                jx[i], jy[i] = ax, ay
-                w2 = om[i] * om[i]
-                accx -= length * w2 * c
-                accy -= length * w2 * s_
-            for a in range(k + 1):
-                h[a] += m * (jx[a] * accx + jy[a] * accy)
-                for b in range(k + 1):
-                    M[a][b] += m * (jx[a] * jx[b] + jy[a] * jy[b]) + ic
-        return M, h
+        return mass_and_bias(self._points, self._l, self._rotor, q, dq)
 
     def mass_matrix(self, q: Vec3) -> np.ndarray:
         return np.array(self._mass_and_bias(tuple(q), (0.0, 0.0, 0.0))[0])
@@ -188,3 +144,67 @@ def _solve3(M: list[list[float]], b: list[float]) -> Vec3:
     x1 = (b[0] * c01 + b[1] * (a * i - c * g) + b[2] * (c * d - a * f)) / det
     x2 = (b[0] * c02 + b[1] * (bb * g - a * h) + b[2] * (a * e - bb * d)) / det
     return (x0, x1, x2)
+
+
+def mass_points(robot: RobotConfig) -> tuple[tuple[int, float, float, float], ...]:
+    """(link index, distance along the link, mass, inertia about its COM) of the rods
+    m1, m3, m5 and the motors m2, m4."""
+    l1, l2, l3 = robot.links.lengths
+    m1, m3, m5 = robot.links.masses
+    m2, m4 = robot.links.motor_masses
+    return (
+        (0, l1 / 2, m1, m1 * l1 * l1 / 12),
+        (0, l1, m2, 0.0),
+        (1, l2 / 2, m3, m3 * l2 * l2 / 12),
+        (1, l2, m4, 0.0),
+        (2, l3 / 2, m5, m5 * l3 * l3 / 12),
+    )
+
+
+def mass_and_bias(
+    points: tuple, lengths: tuple, rotor: tuple, q: Vec3, dq: Vec3
+) -> tuple[list[list[float]], list[float]]:
+    """M(q) and h(q, q̇) = Σ m Jvᵀ J̇v q̇, in scalar arithmetic (3x3 is too small
+    for numpy to pay off)."""
+    th = (q[0], q[0] + q[1], q[0] + q[1] + q[2])
+    om = (dq[0], dq[0] + dq[1], dq[0] + dq[1] + dq[2])
+    cs = [(math.cos(t), math.sin(t)) for t in th]
+    M = [[0.0] * 3 for _ in range(3)]
+    h = [0.0, 0.0, 0.0]
+    for i in range(3):
+        M[i][i] = rotor[i]
+    for k, d, m, ic in points:
+        # column j of Jv = Σ_{i=j..k} len_i u'(θ_i); J̇v q̇ = -Σ_{i<=k} len_i ω_i² u(θ_i)
+        jx = [0.0, 0.0, 0.0]
+        jy = [0.0, 0.0, 0.0]
+        ax = ay = 0.0
+        accx = accy = 0.0
+        for i in range(k, -1, -1):
+            length = d if i == k else lengths[i]
+            c, s_ = cs[i]
+            ax -= length * s_
+            ay += length * c
+            jx[i], jy[i] = ax, ay
+            w2 = om[i] * om[i]
+            accx -= length * w2 * c
+            accy -= length * w2 * s_
+        for a in range(k + 1):
+            h[a] += m * (jx[a] * accx + jy[a] * accy)
+            for b in range(k + 1):
+                M[a][b] += m * (jx[a] * jx[b] + jy[a] * jy[b]) + ic
+    return M, h
+
+
+def rigid_body_mass_matrix(robot: RobotConfig, q: Vec3) -> np.ndarray:
+    """M(q) of the links and motors alone (no rotor inertia)."""
+    M, _ = mass_and_bias(mass_points(robot), tuple(robot.links.lengths), (0.0, 0.0, 0.0), q, (0.0, 0.0, 0.0))
+    return np.array(M)
+
+
+def reflected_inertia(robot: RobotConfig, reference_pose: Vec3, scale: float = 1.0) -> Vec3:
+    """J_r N² per joint such that diag M(reference_pose) = scale · J_n."""
+    M = rigid_body_mass_matrix(robot, reference_pose)
+    rotor = tuple(scale * robot.nominal_inertia[i] - float(M[i, i]) for i in range(3))
+    if min(rotor) < 0:
+        raise ValueError("inertia_scale too small: rigid-body inertia alone exceeds it")
+    return rotor  # type: ignore[return-value]

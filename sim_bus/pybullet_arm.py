@@ -1,0 +1,231 @@
+"""PyBullet model of the arm, the steel mount and the load cell: the emulator's plant.
+
+Built from ``config/robot.yaml`` (a URDF is generated from it):
+
+* three links along x, revolute about z, in the horizontal plane (no gravity load on the
+  joints); link i carries its rod (m1, m3, m5, uniform) and the motor at its far end
+  (m2 on link 1, m4 on link 2);
+* reflected rotor inertia: PyBullet has no armature field, so each joint gets a
+  collision-free disc of inertia J_r N² mounted on the *fixed base*, co-axial with the
+  world z axis, and tied to its joint by a ``JOINT_GEAR`` constraint of ratio 1, so that
+  the disc spins at q̇_i and adds J_r N² to M_ii only (a disc on the moving parent link
+  would also add its inertia to every joint below it). J_r N² is chosen as in the
+  nominal plant: diag M(q_ref) = J_n (times ``inertia_scale``); coupling and pose
+  dependence stay;
+* harmonic-drive friction: Coulomb (stiction) through PyBullet's velocity motor with
+  target 0 and maximum force f_c, viscous b q̇ applied with the torque;
+* the steel mount: a fixed box whose face is at x = ``mount_x``; the tip is a small
+  sphere; the load cell's compliance in series with the contact is PyBullet's soft
+  contact (``contactStiffness``, ``contactDamping``); the load cell reads the contact
+  normal force along the end-effector axis, plus Gaussian noise (seeded);
+* the mount can be put in place after the start (the stretched start pose lies through
+  it): ``mount_from`` [s].
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+
+from hpfc_hil.config import RobotConfig
+from hpfc_hil.kinematics import PlanarArm3, Vec3
+from sim_bus.rigid_arm import reflected_inertia
+
+
+@dataclass(frozen=True)
+class PybulletOptions:
+    inertia_scale: float = 1.0
+    reference_pose: Vec3 = (0.0, 0.0, 0.0)
+    viscous: Vec3 = (0.5, 0.4, 0.2)  #: [N m s/rad]
+    coulomb: Vec3 = (0.3, 0.25, 0.15)  #: [N m]
+    mount_x: float | None = 0.48  #: face of the mount [m]; None: no mount
+    mount_from: float = 0.0  #: [s]
+    contact_stiffness: float = 1e3  #: load cell + mount in series [N/m]
+    contact_damping: float = 50.0  #: [N s/m]
+    force_noise: float = 0.0  #: load-cell noise std [N]
+    tip_radius: float = 0.005  #: [m]
+    substeps: int = 1
+    seed: int = 0
+
+
+def _link(
+    name: str, mass: float, com: float, izz: float, length: float, radius: float, tip: float = 0.0
+) -> str:
+    coll = ""
+    if tip:
+        coll = (
+            f'<collision><origin xyz="{length} 0 0"/>'
+            f'<geometry><sphere radius="{tip}"/></geometry></collision>'
+        )
+    ixx = 0.5 * mass * radius * radius
+    return (
+        f'<link name="{name}"><inertial><origin xyz="{com} 0 0"/><mass value="{mass}"/>'
+        f'<inertia ixx="{ixx}" iyy="{izz}" izz="{izz}" ixy="0" ixz="0" iyz="0"/></inertial>{coll}</link>'
+    )
+
+
+def _disc(name: str, izz: float) -> str:
+    return (
+        f'<link name="{name}"><inertial><origin xyz="0 0 0"/><mass value="0.1"/>'
+        f'<inertia ixx="{izz / 2}" iyy="{izz / 2}" izz="{izz}" ixy="0" ixz="0" iyz="0"/></inertial></link>'
+    )
+
+
+def _joint(name: str, parent: str, child: str, x: float, z: float = 0.0) -> str:
+    return (
+        f'<joint name="{name}" type="continuous"><parent link="{parent}"/><child link="{child}"/>'
+        f'<origin xyz="{x} 0 {z}"/><axis xyz="0 0 1"/><dynamics damping="0" friction="0"/></joint>'
+    )
+
+
+def arm_urdf(robot: RobotConfig, rotor: tuple[float, float, float], tip_radius: float) -> str:
+    lengths = robot.links.lengths
+    rods = robot.links.masses
+    motors = (*robot.links.motor_masses, 0.0)
+    parts = ['<?xml version="1.0"?><robot name="hpfc_arm">']
+    parts.append(
+        '<link name="base"><inertial><mass value="0"/>'
+        '<inertia ixx="0" iyy="0" izz="0" ixy="0" ixz="0" iyz="0"/></inertial></link>'
+    )
+    for i in range(3):
+        ll, mr, mm = lengths[i], rods[i], motors[i]
+        m = mr + mm
+        c = (mr * ll / 2 + mm * ll) / m
+        izz = mr * ll * ll / 12 + mr * (ll / 2 - c) ** 2 + mm * (ll - c) ** 2
+        parts.append(_link(f"link{i + 1}", m, c, izz, ll, 0.01, tip_radius if i == 2 else 0.0))
+        parts.append(
+            _joint(
+                f"q{i + 1}",
+                "base" if i == 0 else f"link{i}",
+                f"link{i + 1}",
+                0.0 if i == 0 else lengths[i - 1],
+            )
+        )
+    for i in range(3):
+        parts.append(_disc(f"rotor{i + 1}", rotor[i]))
+        parts.append(_joint(f"rotor{i + 1}", "base", f"rotor{i + 1}", 0.0, -0.05 * (i + 1)))
+    parts.append("</robot>")
+    return "".join(parts)
+
+
+class PybulletArmPlant:
+    """The emulator's plant: ``step(tau)``, ``joint_angles()``, ``load_cell()``."""
+
+    def __init__(self, robot: RobotConfig, options: PybulletOptions | None = None):
+        self.opt = o = options or PybulletOptions()
+        self.Ts = robot.sample_time
+        self.arm = PlanarArm3.from_lengths(robot.links.lengths)
+        self.rotor = reflected_inertia(robot, o.reference_pose, o.inertia_scale)
+        self.client = pb.connect(pb.DIRECT)
+        c = self.client
+        pb.setGravity(0, 0, 0, physicsClientId=c)
+        pb.setTimeStep(self.Ts / o.substeps, physicsClientId=c)
+        pb.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=c)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "arm.urdf"
+            path.write_text(arm_urdf(robot, self.rotor, o.tip_radius))
+            self.body = pb.loadURDF(
+                str(path), useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c
+            )
+        self.joints = (0, 1, 2)
+        self.discs = (3, 4, 5)
+        for j in (*self.joints, *self.discs):
+            pb.changeDynamics(
+                self.body, j, linearDamping=0, angularDamping=0, jointDamping=0, physicsClientId=c
+            )
+            pb.setJointMotorControl2(
+                self.body, j, pb.VELOCITY_CONTROL, targetVelocity=0, force=0, physicsClientId=c
+            )
+        for j, d in zip(self.joints, self.discs, strict=True):
+            cid = pb.createConstraint(
+                self.body, j, self.body, d, pb.JOINT_GEAR, (0, 0, 1), (0, 0, 0), (0, 0, 0), physicsClientId=c
+            )
+            pb.changeConstraint(cid, gearRatio=-1, maxForce=1e6, erp=0.8, physicsClientId=c)
+        self._friction = tuple(o.coulomb)
+        for j, fc in zip(self.joints, self._friction, strict=True):
+            pb.setJointMotorControl2(
+                self.body, j, pb.VELOCITY_CONTROL, targetVelocity=0, force=fc, physicsClientId=c
+            )
+        self.mount = None
+        self._rng = np.random.default_rng(o.seed)
+        self.t = 0.0
+        self.contact_force = 0.0
+        self._read_state()
+
+    def _place_mount(self) -> None:
+        o, c = self.opt, self.client
+        half = (0.02, 0.05, 0.02)
+        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=c)
+        self.mount = pb.createMultiBody(0, shape, basePosition=(o.mount_x + half[0], 0, 0), physicsClientId=c)
+        pb.changeDynamics(
+            self.body,
+            2,
+            contactStiffness=o.contact_stiffness,
+            contactDamping=o.contact_damping,
+            lateralFriction=0.0,
+            physicsClientId=c,
+        )
+
+    def reset(self, q: Vec3, dq: Vec3 = (0.0, 0.0, 0.0)) -> None:
+        for j, d, qi, vi in zip(self.joints, self.discs, q, dq, strict=True):
+            pb.resetJointState(self.body, j, qi, vi, physicsClientId=self.client)
+            pb.resetJointState(self.body, d, qi, vi, physicsClientId=self.client)
+        self.t = 0.0
+        self._read_state()
+
+    def _read_state(self) -> None:
+        s = pb.getJointStates(self.body, self.joints, physicsClientId=self.client)
+        self._q = (s[0][0], s[1][0], s[2][0])
+        self._dq = (s[0][1], s[1][1], s[2][1])
+
+    def joint_state(self) -> tuple[Vec3, Vec3]:
+        return self._q, self._dq
+
+    def joint_angles(self) -> Vec3:
+        return self._q
+
+    def step(self, tau: Vec3) -> None:
+        o, c = self.opt, self.client
+        if o.mount_x is not None and self.mount is None and self.t >= o.mount_from - 1e-12:
+            self._place_mount()
+        for _ in range(o.substeps):
+            dq = self._dq
+            forces = [tau[i] - o.viscous[i] * dq[i] for i in range(3)]
+            pb.setJointMotorControlArray(
+                self.body, self.joints, pb.TORQUE_CONTROL, forces=forces, physicsClientId=c
+            )
+            pb.stepSimulation(physicsClientId=c)
+            self._read_state()
+        self.t += self.Ts
+        self.contact_force = self._contact_force()
+
+    def _contact_force(self) -> float:
+        if self.mount is None:
+            return 0.0
+        pts = pb.getContactPoints(self.body, self.mount, linkIndexA=2, physicsClientId=self.client)
+        phi = self._q[0] + self._q[1] + self._q[2]
+        axis = (math.cos(phi), math.sin(phi))
+        # contactNormalOnB points from the mount toward the arm; the cell is compressed
+        # when the mount pushes the tip back along -axis
+        return sum(p[9] * -(p[7][0] * axis[0] + p[7][1] * axis[1]) for p in pts)
+
+    def load_cell(self) -> float:
+        f = self.contact_force
+        if self.opt.force_noise > 0:
+            f += float(self._rng.normal(0.0, self.opt.force_noise))
+        return f
+
+    def mass_matrix(self, q: Vec3) -> np.ndarray:
+        """The joint-space mass matrix the emulated arm has: PyBullet's 6-DoF matrix
+        (arm + rotor discs) reduced through the gear constraint (disc rate = joint rate)."""
+        full = np.array(pb.calculateMassMatrix(self.body, [*q, *q], physicsClientId=self.client))
+        T = np.vstack([np.eye(3), np.eye(3)])
+        return T.T @ full @ T
+
+    def close(self) -> None:
+        pb.disconnect(self.client)
