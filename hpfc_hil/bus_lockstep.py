@@ -55,7 +55,7 @@ def run_over_bus(
         meas = Measurement(r.q, r.force)
         cmd = controller.update(meas, refs)
         sent[k] = io.write(cmd.tau)
-        if io.cycle % hb_every == 0:
+        if io.cycle % hb_every == hb_every // 2:  # half a period away from the drives'
             io.heartbeat()
         rec.add(meas, cmd, refs)
     return BusRun(rec.trace(), incomplete, sent)

@@ -226,10 +226,11 @@ class ArmEmulator:
                     self._send(cob, data)
         for cob, data in self.faults.due(k):
             self._send(cob, data)
-        # heartbeats (producer time in ms, counted in cycles)
+        # heartbeats (producer time in ms, counted in cycles), each node at its own phase
+        # so that they do not all land in one cycle
         for dev in (*self.drives, self.load_cell):
             period = self._cycles(dev.store[PRODUCER_HEARTBEAT, 0])
-            if period and k % period == 0:
+            if period and k % period == dev.store.node_id % period:
                 self._send(HEARTBEAT_BASE + dev.store.node_id, bytes([self.nmt[dev.store.node_id]]))
         # latch targets, fault reaction completes, physics
         tau = tuple(d.latch() * d.cfg.joint_torque_per_permille for d in self.drives)

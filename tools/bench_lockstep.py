@@ -1,0 +1,128 @@
+#!/usr/bin/env python3
+"""Lockstep closed loop over the in-process virtual bus: real-time factor and where the
+time goes, and the bus load of the frames actually sent.
+
+Runs the proposed controller through the whole CAN stack (ArmIO ⇄ python-can virtual
+bus ⇄ emulated drives ⇄ PyBullet) for the short IV-B sequence, timing the controller's
+``update()``, the plant's ``step()`` (physics) and the rest (frame encode/decode, bus
+transport, emulated devices). A sniffer on the same channel records every frame of the
+cyclic phase; the bus load per 1 ms cycle is computed from them with the real bit
+stuffing, and with the worst case.
+
+    python tools/bench_lockstep.py [--seconds 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import defaultdict
+
+import can
+import numpy as np
+
+from drivers.arm_io import ArmIO
+from drivers.bring_up import Master
+from drivers.bus_config import load_bus
+from drivers.bus_load import frame_bits, worst_case_frame_bits
+from hpfc_hil.bus_lockstep import run_over_bus
+from hpfc_hil.config import load_controller, load_robot
+from hpfc_hil.control import make_controller
+from hpfc_hil.demo import q0_reference, standard_phases
+from sim_bus.emulator import ArmEmulator
+from sim_bus.pybullet_arm import PybulletArmPlant, PybulletOptions
+
+
+class Timed:
+    """Wraps a callable and adds up the time spent in it."""
+
+    def __init__(self, fn):
+        self.fn, self.ns, self.n = fn, 0, 0
+
+    def __call__(self, *a):
+        t0 = time.perf_counter_ns()
+        out = self.fn(*a)
+        self.ns += time.perf_counter_ns() - t0
+        self.n += 1
+        return out
+
+
+def run(seconds: float, sniffer: bool):
+    robot, ctrl_cfg, cfg = load_robot(), load_controller(), load_bus()
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    half = seconds / 2
+    buses = [
+        can.Bus(interface="virtual", channel="bench", receive_own_messages=False) for _ in range(2 + sniffer)
+    ]
+    mbus, ebus = buses[:2]
+    plant = PybulletArmPlant(robot, PybulletOptions(reference_pose=q0, mount_from=half))
+    emu = ArmEmulator(ebus, cfg, plant)
+    emu.power_on()
+    th = emu.start_thread()
+    with Master(mbus, cfg) as m:
+        m.bring_up()
+    emu.stop()
+    th.join()
+    if sniffer:
+        while buses[2].recv(0) is not None:  # bring-up traffic is not the cyclic load
+            pass
+    ctrl = make_controller("proposed", robot, ctrl_cfg)
+    ctrl_t = Timed(ctrl.update)
+    ctrl.update = ctrl_t  # type: ignore[method-assign]
+    phys_t = Timed(plant.step)
+    plant.step = phys_t  # type: ignore[method-assign]
+    io = ArmIO(mbus, cfg)
+    t0 = time.perf_counter_ns()
+    phases = standard_phases(q0, 2.0, half, half)
+    out = run_over_bus(ctrl, io, phases, plant.arm, robot.sample_time, q0, pump=emu.service)
+    total = time.perf_counter_ns() - t0
+    frames = []
+    if sniffer:
+        while (msg := buses[2].recv(0)) is not None:
+            frames.append(msg)
+    plant.close()
+    for b in buses:
+        b.shutdown()
+    return cfg, len(out.trace.t) * robot.sample_time, total, ctrl_t.ns, phys_t.ns, frames
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "--seconds", type=float, default=8.0, help="simulated seconds (half joint move, half force)"
+    )
+    args = ap.parse_args()
+    cfg, sim_s, total, ctrl_ns, phys_ns, _ = run(args.seconds, sniffer=False)
+    n = round(sim_s / 1e-3)
+    print(f"lockstep, {n} cycles ({sim_s:g} s simulated) in {total / 1e9:.3f} s wall")
+    print(f"  real-time factor        {sim_s / (total / 1e9):6.2f} x   (target >= 5 x)")
+    print(f"  per cycle               {total / n / 1e3:7.1f} µs")
+    split = (
+        ("controller update()", ctrl_ns),
+        ("physics (PyBullet)", phys_ns),
+        ("frames + transport + devices", total - ctrl_ns - phys_ns),
+    )
+    for name, ns in split:
+        print(f"    {name:28s} {ns / n / 1e3:7.1f} µs  {100 * ns / total:5.1f} %")
+
+    # second run with a sniffer on the channel (it costs transport time, so not timed)
+    cfg, *_, frames = run(args.seconds, sniffer=True)
+    per_cycle: dict[int, list[can.Message]] = defaultdict(list)
+    cycle = 0
+    for msg in frames:
+        if msg.arbitration_id == cfg.sync_cob_id:
+            cycle += 1
+        per_cycle[cycle].append(msg)
+    cycles_frames = [v for c, v in per_cycle.items() if c > 0]
+    bits = np.array([sum(frame_bits(m.arbitration_id, bytes(m.data)) for m in v) for v in cycles_frames])
+    worst = np.array([sum(worst_case_frame_bits(len(m.data)) for m in v) for v in cycles_frames])
+    counts = np.array([len(v) for v in cycles_frames])
+    us = 1e6 / cfg.bitrate
+    print(f"bus load at {cfg.bitrate / 1e6:g} Mbit/s, layout '{cfg.rpdo_layout}', {cycle} cycles")
+    print(f"  frames per cycle        median {int(np.median(counts))}, max {counts.max()}")
+    for label, b in (("nominal (actual stuffing)", bits), ("worst-case stuffing", worst)):
+        print(f"  {label:26s} mean {b.mean() * us / 10:5.1f} %   max {b.max() * us / 10:5.1f} %")
+
+
+if __name__ == "__main__":
+    main()
