@@ -11,7 +11,7 @@ from pathlib import Path
 
 from hpfc_hil.config import ConfigError, load_controller, load_robot
 from hpfc_hil.control import CONTROLLER_NAMES
-from hpfc_hil.demo import demo
+from hpfc_hil.demo import demo, demo_over_bus
 
 log = logging.getLogger("hpfc")
 
@@ -45,6 +45,11 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--position-seconds", type=_positive("--position-seconds", 600.0), default=4.0)
     d.add_argument("--force-seconds", type=_positive("--force-seconds", 600.0), default=4.0)
     d.add_argument("--json", action="store_true", help="print the figures as JSON")
+    d.add_argument(
+        "--bus",
+        action="store_true",
+        help="run through the CAN stack: virtual bus, emulated CiA 402 drives and load cell, PyBullet arm",
+    )
     return p
 
 
@@ -53,6 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
+    logging.getLogger("canopen").setLevel(logging.DEBUG if args.verbose else logging.WARNING)
     try:
         robot = load_robot(args.config_dir / "robot.yaml" if args.config_dir else None)
         cfg = load_controller(args.config_dir / "controller.yaml" if args.config_dir else None)
@@ -60,12 +66,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
     if args.command == "demo":
-        figures = demo(robot, cfg, args.controller, args.fx, args.position_seconds, args.force_seconds)
+        run = demo_over_bus if args.bus else demo
+        figures = run(robot, cfg, args.controller, args.fx, args.position_seconds, args.force_seconds)
         if args.json:
             print(json.dumps({"controller": args.controller, "fx_ref": args.fx, **figures}))
         else:
             print(
-                f"{args.controller} on the nominal plant: joint move {args.position_seconds:g} s, "
+                f"{args.controller} on the {'emulated arm over CAN' if args.bus else 'nominal plant'}: "
+                f"joint move {args.position_seconds:g} s, "
                 f"then F_x^ref = {args.fx:g} N for {args.force_seconds:g} s"
             )
             for k, v in figures.items():

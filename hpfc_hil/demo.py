@@ -89,3 +89,40 @@ def summarize(trace: Trace, robot: RobotConfig, fx_ref: float) -> dict[str, floa
         "peak_tau_over_limit": float(np.max(np.abs(trace.tau) / limits)),
         "share_saturated": float(trace.saturated.any(axis=1).mean()),
     }
+
+
+def demo_over_bus(
+    robot: RobotConfig,
+    cfg: ControllerConfig,
+    controller_name: str = "proposed",
+    fx_ref: float = 2.0,
+    t_position: float = 4.0,
+    t_force: float = 4.0,
+) -> dict[str, float]:
+    """The same sequence through the whole CAN stack: ArmIO ⇄ virtual bus ⇄ emulated
+    CiA 402 drives and load cell ⇄ PyBullet arm and mount, in lockstep."""
+    from drivers.bus_config import load_bus  # noqa: PLC0415 - PyBullet loads only for --bus
+    from hpfc_hil.bus_lockstep import run_over_bus  # noqa: PLC0415
+    from sim_bus.in_process import in_process_arm  # noqa: PLC0415
+    from sim_bus.pybullet_arm import PybulletArmPlant, PybulletOptions  # noqa: PLC0415
+
+    q0 = q0_reference(robot, cfg.ik.elbow)
+    ctrl = make_controller(controller_name, robot, cfg, "5N" if fx_ref >= 3.5 else "2N")
+    bus = load_bus()
+    plant = PybulletArmPlant(robot, PybulletOptions(reference_pose=q0, mount_from=t_position))
+    try:
+        with in_process_arm(bus, plant) as arm:
+            phases = standard_phases(q0, fx_ref, t_position, t_force)
+            run = run_over_bus(
+                ctrl, arm.io, phases, plant.arm, robot.sample_time, q0, pump=arm.emulator.service
+            )
+            counters = arm.io.counters
+    finally:
+        plant.close()
+    figures = summarize(run.trace, robot, fx_ref)
+    figures.update(
+        frames_received=float(counters.frames_in),
+        frames_sent=float(counters.frames_out),
+        cycles_with_missing_tpdo=float(run.readings_incomplete),
+    )
+    return figures

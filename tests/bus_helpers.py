@@ -7,10 +7,10 @@ from contextlib import contextmanager
 
 import can
 
-from drivers.bring_up import Master
 from drivers.bus_config import BusConfig
 from sim_bus.emulator import ArmEmulator
 from sim_bus.faults import FaultPlan
+from sim_bus.in_process import bring_up_in_process
 
 _ids = itertools.count()
 
@@ -32,16 +32,7 @@ def buses(n: int):
 
 
 def bring_up(master_bus, emu: ArmEmulator, cfg: BusConfig, sdo_timeout: float = 0.3):
-    """Emulator served from a thread while the master brings the bus up; then stopped
-    so that the lockstep runner can pump it."""
-    emu.power_on()
-    th = emu.start_thread()
-    try:
-        with Master(master_bus, cfg, sdo_timeout=sdo_timeout) as m:
-            return m.bring_up()
-    finally:
-        emu.stop()
-        th.join()
+    return bring_up_in_process(master_bus, emu, cfg, sdo_timeout)
 
 
 def emulator(bus, cfg, plant, faults: FaultPlan | None = None) -> ArmEmulator:

@@ -22,6 +22,16 @@ def test_demo_prints_json_figures(capsys):
     assert out["peak_tau_over_limit"] <= 1.0
 
 
+def test_demo_over_the_bus(capsys):
+    rc = main(["demo", "--bus", "--position-seconds", "3", "--force-seconds", "1", "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["x_end_of_position_phase"] == pytest.approx(0.45, abs=1e-3)
+    assert out["cycles_with_missing_tpdo"] == 0
+    # four TPDOs per cycle, and each of the 4 nodes' heartbeat every 100 cycles
+    assert out["frames_received"] == 4 * 4000 + 4 * 40
+
+
 @pytest.mark.parametrize(
     "args, needle",
     [

@@ -1,0 +1,56 @@
+"""The emulated arm on an in-process python-can ``virtual`` bus, brought up and ready for
+a lockstep run: what ``hpfc demo --bus`` and the bus tests stand on."""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import can
+
+from drivers.arm_io import ArmIO
+from drivers.bring_up import BringUpReport, Master
+from drivers.bus_config import BusConfig
+from sim_bus.emulator import ArmEmulator, Plant
+from sim_bus.faults import FaultPlan
+
+_channels = itertools.count()
+
+
+@dataclass
+class InProcessArm:
+    io: ArmIO
+    emulator: ArmEmulator
+    report: BringUpReport
+
+
+def bring_up_in_process(
+    master_bus: can.BusABC, emu: ArmEmulator, cfg: BusConfig, sdo_timeout: float = 0.3
+) -> BringUpReport:
+    """Serve the emulator from a thread while the master brings the bus up, then stop
+    the thread so that a lockstep runner can pump the emulator itself."""
+    emu.power_on()
+    th = emu.start_thread()
+    try:
+        with Master(master_bus, cfg, sdo_timeout=sdo_timeout) as m:
+            return m.bring_up()
+    finally:
+        emu.stop()
+        th.join()
+
+
+@contextmanager
+def in_process_arm(cfg: BusConfig, plant: Plant, faults: FaultPlan | None = None) -> Iterator[InProcessArm]:
+    """Master and emulator on a fresh virtual channel, brought up; buses shut on exit."""
+    channel = f"hpfc-in-process-{next(_channels)}"
+    mbus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    ebus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    try:
+        emu = ArmEmulator(ebus, cfg, plant, faults)
+        report = bring_up_in_process(mbus, emu, cfg)
+        yield InProcessArm(ArmIO(mbus, cfg), emu, report)
+    finally:
+        mbus.shutdown()
+        ebus.shutdown()
