@@ -50,7 +50,42 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run through the CAN stack: virtual bus, emulated CiA 402 drives and load cell, PyBullet arm",
     )
+    s = sub.add_parser(
+        "sim",
+        help="run the emulated arm (3 CiA 402 drives + load cell around PyBullet) on a bus until stopped",
+        description="Run the emulated arm on a bus until SIGINT/SIGTERM; point the master or candump at it.",
+    )
+    s.add_argument(
+        "--interface",
+        choices=("virtual", "socketcan", "udp_multicast"),
+        default=None,
+        help="python-can interface (default: bus.yaml)",
+    )
+    s.add_argument("--channel", default=None, help="channel, e.g. vcan0 (default: bus.yaml)")
+    s.add_argument("--record", default=None, help="write the bus traffic to this candump .log file")
+    s.add_argument("--mount-x", type=_positive("--mount-x", 1.0), default=0.48, help="mount face x [m]")
+    s.add_argument(
+        "--mount-from",
+        type=_nonnegative("--mount-from", 1e6),
+        default=0.0,
+        help="simulated time when the mount is put in place [s]",
+    )
     return p
+
+
+def _nonnegative(name: str, hi: float):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} = {text!r}; accepted: a number in [0, {hi:g}]"
+            ) from None
+        if not (math.isfinite(v) and 0 <= v <= hi):
+            raise argparse.ArgumentTypeError(f"{name} = {text!r}; accepted: a number in [0, {hi:g}]")
+        return v
+
+    return parse
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,6 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
+    if args.command == "sim":
+        return _sim(args, robot)
     if args.command == "demo":
         run = demo_over_bus if args.bus else demo
         figures = run(robot, cfg, args.controller, args.fx, args.position_seconds, args.force_seconds)
@@ -78,6 +115,34 @@ def main(argv: list[str] | None = None) -> int:
             )
             for k, v in figures.items():
                 print(f"  {k:28s} {v:10.4f}")
+    return EXIT_OK
+
+
+def _sim(args: argparse.Namespace, robot) -> int:
+    from drivers.bus_config import load_bus  # noqa: PLC0415 - PyBullet loads only for sim
+    from drivers.bus_open import UnsafeNetworkError  # noqa: PLC0415
+    from sim_bus.pybullet_arm import PybulletOptions  # noqa: PLC0415
+    from sim_bus.standalone import SimOptions, run_emulator  # noqa: PLC0415
+
+    try:
+        bus = load_bus(args.config_dir / "bus.yaml" if args.config_dir else None)
+    except ConfigError as e:
+        print(f"hpfc: config error: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    opts = SimOptions(
+        interface=args.interface,
+        channel=args.channel,
+        record=args.record,
+        plant=PybulletOptions(mount_x=args.mount_x, mount_from=args.mount_from),
+    )
+    try:
+        run_emulator(robot, bus, opts)
+    except UnsafeNetworkError as e:
+        print(f"hpfc sim: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as e:
+        print(f"hpfc sim: cannot open the bus: {e}", file=sys.stderr)
+        return EXIT_USAGE
     return EXIT_OK
 
 

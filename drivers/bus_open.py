@@ -1,0 +1,136 @@
+"""Opening a python-can bus from ``bus.yaml`` (or overrides), safely.
+
+* ``virtual``: in-process; buses with the same channel name share frames.
+* ``socketcan``: ``can0`` or ``vcan0``; the bitrate is the interface's (``ip link``).
+* ``udp_multicast``: frames between processes over IP multicast. It is refused unless
+  the process is in a private network namespace whose only interface is ``lo`` (so that
+  nothing ever leaves the machine), and python-can loops a sender's own frames back to
+  it, so the returned bus drops frames whose COB-ID this side produces itself.
+
+:class:`BusTap` also records every frame sent and received, in candump format
+(python-can's ``CanutilsLogWriter``), when asked to; ``can.LogReader`` replays it.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+from pathlib import Path
+from typing import Any
+
+import can
+
+from drivers.bus_config import (
+    EMCY_BASE,
+    HEARTBEAT_BASE,
+    RPDO1_BASE,
+    SDO_RX_BASE,
+    SDO_TX_BASE,
+    TPDO1_BASE,
+    BusConfig,
+)
+
+log = logging.getLogger(__name__)
+
+UDP_GROUP = "239.74.163.2"  #: python-can's default IPv4 group (scope: this netns's lo)
+UDP_PORT = 43113
+
+
+class UnsafeNetworkError(RuntimeError):
+    """udp_multicast asked for outside a private network namespace."""
+
+
+def only_loopback() -> tuple[bool, list[str]]:
+    """True if ``lo`` is the only network interface of this process's network namespace
+    (asked of the kernel for this namespace; /sys/class/net may show another one's)."""
+    try:
+        names = sorted(name for _, name in socket.if_nameindex())
+    except OSError:
+        return False, []
+    return names == ["lo"], names
+
+
+def produced_ids(cfg: BusConfig, role: str) -> frozenset[int]:
+    """COB-IDs a side of the bus sends: the master's, or the devices' (emulator)."""
+    nodes = [d.node_id for d in cfg.drives] + [cfg.load_cell.node_id]
+    if role == "master":
+        ids = {0x000, cfg.sync_cob_id, HEARTBEAT_BASE + cfg.master_node_id, *cfg.rpdo_cob_ids()}
+        ids |= {SDO_RX_BASE + n for n in nodes}
+        ids |= {RPDO1_BASE + n for n in nodes}
+        return frozenset(ids)
+    if role == "devices":
+        ids = set()
+        for n in nodes:
+            ids |= {TPDO1_BASE + n, SDO_TX_BASE + n, EMCY_BASE + n, HEARTBEAT_BASE + n}
+        return frozenset(ids)
+    raise ValueError(f"role = {role!r}; accepted: 'master', 'devices'")
+
+
+class BusTap(can.BusABC):
+    """A bus that wraps another: drops looped-back own frames (by COB-ID) and records
+    traffic in candump format."""
+
+    def __init__(self, inner: can.BusABC, drop_ids: frozenset[int] = frozenset(), record: Path | None = None):
+        self.inner = inner
+        self.drop_ids = drop_ids
+        self.dropped_own = 0
+        self.writer = can.CanutilsLogWriter(str(record), channel="can0") if record else None
+        self.channel_info = f"tap({inner.channel_info})"
+        super().__init__(channel=getattr(inner, "channel", None))
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.inner.send(msg, timeout)
+        if self.writer is not None:
+            self.writer.on_message_received(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        while True:
+            msg = self.inner.recv(timeout)
+            if msg is None:
+                return None, False
+            if msg.arbitration_id in self.drop_ids and not msg.is_extended_id:
+                self.dropped_own += 1
+                timeout = 0.0 if timeout is not None else None
+                continue
+            if self.writer is not None:
+                self.writer.on_message_received(msg)
+            return msg, False
+
+    def shutdown(self) -> None:
+        if self.writer is not None:
+            self.writer.stop()
+            self.writer = None
+        self.inner.shutdown()
+        super().shutdown()
+
+
+def open_bus(
+    cfg: BusConfig,
+    role: str,
+    interface: str | None = None,
+    channel: str | None = None,
+    record: str | Path | None = None,
+) -> can.BusABC:
+    """Open the bus of ``cfg`` (or ``interface``/``channel``) for ``role``
+    ("master" or "devices")."""
+    interface = interface or cfg.interface
+    channel = channel or cfg.channel
+    produced = produced_ids(cfg, role)
+    kwargs: dict[str, Any] = {}
+    if interface == "udp_multicast":
+        ok, names = only_loopback()
+        if not ok:
+            raise UnsafeNetworkError(
+                f"udp_multicast needs a private network namespace with lo alone; this one has "
+                f"{', '.join(names) or 'no readable interface list'} (run inside `unshare -n` with lo up)"
+            )
+        inner = can.Bus(interface="udp_multicast", channel=UDP_GROUP, port=UDP_PORT, fd=False)
+        return BusTap(inner, produced, Path(record) if record else None)
+    if interface == "virtual":
+        kwargs["receive_own_messages"] = False
+    elif interface != "socketcan":
+        raise ValueError(f"interface = {interface!r}; accepted: virtual, socketcan, udp_multicast")
+    inner = can.Bus(interface=interface, channel=channel, **kwargs)
+    if record:
+        return BusTap(inner, frozenset(), Path(record))
+    return inner

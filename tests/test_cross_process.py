@@ -1,0 +1,97 @@
+"""The emulator in another process, over python-can's udp_multicast bus inside a private
+network namespace (lo alone). CI runs the whole suite in such a namespace (.ci/run);
+elsewhere these tests skip and say why."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+
+from drivers import bus_open
+from drivers.arm_io import ArmIO
+from drivers.bring_up import Master
+from drivers.bus_config import load_bus
+from drivers.bus_open import UnsafeNetworkError, only_loopback, open_bus
+from hpfc_hil.bus_lockstep import run_over_bus
+from hpfc_hil.control import RefMode, make_controller
+from hpfc_hil.demo import X0_REF, q0_reference, standard_phases
+from hpfc_hil.kinematics import PlanarArm3
+
+in_private_netns = pytest.mark.skipif(
+    not only_loopback()[0],
+    reason=f"needs a private network namespace with lo alone (this one has {only_loopback()[1]}); "
+    "`.ci/run` runs the suite inside `unshare -n`",
+)
+
+
+def test_udp_multicast_is_refused_outside_a_private_namespace(monkeypatch):
+    monkeypatch.setattr(bus_open, "only_loopback", lambda: (False, ["eth0", "lo"]))
+    with pytest.raises(
+        UnsafeNetworkError, match="private network namespace with lo alone; this one has eth0, lo"
+    ):
+        open_bus(load_bus(), "master", interface="udp_multicast")
+
+
+class Emulator:
+    """``hpfc sim`` in a subprocess; its log is drained by a thread."""
+
+    def __init__(self, *args: str):
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "hpfc_hil.cli", "sim", "--interface", "udp_multicast", *args],
+            stderr=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            text=True,
+        )
+        self.lines: list[str] = []
+        self.ready = threading.Event()
+        self._t = threading.Thread(target=self._drain, daemon=True)
+        self._t.start()
+
+    def _drain(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.lines.append(line)
+            if "emulator ready" in line:
+                self.ready.set()
+
+    def stop(self) -> int:
+        self.proc.send_signal(signal.SIGTERM)
+        rc = self.proc.wait(timeout=20)
+        self._t.join(timeout=5)
+        return rc
+
+
+@in_private_netns
+def test_closed_loop_with_the_emulator_in_another_process(robot, ctrl_cfg):
+    cfg = load_bus()
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    emu = Emulator("--mount-from", "3.0")
+    try:
+        assert emu.ready.wait(60), "".join(emu.lines)
+        bus = open_bus(cfg, "master", interface="udp_multicast")
+        try:
+            with Master(bus, cfg) as m:
+                m.bring_up()
+            io = ArmIO(bus, cfg)
+            ctrl = make_controller("proposed", robot, ctrl_cfg)
+            arm = PlanarArm3.from_lengths(robot.links.lengths)
+            run = run_over_bus(
+                ctrl, io, standard_phases(q0, 2.0, 3.0, 3.0), arm, robot.sample_time, q0, read_timeout=2.0
+            )
+        finally:
+            bus.shutdown()
+    finally:
+        rc = emu.stop()
+    assert rc == 0, "".join(emu.lines)
+    assert any("emulator stopped after 6000 SYNCs" in line for line in emu.lines)
+    tr = run.trace
+    assert run.readings_incomplete == 0 and io.counters.unknown == 0
+    i_end = np.flatnonzero(tr.mode == int(RefMode.FORCE))[0] - 1
+    assert np.max(np.abs(tr.X[i_end] - np.array(X0_REF))) < 1e-3
+    last = slice(len(tr.t) - 1000, None)
+    assert tr.force_filtered[last].mean() == pytest.approx(2.0, abs=0.02)
