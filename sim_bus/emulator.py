@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import struct
 import threading
+import time
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -113,6 +114,21 @@ class ArmEmulator:
             n += 1
             msg = self.bus.recv(0.0)
         return n
+
+    def service_until_sync(self, timeout: float = 1.0) -> bool:
+        """Handle frames until one SYNC has been handled (a bus with real delivery latency,
+        e.g. vcan0); False if none came within ``timeout``."""
+        syncs = self.stats.syncs
+        deadline = time.monotonic() + timeout
+        while self.stats.syncs == syncs:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            msg = self.bus.recv(left)
+            if msg is None:
+                return False
+            self.handle(msg)
+        return True
 
     def run(self, poll: float = 0.05) -> None:
         """Serve the bus until :meth:`stop` (for a thread or a process of its own)."""

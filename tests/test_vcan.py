@@ -1,0 +1,56 @@
+"""The same closed loop on SocketCAN ``vcan0`` where the kernel has it (set up with
+``tools/setup_vcan.sh``); skipped, with the reason, where it does not."""
+
+from __future__ import annotations
+
+import socket
+
+import numpy as np
+import pytest
+
+from drivers.arm_io import ArmIO
+from drivers.bus_config import load_bus
+from drivers.bus_open import open_bus
+from hpfc_hil.bus_lockstep import run_over_bus
+from hpfc_hil.control import RefMode, make_controller
+from hpfc_hil.demo import X0_REF, q0_reference, standard_phases
+from sim_bus.emulator import ArmEmulator
+from sim_bus.in_process import bring_up_in_process
+from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
+
+
+def _has_vcan0() -> bool:
+    try:
+        return any(name == "vcan0" for _, name in socket.if_nameindex())
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(
+    not _has_vcan0(), reason="no vcan0 interface here (tools/setup_vcan.sh makes one on Linux)"
+)
+def test_closed_loop_on_vcan0(robot, ctrl_cfg):
+    cfg = load_bus()
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    mbus = open_bus(cfg, "master", interface="socketcan", channel="vcan0")
+    ebus = open_bus(cfg, "devices", interface="socketcan", channel="vcan0")
+    try:
+        plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_from=3.0))
+        emu = ArmEmulator(ebus, cfg, plant)
+        bring_up_in_process(mbus, emu, cfg)
+        run = run_over_bus(
+            make_controller("proposed", robot, ctrl_cfg),
+            ArmIO(mbus, cfg),
+            standard_phases(q0, 2.0, 3.0, 3.0),
+            plant.arm,
+            robot.sample_time,
+            q0,
+            pump=lambda: emu.service(0.05),
+        )
+    finally:
+        mbus.shutdown()
+        ebus.shutdown()
+    tr = run.trace
+    i_end = np.flatnonzero(tr.mode == int(RefMode.FORCE))[0] - 1
+    assert np.max(np.abs(tr.X[i_end] - np.array(X0_REF))) < 1e-3
+    assert tr.force_filtered[-1000:].mean() == pytest.approx(2.0, abs=0.01)
