@@ -45,7 +45,8 @@ def test_closed_loop_on_vcan0(robot, ctrl_cfg):
             plant.arm,
             robot.sample_time,
             q0,
-            pump=lambda: emu.service(0.05),
+            pump=emu.service_until_sync,
+            read_timeout=0.5,
         )
     finally:
         mbus.shutdown()
