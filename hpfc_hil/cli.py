@@ -63,6 +63,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--channel", default=None, help="channel, e.g. vcan0 (default: bus.yaml)")
     s.add_argument("--record", default=None, help="write the bus traffic to this candump .log file")
+    s.add_argument(
+        "--scenario",
+        type=Path,
+        default=None,
+        help="YAML with faults: and pushes: for the emulator (config/scenarios/faults_example.yaml)",
+    )
     s.add_argument("--mount-x", type=_positive("--mount-x", 1.0), default=0.48, help="mount face x [m]")
     s.add_argument(
         "--mount-from",
@@ -122,10 +128,12 @@ def _sim(args: argparse.Namespace, robot) -> int:
     from drivers.bus_config import load_bus  # noqa: PLC0415 - PyBullet loads only for sim
     from drivers.bus_open import UnsafeNetworkError  # noqa: PLC0415
     from sim_bus.pybullet_arm import PybulletOptions  # noqa: PLC0415
+    from sim_bus.scenario import EmulatorScenario, load_emulator_scenario  # noqa: PLC0415
     from sim_bus.standalone import SimOptions, run_emulator  # noqa: PLC0415
 
     try:
         bus = load_bus(args.config_dir / "bus.yaml" if args.config_dir else None)
+        scenario = load_emulator_scenario(args.scenario) if args.scenario else EmulatorScenario()
     except ConfigError as e:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
@@ -133,7 +141,10 @@ def _sim(args: argparse.Namespace, robot) -> int:
         interface=args.interface,
         channel=args.channel,
         record=args.record,
-        plant=PybulletOptions(mount_x=args.mount_x, mount_from=args.mount_from),
+        plant=PybulletOptions(
+            mount_x=args.mount_x, mount_from=args.mount_from, pushes=scenario.plant_pushes()
+        ),
+        faults=scenario.fault_plan(),
     )
     try:
         run_emulator(robot, bus, opts)

@@ -7,7 +7,7 @@ Times are SYNC cycles (lockstep time), so a plan replays bit for bit. A cycle ra
 from __future__ import annotations
 
 import random
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,6 @@ class FaultPlan:
     silence: tuple[NodeWindow, ...] = ()  #: a node sends nothing at all over a window
     drive_faults: tuple[DriveFault, ...] = ()
     freeze_load_cell: tuple[Window, ...] = ()
-    pushes: tuple = field(default=())  #: external link forces, for the plant (scenarios)
 
 
 class FaultInjector:

@@ -38,6 +38,26 @@ from sim_bus.rigid_arm import reflected_inertia
 
 
 @dataclass(frozen=True)
+class Push:
+    """An external force on a link (IV-C: the experimenter's hand), in the world frame,
+    at ``at`` × the link length from the link's joint; trapezoidal in time."""
+
+    link: int  #: 1, 2 or 3
+    start: float  #: [s]
+    stop: float  #: [s]
+    force: tuple[float, float]  #: (F_x, F_y) at full strength [N]
+    at: float = 1.0  #: position along the link, 0 = its joint, 1 = its far end
+    ramp: float = 0.2  #: rise and fall time [s]
+
+    def scale(self, t: float) -> float:
+        if t < self.start or t > self.stop:
+            return 0.0
+        if self.ramp <= 0:
+            return 1.0
+        return min(1.0, (t - self.start) / self.ramp, (self.stop - t) / self.ramp)
+
+
+@dataclass(frozen=True)
 class PybulletOptions:
     inertia_scale: float = 1.0
     reference_pose: Vec3 = (0.0, 0.0, 0.0)
@@ -51,6 +71,7 @@ class PybulletOptions:
     tip_radius: float = 0.005  #: [m]
     substeps: int = 1
     seed: int = 0
+    pushes: tuple[Push, ...] = ()
 
 
 def _link(
@@ -120,6 +141,7 @@ class PybulletArmPlant:
         self.opt = o = options or PybulletOptions()
         self.Ts = robot.sample_time
         self.arm = PlanarArm3.from_lengths(robot.links.lengths)
+        self.arm_lengths = tuple(robot.links.lengths)
         self.rotor = reflected_inertia(robot, o.reference_pose, o.inertia_scale)
         self.client = pb.connect(pb.DIRECT)
         c = self.client
@@ -194,6 +216,7 @@ class PybulletArmPlant:
         if o.mount_x is not None and self.mount is None and self.t >= o.mount_from - 1e-12:
             self._place_mount()
         for _ in range(o.substeps):
+            self._apply_pushes()
             dq = self._dq
             forces = [tau[i] - o.viscous[i] * dq[i] for i in range(3)]
             pb.setJointMotorControlArray(
@@ -203,6 +226,21 @@ class PybulletArmPlant:
             self._read_state()
         self.t += self.Ts
         self.contact_force = self._contact_force()
+
+    def _apply_pushes(self) -> None:
+        """External forces are cleared by every stepSimulation: apply them each step."""
+        for p in self.opt.pushes:
+            s = p.scale(self.t)
+            if s == 0.0:
+                continue
+            pos, orn = pb.getLinkState(self.body, p.link - 1, physicsClientId=self.client)[4:6]
+            along = pb.multiplyTransforms(
+                pos, orn, (p.at * self.arm_lengths[p.link - 1], 0, 0), (0, 0, 0, 1)
+            )[0]
+            force = (s * p.force[0], s * p.force[1], 0.0)
+            pb.applyExternalForce(
+                self.body, p.link - 1, force, along, pb.WORLD_FRAME, physicsClientId=self.client
+            )
 
     def _contact_force(self) -> float:
         if self.mount is None:

@@ -3,6 +3,9 @@ rigid-body model, friction, and the closed loop through the whole CAN stack."""
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 import pytest
 from bus_helpers import bring_up, buses, emulator
@@ -13,7 +16,7 @@ from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.control import RefMode, make_controller
 from hpfc_hil.control.idob import IdentityDisturbanceObserver
 from hpfc_hil.demo import X0_REF, q0_reference, standard_phases
-from sim_bus.pybullet_arm import PybulletArmPlant, PybulletOptions
+from sim_bus.pybullet_arm import Push, PybulletArmPlant, PybulletOptions
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 NO_FRICTION = {"coulomb": (0.0, 0.0, 0.0), "viscous": (0.0, 0.0, 0.0)}
@@ -119,3 +122,34 @@ def test_closed_loop_through_the_can_stack_on_pybullet(robot, ctrl_cfg, q0):
     assert np.max(np.abs(tr.X[last, 1])) < 1e-3
     assert run.readings_incomplete == 0
     assert np.all(np.abs(run.permille) <= np.array([d.max_torque_permille for d in cfg.drives]))
+
+
+def test_push_on_a_link_matches_the_jacobian_transpose_torque(robot, q0):
+    """15 N along +y at the middle of link 2 (IV-C's hand): PyBullet's external force and
+    the numpy model driven by τ = J_pointᵀ F agree (measured 2.4e-4 rad after 0.5 s)."""
+    push = Push(link=2, start=0.0, stop=10.0, force=(0.0, 15.0), at=0.5, ramp=0.0)
+    pbp = PybulletArmPlant(
+        robot, PybulletOptions(reference_pose=q0, mount_x=None, pushes=(push,), **NO_FRICTION)
+    )
+    npp = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_x=None, substeps=10, **NO_FRICTION))
+
+    def tau_push(_t):
+        t1, t12 = npp.q[0], npp.q[0] + npp.q[1]
+        jx = (-0.2 * math.sin(t1) - 0.1 * math.sin(t12), -0.1 * math.sin(t12), 0.0)
+        jy = (0.2 * math.cos(t1) + 0.1 * math.cos(t12), 0.1 * math.cos(t12), 0.0)
+        return tuple(jx[i] * push.force[0] + jy[i] * push.force[1] for i in range(3))
+
+    npp = RigidArmPlant(robot, dataclasses.replace(npp.opt, push=tau_push))
+    pbp.reset(q0)
+    npp.reset(q0)
+    for _ in range(500):
+        pbp.step((0.0, 0.0, 0.0))
+        npp.step((0.0, 0.0, 0.0))
+    assert pbp.joint_angles() == pytest.approx(npp.joint_angles(), abs=1e-3)
+    assert pbp.joint_angles()[0] - q0[0] > 0.1
+    pbp.close()
+
+
+def test_push_profile_is_trapezoidal():
+    p = Push(link=1, start=1.0, stop=2.0, force=(1.0, 0.0), ramp=0.25)
+    assert [p.scale(t) for t in (0.5, 1.0, 1.125, 1.5, 1.875, 2.0, 2.5)] == [0, 0, 0.5, 1, 0.5, 0, 0]
