@@ -89,9 +89,10 @@ class ArmEmulator:
 
     # --- bus -----------------------------------------------------------------------------
     def _send(self, can_id: int, data: bytes) -> None:
-        node = self._node_of(can_id)
-        if node is not None and self.faults.silenced(node, self.cycle):
-            return
+        if not self.faults.idle:
+            node = self._node_of(can_id)
+            if node is not None and self.faults.silenced(node, self.cycle):
+                return
         self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
         self.stats.frames_out += 1
 
@@ -199,8 +200,9 @@ class ArmEmulator:
         self.stats.syncs += 1
         k = self.cycle
         q = self.plant.joint_angles()
+        faults = self.faults
         # faults raised by the plan, and the watchdogs
-        for f in self.faults.drive_faults_at(k):
+        for f in () if faults.idle else faults.drive_faults_at(k):
             for d in self.drives:
                 if d.cfg.node_id == f.node_id and d.sm.fault(EMCY_INJECTED, f.cause_cycles > 0):
                     self._emcy(f.node_id, EMCY_INJECTED)
@@ -209,7 +211,7 @@ class ArmEmulator:
             self._master_hb_age += 1
         for d in self.drives:
             node = d.cfg.node_id
-            if not self.faults.fault_cause_present(node, k):
+            if d.sm.fault_cause_present and not faults.fault_cause_present(node, k):
                 d.sm.clear_cause()
             if self.nmt[node] != NMT_OPERATIONAL:
                 continue
@@ -231,17 +233,21 @@ class ArmEmulator:
             ):
                 self._emcy(node, EMCY_HEARTBEAT)
         # sample and send TPDOs (state at SYNC k)
-        self.load_cell.frozen = self.faults.load_cell_frozen(k)
+        self.load_cell.frozen = not faults.idle and faults.load_cell_frozen(k)
         self.load_cell.sample(self.plant.load_cell())
         for d, qi in zip(self.drives, q, strict=True):
             d.sample(qi)
         for dev in (*self.drives, self.load_cell):
             node = dev.store.node_id
             if self.nmt[node] == NMT_OPERATIONAL and dev.tpdo.enabled:
-                for cob, data in self.faults.tpdo(node, k, dev.tpdo.cob_id, dev.tpdo.pack()):
+                if faults.idle:
+                    self._send(dev.tpdo.cob_id, dev.tpdo.pack())
+                    continue
+                for cob, data in faults.tpdo(node, k, dev.tpdo.cob_id, dev.tpdo.pack()):
                     self._send(cob, data)
-        for cob, data in self.faults.due(k):
-            self._send(cob, data)
+        if not faults.idle:
+            for cob, data in faults.due(k):
+                self._send(cob, data)
         # heartbeats (producer time in ms, counted in cycles), each node at its own phase
         # so that they do not all land in one cycle
         for dev in (*self.drives, self.load_cell):

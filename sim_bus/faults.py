@@ -53,6 +53,9 @@ class FaultInjector:
         self._delayed: list[tuple[int, int, bytes]] = []  # (due cycle, cob, data)
         self.dropped = 0
         self.corrupted = 0
+        p = self.plan
+        #: nothing to inject at all: the emulator skips every check (the cyclic hot path)
+        self.idle = p == FaultPlan(seed=p.seed)
 
     def silenced(self, node_id: int, cycle: int) -> bool:
         return any(s.node_id == node_id and cycle in s.window for s in self.plan.silence)
