@@ -182,6 +182,15 @@ class ArmIO:
             self.counters.frames_out += 1
         return pm
 
+    def lost_nodes(self) -> tuple[int, ...]:
+        """Nodes whose heartbeat is older than ``heartbeat_misses`` periods (in cycles of
+        1 ms), or that never sent one since this ArmIO started."""
+        limit = self.cfg.heartbeat_period_ms * self.cfg.heartbeat_misses  # cycles at 1 kHz
+        nodes = [d.node_id for d in self.cfg.drives] + [self.cfg.load_cell.node_id]
+        return tuple(
+            n for n in nodes if n not in self.last_heartbeat or self.cycle - self.last_heartbeat[n][0] > limit
+        )
+
     def heartbeat(self) -> None:
         """The master's heartbeat (NMT state operational)."""
         msg = can.Message(

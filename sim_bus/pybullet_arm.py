@@ -67,7 +67,7 @@ class PybulletOptions:
     mount_from: float = 0.0  #: [s]
     contact_stiffness: float = 1e3  #: load cell + mount in series [N/m]
     contact_damping: float = 50.0  #: [N s/m]
-    force_noise: float = 0.0  #: load-cell noise std [N]
+    force_noise: float = 0.01  #: load-cell noise std [N] (seeded)
     tip_radius: float = 0.005  #: [m]
     substeps: int = 1
     seed: int = 0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import pytest
 from bus_helpers import bring_up, buses, emulator
 
@@ -80,3 +82,54 @@ def test_bad_scenario_names_the_key(tmp_path):
         ConfigError, match=r"pushes\[0\].link = 4 is out of range; accepted: an integer >= 1 and <= 3"
     ):
         load_emulator_scenario(p)
+
+
+@contextmanager
+def enabled_io(robot, plan=None):
+    cfg = load_bus()
+    with buses(2) as (mbus, ebus):
+        emu = emulator(ebus, cfg, RigidArmPlant(robot, PlantOptions(wall_x=None)), plan)
+        bring_up(mbus, emu, cfg)
+        yield ArmIO(mbus, cfg), emu
+
+
+def test_drive_faults_on_rpdo_timeout(robot):
+    with enabled_io(robot) as (io, emu):
+        emcys = []
+        for k in range(1, 31):
+            io.sync()
+            emu.service()
+            emcys += io.read().emcy
+            if k <= 5:
+                io.write((0.0, 0.0, 0.0))  # then the master goes quiet
+            if k % 5 == 0:
+                io.heartbeat()
+        # the last RPDO came before SYNC 6; 10 SYNCs later (SYNC 16) every drive faults
+        assert sorted((e.node_id, e.code, e.cycle) for e in emcys) == [(n, 0x8250, 16) for n in (1, 2, 3)]
+
+
+def test_drive_faults_when_the_master_heartbeat_stops(robot):
+    with enabled_io(robot) as (io, emu):
+        io.heartbeat()
+        emcys = []
+        for _ in range(400):
+            io.sync()
+            emu.service()
+            emcys += io.read().emcy
+            io.write((0.0, 0.0, 0.0))
+        # consumer time 300 ms: heartbeat at cycle 0, fault at the first SYNC beyond 300 cycles
+        assert sorted((e.node_id, e.code, e.cycle) for e in emcys) == [(n, 0x8130, 301) for n in (1, 2, 3)]
+
+
+def test_master_sees_a_node_whose_heartbeat_stopped(robot):
+    with enabled_io(robot, FaultPlan(silence=(NodeWindow(10, Window(150)),))) as (io, emu):
+        for k in range(1, 501):
+            io.sync()
+            emu.service()
+            io.read()
+            io.write((0.0, 0.0, 0.0))
+            if k % 100 == 50:
+                io.heartbeat()
+            if k == 140:
+                assert io.lost_nodes() == ()  # every node has beaten within 300 cycles
+        assert io.lost_nodes() == (10,)  # last beat of node 10 at cycle 110

@@ -153,3 +153,32 @@ def test_push_on_a_link_matches_the_jacobian_transpose_torque(robot, q0):
 def test_push_profile_is_trapezoidal():
     p = Push(link=1, start=1.0, stop=2.0, force=(1.0, 0.0), ramp=0.25)
     assert [p.scale(t) for t in (0.5, 1.0, 1.125, 1.5, 1.875, 2.0, 2.5)] == [0, 0, 0.5, 1, 0.5, 0, 0]
+
+
+def test_lockstep_on_pybullet_is_bit_for_bit_repeatable(robot, ctrl_cfg, q0):
+    """Same seed (load-cell noise included), same frames, same trajectory."""
+    cfg = load_bus()
+    runs = []
+    for _ in range(2):
+        with buses(2) as (mbus, ebus):
+            plant = PybulletArmPlant(robot, PybulletOptions(reference_pose=q0, mount_from=0.5, seed=11))
+            emu = emulator(ebus, cfg, plant)
+            bring_up(mbus, emu, cfg)
+            io = ArmIO(mbus, cfg)
+            ctrl = make_controller("proposed", robot, ctrl_cfg)
+            runs.append(
+                run_over_bus(
+                    ctrl,
+                    io,
+                    standard_phases(q0, 2.0, 0.5, 0.5),
+                    plant.arm,
+                    robot.sample_time,
+                    q0,
+                    pump=emu.service,
+                )
+            )
+            plant.close()
+    a, b = runs
+    assert np.array_equal(a.trace.q, b.trace.q) and np.array_equal(a.trace.force, b.trace.force)
+    assert np.array_equal(a.permille, b.permille)
+    assert np.std(a.trace.force[:400]) > 0  # the noise is there (before contact: noise only)
