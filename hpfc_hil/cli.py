@@ -50,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run through the CAN stack: virtual bus, emulated CiA 402 drives and load cell, PyBullet arm",
     )
+    d.add_argument(
+        "--record", default=None, help="with --bus: write the bus traffic to this candump .log file"
+    )
     s = sub.add_parser(
         "sim",
         help="run the emulated arm (3 CiA 402 drives + load cell around PyBullet) on a bus until stopped",
@@ -109,8 +112,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "sim":
         return _sim(args, robot)
     if args.command == "demo":
-        run = demo_over_bus if args.bus else demo
-        figures = run(robot, cfg, args.controller, args.fx, args.position_seconds, args.force_seconds)
+        if args.record and not args.bus:
+            print("hpfc demo: --record needs --bus (the nominal plant has no bus)", file=sys.stderr)
+            return EXIT_USAGE
+        sequence = (robot, cfg, args.controller, args.fx, args.position_seconds, args.force_seconds)
+        figures = demo_over_bus(*sequence, record=args.record) if args.bus else demo(*sequence)
         if args.json:
             print(json.dumps({"controller": args.controller, "fx_ref": args.fx, **figures}))
         else:

@@ -98,9 +98,11 @@ def demo_over_bus(
     fx_ref: float = 2.0,
     t_position: float = 4.0,
     t_force: float = 4.0,
+    record: str | None = None,
 ) -> dict[str, float]:
     """The same sequence through the whole CAN stack: ArmIO ⇄ virtual bus ⇄ emulated
-    CiA 402 drives and load cell ⇄ PyBullet arm and mount, in lockstep."""
+    CiA 402 drives and load cell ⇄ PyBullet arm and mount, in lockstep. ``record``: a
+    candump log of the bus traffic."""
     from drivers.bus_config import load_bus  # noqa: PLC0415 - PyBullet loads only for --bus
     from hpfc_hil.bus_lockstep import run_over_bus  # noqa: PLC0415
     from sim_bus.in_process import in_process_arm  # noqa: PLC0415
@@ -111,7 +113,7 @@ def demo_over_bus(
     bus = load_bus()
     plant = PybulletArmPlant(robot, PybulletOptions(reference_pose=q0, mount_from=t_position))
     try:
-        with in_process_arm(bus, plant) as arm:
+        with in_process_arm(bus, plant, record=record) as arm:
             phases = standard_phases(q0, fx_ref, t_position, t_force)
             run = run_over_bus(
                 ctrl, arm.io, phases, plant.arm, robot.sample_time, q0, pump=arm.emulator.service

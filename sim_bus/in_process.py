@@ -7,12 +7,14 @@ import itertools
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 
 import can
 
 from drivers.arm_io import ArmIO
 from drivers.bring_up import BringUpReport, Master
 from drivers.bus_config import BusConfig
+from drivers.bus_open import BusTap
 from sim_bus.emulator import ArmEmulator, Plant
 from sim_bus.faults import FaultPlan
 
@@ -42,10 +44,15 @@ def bring_up_in_process(
 
 
 @contextmanager
-def in_process_arm(cfg: BusConfig, plant: Plant, faults: FaultPlan | None = None) -> Iterator[InProcessArm]:
-    """Master and emulator on a fresh virtual channel, brought up; buses shut on exit."""
+def in_process_arm(
+    cfg: BusConfig, plant: Plant, faults: FaultPlan | None = None, record: str | Path | None = None
+) -> Iterator[InProcessArm]:
+    """Master and emulator on a fresh virtual channel, brought up; buses shut on exit.
+    ``record``: write the master's traffic (bring-up included) to a candump log."""
     channel = f"hpfc-in-process-{next(_channels)}"
-    mbus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    mbus: can.BusABC = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    if record:
+        mbus = BusTap(mbus, record=Path(record))
     ebus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     try:
         emu = ArmEmulator(ebus, cfg, plant, faults)

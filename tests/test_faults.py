@@ -7,11 +7,13 @@ from contextlib import contextmanager
 import pytest
 from bus_helpers import bring_up, buses, emulator
 
+from drivers import cia402 as ds
 from drivers.arm_io import ArmIO
+from drivers.bring_up import Master, enable_drive, fault_reset
 from drivers.bus_config import load_bus
 from drivers.pdo import CELL_FROZEN
 from hpfc_hil.config import ConfigError, default_config_dir
-from sim_bus.faults import FaultInjector, FaultPlan, NodeWindow, Window
+from sim_bus.faults import DriveFault, FaultInjector, FaultPlan, NodeWindow, Window
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 from sim_bus.scenario import load_emulator_scenario
 
@@ -133,3 +135,37 @@ def test_master_sees_a_node_whose_heartbeat_stopped(robot):
             if k == 140:
                 assert io.lost_nodes() == ()  # every node has beaten within 300 cycles
         assert io.lost_nodes() == (10,)  # last beat of node 10 at cycle 110
+
+
+def test_fault_reset_over_the_bus_only_once_the_cause_is_gone(robot):
+    """Drive 1 faults at SYNC 5 with a cause lasting 20 cycles. A reset (0 then 0x80 on
+    0x6040) while the cause is there leaves it in fault; after it, the drive goes to
+    switch on disabled and can be enabled again — always by an explicit request."""
+    plan = FaultPlan(drive_faults=(DriveFault(1, at_cycle=5, cause_cycles=20),))
+    with enabled_io(robot, plan) as (io, emu):
+        for _ in range(10):
+            io.sync()
+            emu.service()
+            io.read()
+            io.write((0.0, 0.0, 0.0))
+        master = Master(io.bus, io.cfg)
+        port = master.ports[1]
+
+        def sdo(fn):
+            th = emu.start_thread()
+            try:
+                with master:
+                    return fn()
+            finally:
+                emu.stop()
+                th.join()
+
+        assert emu.drives[0].sm.state == ds.State.FAULT
+        assert sdo(lambda: fault_reset(port)) == ds.State.FAULT  # cause still present
+        for _ in range(20):  # cycles pass: the cause ends at SYNC 25
+            io.sync()
+            emu.service()
+            io.read()
+            io.write((0.0, 0.0, 0.0))
+        assert sdo(lambda: fault_reset(port)) == ds.State.SWITCH_ON_DISABLED
+        assert sdo(lambda: enable_drive(port)) == ds.State.OPERATION_ENABLED
