@@ -18,19 +18,24 @@ log = logging.getLogger("hpfc")
 EXIT_OK, EXIT_USAGE, EXIT_CONFIG = 0, 2, 3
 
 
-def _positive(name: str, hi: float):
+def _number(name: str, lo: float, hi: float, lo_open: bool = True):
+    """argparse type: a finite number in (lo, hi] (or [lo, hi]); the error says the range."""
+    accepted = f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+
     def parse(text: str) -> float:
         try:
             v = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{name} = {text!r}; accepted: a number in (0, {hi:g}]"
-            ) from None
-        if not (math.isfinite(v) and 0 < v <= hi):
-            raise argparse.ArgumentTypeError(f"{name} = {text!r}; accepted: a number in (0, {hi:g}]")
+            raise argparse.ArgumentTypeError(f"{name} = {text!r}; accepted: {accepted}") from None
+        if not (math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi):
+            raise argparse.ArgumentTypeError(f"{name} = {text!r}; accepted: {accepted}")
         return v
 
     return parse
+
+
+def _positive(name: str, hi: float):
+    return _number(name, 0.0, hi)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -83,18 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _nonnegative(name: str, hi: float):
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{name} = {text!r}; accepted: a number in [0, {hi:g}]"
-            ) from None
-        if not (math.isfinite(v) and 0 <= v <= hi):
-            raise argparse.ArgumentTypeError(f"{name} = {text!r}; accepted: a number in [0, {hi:g}]")
-        return v
-
-    return parse
+    return _number(name, 0.0, hi, lo_open=False)
 
 
 def main(argv: list[str] | None = None) -> int:

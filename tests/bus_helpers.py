@@ -6,8 +6,11 @@ import itertools
 from contextlib import contextmanager
 
 import can
+import numpy as np
 
 from drivers.bus_config import BusConfig
+from hpfc_hil.control import RefMode
+from hpfc_hil.demo import X0_REF
 from sim_bus.emulator import ArmEmulator
 from sim_bus.faults import FaultPlan
 from sim_bus.in_process import bring_up_in_process
@@ -37,3 +40,14 @@ def bring_up(master_bus, emu: ArmEmulator, cfg: BusConfig, sdo_timeout: float = 
 
 def emulator(bus, cfg, plant, faults: FaultPlan | None = None) -> ArmEmulator:
     return ArmEmulator(bus, cfg, plant, faults)
+
+
+def assert_reached_x0_then_held(trace, fx: float, force_tol: float, x0_tol: float = 1e-3) -> None:
+    """The IV-B sequence did what it should: X0_ref reached at the end of the joint move,
+    F_x^ref held over the last second with y held."""
+
+    i_end = int(np.flatnonzero(trace.mode == int(RefMode.FORCE))[0]) - 1
+    assert np.max(np.abs(trace.X[i_end] - np.array(X0_REF))) < x0_tol
+    last = slice(len(trace.t) - 1000, None)
+    assert abs(float(trace.force_filtered[last].mean()) - fx) < force_tol
+    assert np.max(np.abs(trace.X[last, 1])) < 1e-3

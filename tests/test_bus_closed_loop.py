@@ -6,14 +6,14 @@ from __future__ import annotations
 import can
 import numpy as np
 import pytest
-from bus_helpers import bring_up, buses, emulator
+from bus_helpers import assert_reached_x0_then_held, bring_up, buses, emulator
 
 from drivers import cia402 as ds
 from drivers.arm_io import ArmIO
 from drivers.bus_config import load_bus
 from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.control import Measurement, References, RefMode, make_controller
-from hpfc_hil.demo import X0_REF, q0_reference, standard_phases
+from hpfc_hil.demo import q0_reference, standard_phases
 from hpfc_hil.trace import Phase
 from sim_bus.devices import EMCY_INJECTED
 from sim_bus.faults import DriveFault, FaultPlan, NodeWindow, Window
@@ -58,12 +58,8 @@ def test_moves_from_the_singular_pose_and_holds_2n_over_the_bus(force_run):
     run, io, emu = force_run
     tr = run.trace
     assert np.allclose(tr.X[0], (0.6, 0.0, 0.0), atol=1e-5)
-    i_end = np.flatnonzero(tr.mode == int(RefMode.FORCE))[0] - 1
-    assert np.max(np.abs(tr.X[i_end] - np.array(X0_REF))) < 1e-3
-    last = slice(len(tr.t) - 1000, None)
-    # measured: mean error 8e-5 N, y 0.04 mm rms
-    assert tr.force_filtered[last].mean() == pytest.approx(2.0, abs=0.005)
-    assert np.max(np.abs(tr.X[last, 1])) < 1e-3
+    # measured: mean force error 8e-5 N, y 0.04 mm rms
+    assert_reached_x0_then_held(tr, 2.0, force_tol=0.005)
     assert run.readings_incomplete == 0
     assert io.counters.unknown == 0 and io.counters.malformed == 0
     assert emu.stats.syncs == len(tr.t) and emu.stats.unknown == 0

@@ -9,8 +9,8 @@ import subprocess
 import sys
 import threading
 
-import numpy as np
 import pytest
+from bus_helpers import assert_reached_x0_then_held
 
 from drivers import bus_open
 from drivers.arm_io import ArmIO
@@ -18,8 +18,8 @@ from drivers.bring_up import Master
 from drivers.bus_config import load_bus
 from drivers.bus_open import UnsafeNetworkError, only_loopback, open_bus
 from hpfc_hil.bus_lockstep import run_over_bus
-from hpfc_hil.control import RefMode, make_controller
-from hpfc_hil.demo import X0_REF, q0_reference, standard_phases
+from hpfc_hil.control import make_controller
+from hpfc_hil.demo import q0_reference, standard_phases
 from hpfc_hil.kinematics import PlanarArm3
 
 in_private_netns = pytest.mark.skipif(
@@ -91,7 +91,4 @@ def test_closed_loop_with_the_emulator_in_another_process(robot, ctrl_cfg):
     assert any("emulator stopped after 6000 SYNCs" in line for line in emu.lines)
     tr = run.trace
     assert run.readings_incomplete == 0 and io.counters.unknown == 0
-    i_end = np.flatnonzero(tr.mode == int(RefMode.FORCE))[0] - 1
-    assert np.max(np.abs(tr.X[i_end] - np.array(X0_REF))) < 1e-3
-    last = slice(len(tr.t) - 1000, None)
-    assert tr.force_filtered[last].mean() == pytest.approx(2.0, abs=0.02)
+    assert_reached_x0_then_held(tr, 2.0, force_tol=0.02)

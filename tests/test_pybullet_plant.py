@@ -8,14 +8,14 @@ import math
 
 import numpy as np
 import pytest
-from bus_helpers import bring_up, buses, emulator
+from bus_helpers import assert_reached_x0_then_held, bring_up, buses, emulator
 
 from drivers.arm_io import ArmIO
 from drivers.bus_config import load_bus
 from hpfc_hil.bus_lockstep import run_over_bus
-from hpfc_hil.control import RefMode, make_controller
+from hpfc_hil.control import make_controller
 from hpfc_hil.control.idob import IdentityDisturbanceObserver
-from hpfc_hil.demo import X0_REF, q0_reference, standard_phases
+from hpfc_hil.demo import q0_reference, standard_phases
 from sim_bus.pybullet_arm import Push, PybulletArmPlant, PybulletOptions
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
@@ -115,11 +115,7 @@ def test_closed_loop_through_the_can_stack_on_pybullet(robot, ctrl_cfg, q0):
         plant.close()
     tr = run.trace
     assert np.allclose(tr.X[0], (0.6, 0.0, 0.0), atol=1e-5)
-    i_end = np.flatnonzero(tr.mode == int(RefMode.FORCE))[0] - 1
-    assert np.max(np.abs(tr.X[i_end] - np.array(X0_REF))) < 1e-3
-    last = slice(len(tr.t) - 1000, None)
-    assert tr.force_filtered[last].mean() == pytest.approx(2.0, abs=0.01)
-    assert np.max(np.abs(tr.X[last, 1])) < 1e-3
+    assert_reached_x0_then_held(tr, 2.0, force_tol=0.01)
     assert run.readings_incomplete == 0
     assert np.all(np.abs(run.permille) <= np.array([d.max_torque_permille for d in cfg.drives]))
 

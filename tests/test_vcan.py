@@ -5,15 +5,15 @@ from __future__ import annotations
 
 import socket
 
-import numpy as np
 import pytest
+from bus_helpers import assert_reached_x0_then_held
 
 from drivers.arm_io import ArmIO
 from drivers.bus_config import load_bus
 from drivers.bus_open import open_bus
 from hpfc_hil.bus_lockstep import run_over_bus
-from hpfc_hil.control import RefMode, make_controller
-from hpfc_hil.demo import X0_REF, q0_reference, standard_phases
+from hpfc_hil.control import make_controller
+from hpfc_hil.demo import q0_reference, standard_phases
 from sim_bus.emulator import ArmEmulator
 from sim_bus.in_process import bring_up_in_process
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
@@ -51,7 +51,4 @@ def test_closed_loop_on_vcan0(robot, ctrl_cfg):
     finally:
         mbus.shutdown()
         ebus.shutdown()
-    tr = run.trace
-    i_end = np.flatnonzero(tr.mode == int(RefMode.FORCE))[0] - 1
-    assert np.max(np.abs(tr.X[i_end] - np.array(X0_REF))) < 1e-3
-    assert tr.force_filtered[-1000:].mean() == pytest.approx(2.0, abs=0.01)
+    assert_reached_x0_then_held(run.trace, 2.0, force_tol=0.01)
