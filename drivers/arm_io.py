@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import can
 
 from drivers.bus_config import EMCY_BASE, HEARTBEAT_BASE, BusConfig
+from drivers.bus_open import OutgoingFrames
 from drivers.pdo import BusLayouts, encode_torques, layouts_for
 from hpfc_hil.kinematics import Vec3
 
@@ -89,6 +90,7 @@ class ArmIO:
         self._age = [10**9] * 4  # nothing received yet
         self.last_heartbeat: dict[int, tuple[int, int]] = {}  #: node -> (cycle, NMT state)
         self._sync = can.Message(arbitration_id=cfg.sync_cob_id, data=b"", is_extended_id=False)
+        self._frame = OutgoingFrames()
 
     def sync(self) -> None:
         self.cycle += 1
@@ -178,7 +180,7 @@ class ArmIO:
     def write(self, tau: Vec3) -> tuple[int, int, int]:
         pm = self.permille(tau)
         for cob, data in encode_torques(self.layouts, pm):
-            self.bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+            self.bus.send(self._frame(cob, data))
             self.counters.frames_out += 1
         return pm
 

@@ -104,6 +104,26 @@ class BusTap(can.BusABC):
         super().shutdown()
 
 
+class OutgoingFrames:
+    """One reusable ``can.Message`` per COB-ID for a sender's cyclic frames.
+
+    Building a Message costs more than sending it on the in-process bus; every python-can
+    interface used here (virtual copies, socketcan and udp_multicast serialise) is done
+    with the object when ``send`` returns, so refilling it for the next cycle is safe."""
+
+    def __init__(self) -> None:
+        self._msgs: dict[int, can.Message] = {}
+
+    def __call__(self, cob: int, data: bytes) -> can.Message:
+        msg = self._msgs.get(cob)
+        if msg is None:
+            msg = self._msgs[cob] = can.Message(arbitration_id=cob, data=data, is_extended_id=False)
+            return msg
+        msg.data = bytearray(data)
+        msg.dlc = len(data)
+        return msg
+
+
 def open_bus(
     cfg: BusConfig,
     role: str,

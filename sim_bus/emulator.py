@@ -30,6 +30,7 @@ from typing import Protocol
 import can
 
 from drivers.bus_config import EMCY_BASE, HEARTBEAT_BASE, BusConfig
+from drivers.bus_open import OutgoingFrames
 from drivers.cia402 import CONSUMER_HEARTBEAT, PRODUCER_HEARTBEAT
 from hpfc_hil.kinematics import Vec3
 from sim_bus.devices import EMCY_HEARTBEAT, EMCY_INJECTED, EMCY_RPDO_TIMEOUT, EmulatedDrive, EmulatedLoadCell
@@ -86,6 +87,9 @@ class ArmEmulator:
         self._master_hb_cob = HEARTBEAT_BASE + cfg.master_node_id
         self._master_hb_age: int | None = None  # cycles since the master's heartbeat
         self._stop = threading.Event()
+        self._frame = OutgoingFrames()
+        self._devices = (*self.drives, self.load_cell)
+        self._cycles_of: dict[int, int] = {}
 
     # --- bus -----------------------------------------------------------------------------
     def _send(self, can_id: int, data: bytes) -> None:
@@ -93,7 +97,7 @@ class ArmEmulator:
             node = self._node_of(can_id)
             if node is not None and self.faults.silenced(node, self.cycle):
                 return
-        self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        self.bus.send(self._frame(can_id, data))
         self.stats.frames_out += 1
 
     @staticmethod
@@ -206,7 +210,6 @@ class ArmEmulator:
             for d in self.drives:
                 if d.cfg.node_id == f.node_id and d.sm.fault(EMCY_INJECTED, f.cause_cycles > 0):
                     self._emcy(f.node_id, EMCY_INJECTED)
-        hb_limit = None
         if self._master_hb_age is not None:
             self._master_hb_age += 1
         for d in self.drives:
@@ -222,8 +225,7 @@ class ArmEmulator:
                 and d.sm.fault(EMCY_RPDO_TIMEOUT)
             ):
                 self._emcy(node, EMCY_RPDO_TIMEOUT)
-            consumer = d.store[CONSUMER_HEARTBEAT, 1]
-            hb_limit = self._cycles(consumer & 0xFFFF)
+            hb_limit = self._cycles(d.store.values[CONSUMER_HEARTBEAT, 1] & 0xFFFF)
             if (
                 d.sm.torque_enabled
                 and hb_limit
@@ -237,9 +239,10 @@ class ArmEmulator:
         self.load_cell.sample(self.plant.load_cell())
         for d, qi in zip(self.drives, q, strict=True):
             d.sample(qi)
-        for dev in (*self.drives, self.load_cell):
+        nmt = self.nmt
+        for dev in self._devices:
             node = dev.store.node_id
-            if self.nmt[node] == NMT_OPERATIONAL and dev.tpdo.enabled:
+            if nmt[node] == NMT_OPERATIONAL and dev.tpdo.enabled:
                 if faults.idle:
                     self._send(dev.tpdo.cob_id, dev.tpdo.pack())
                     continue
@@ -250,10 +253,11 @@ class ArmEmulator:
                 self._send(cob, data)
         # heartbeats (producer time in ms, counted in cycles), each node at its own phase
         # so that they do not all land in one cycle
-        for dev in (*self.drives, self.load_cell):
-            period = self._cycles(dev.store[PRODUCER_HEARTBEAT, 0])
-            if period and k % period == dev.store.node_id % period:
-                self._send(HEARTBEAT_BASE + dev.store.node_id, bytes([self.nmt[dev.store.node_id]]))
+        for dev in self._devices:
+            period = self._cycles(dev.store.values[PRODUCER_HEARTBEAT, 0])
+            node = dev.store.node_id
+            if period and k % period == node % period:
+                self._send(HEARTBEAT_BASE + node, bytes([nmt[node]]))
         # latch targets, fault reaction completes, physics
         tau = tuple(d.latch() * d.cfg.joint_torque_per_permille for d in self.drives)
         for d in self.drives:
@@ -261,4 +265,8 @@ class ArmEmulator:
         self.plant.step(tau)  # type: ignore[arg-type]
 
     def _cycles(self, ms: int) -> int:
-        return round(ms * 1e-3 / self.plant.Ts) if ms else 0
+        """A time in ms as a number of SYNC cycles (memoised: it runs every cycle)."""
+        c = self._cycles_of.get(ms)
+        if c is None:
+            c = self._cycles_of[ms] = round(ms * 1e-3 / self.plant.Ts) if ms else 0
+        return c
