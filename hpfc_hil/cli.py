@@ -84,6 +84,18 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="simulated time when the mount is put in place [s]",
     )
+    r = sub.add_parser(
+        "reproduce",
+        help="run the paper's experiments (config/scenarios/iv_*.yaml) through the CAN stack",
+        description="Run experiment scenarios in lockstep through the whole CAN stack and write full-rate "
+        "CSV per run, metrics.json and the metrics table beside the paper's numbers.",
+    )
+    r.add_argument(
+        "scenarios", nargs="*", default=["iv_b"], help="scenario names or YAML paths (default: iv_b)"
+    )
+    r.add_argument("--short", action="store_true", help="the short variant of each scenario (seconds)")
+    r.add_argument("--only", nargs="+", default=None, help="run only these run labels")
+    r.add_argument("--out", type=Path, default=Path("runs"), help="output directory (default: runs/)")
     return p
 
 
@@ -103,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
+    if args.command == "reproduce":
+        return _reproduce(args, robot, cfg)
     if args.command == "sim":
         return _sim(args, robot)
     if args.command == "demo":
@@ -121,6 +135,38 @@ def main(argv: list[str] | None = None) -> int:
             )
             for k, v in figures.items():
                 print(f"  {k:28s} {v:10.4f}")
+    return EXIT_OK
+
+
+def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
+    from drivers.bus_config import load_bus  # noqa: PLC0415 - PyBullet loads only here
+    from hpfc_hil.experiments.reproduce import format_table, run_one  # noqa: PLC0415
+    from hpfc_hil.experiments.scenario import load_experiment  # noqa: PLC0415
+
+    try:
+        bus = load_bus(args.config_dir / "bus.yaml" if args.config_dir else None)
+        experiments = [load_experiment(s) for s in args.scenarios]
+    except ConfigError as e:
+        print(f"hpfc: config error: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    runs = [(e, r) for e in experiments for r in e.runs if not args.only or r.label in args.only]
+    if not runs:
+        print(f"hpfc reproduce: no run matches --only {' '.join(args.only or [])}", file=sys.stderr)
+        return EXIT_USAGE
+    results = []
+    for i, (exp, run) in enumerate(runs, 1):
+        print(f"[{i}/{len(runs)}] {exp.name} {run.label} ...", file=sys.stderr, flush=True)
+        results.append(run_one(exp, run, robot, cfg, bus, short=args.short, out_dir=args.out))
+    table = format_table(results)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "table.txt").write_text(table + "\n")
+    metrics = {
+        f"{r.experiment}/{r.run.label}": {**(r.metrics.as_dict() if r.metrics else {}), "wall_s": r.wall_s}
+        for r in results
+    }
+    (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    print(table)
+    print(f"wrote {len(results)} CSV files, metrics.json and table.txt to {args.out}/", file=sys.stderr)
     return EXIT_OK
 
 

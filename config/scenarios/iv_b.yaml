@@ -1,0 +1,19 @@
+# IV-B: hybrid position/force control against the steel mount, 2 N and 5 N, for the
+# proposed method and both baselines with the paper's gains (Section IV-A).
+# X(0) = [0.6, 0, 0] (stretched, singular) -> joint move to q0_ref (X0_ref = [0.45, 0, 0])
+# -> force control F_x^ref with y = 0, phi = 0 held from 30 s to 100 s.
+name: iv_b
+description: Hybrid position/force control against the steel mount (paper Figs. 8, 9)
+timing: {duration: 100.0, force_from: 30.0, window: [50.0, 100.0]}
+short: {duration: 8.0, force_from: 4.0, window: [6.0, 8.0]}
+plant:
+  mount_x: 0.50            # 5 cm in front of X0_ref (the paper does not give the distance)
+  contact_stiffness: 1000  # load cell + mount in series [N/m]; see docs/method.md on stiffness
+  contact_damping: 50
+runs:
+  - {label: proposed-2N, controller: proposed, fx: 2.0, gain_set: 2N, paper: IV-B 2N proposed}
+  - {label: hpfc-2N, controller: hpfc, fx: 2.0, gain_set: 2N, paper: IV-B 2N hpfc}
+  - {label: drac-2N, controller: drac, fx: 2.0, gain_set: 2N, paper: IV-B 2N drac}
+  - {label: proposed-5N, controller: proposed, fx: 5.0, gain_set: 5N, paper: IV-B 5N proposed}
+  - {label: hpfc-5N, controller: hpfc, fx: 5.0, gain_set: 5N, paper: IV-B 5N hpfc}
+  - {label: drac-5N, controller: drac, fx: 5.0, gain_set: 5N, paper: IV-B 5N drac}

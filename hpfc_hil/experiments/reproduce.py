@@ -1,0 +1,175 @@
+"""Running an experiment scenario through the whole CAN stack, in lockstep.
+
+Every run: the IDOB starts from q0_ref, the arm at the stretched singular pose
+X(0) = [0.6, 0, 0]; a joint-space move to q0_ref; from ``force_from`` on, force control
+on x with y and φ held (or, for IV-C, a workspace hold of X0_ref while the scenario's
+pushes act on the links). The mount is put in place when force control starts (the
+stretched start pose lies through it). Values reach the controller only through frames:
+emulated CiA 402 drives and load cell, python-can virtual bus, ``ArmIO``.
+
+Each run writes ``<label>.csv`` (full rate) and returns its :class:`RunMetrics`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from drivers.bus_config import BusConfig
+from hpfc_hil.bus_lockstep import run_over_bus
+from hpfc_hil.config import ControllerConfig, RobotConfig
+from hpfc_hil.control import References, RefMode, make_controller
+from hpfc_hil.demo import X0_REF, q0_reference
+from hpfc_hil.experiments.metrics import RunMetrics, compute
+from hpfc_hil.experiments.scenario import ExperimentCfg, RunCfg, TimingCfg
+from hpfc_hil.trace import Phase, Trace
+from sim_bus.in_process import in_process_arm
+from sim_bus.pybullet_arm import PybulletArmPlant, PybulletOptions
+
+log = logging.getLogger(__name__)
+
+CSV_COLUMNS = (
+    "t,mode,q1,q2,q3,tau1,tau2,tau3,F,F_filt,x,y,phi,x_ref,y_ref,phi_ref,tau_d1,tau_d2,tau_d3,sat1,sat2,sat3"
+)
+
+
+@dataclass(frozen=True)
+class RunResult:
+    experiment: str
+    run: RunCfg
+    metrics: RunMetrics | None  #: None for a run without force control (IV-C)
+    torque_limits: tuple[float, float, float]
+    csv: Path | None
+    wall_s: float
+    trace: Trace
+
+
+def configs_for(run: RunCfg, robot: RobotConfig, ctrl_cfg: ControllerConfig, bus: BusConfig):
+    """The robot, controller and bus configs of one run: T_ref and torque-limit overrides.
+    Lowered limits apply to the controller and to each drive's 0x6072 alike."""
+    ctrl_cfg = dataclasses.replace(ctrl_cfg, pfc=dataclasses.replace(ctrl_cfg.pfc, t_ref=run.t_ref))
+    if run.torque_limits:
+        robot = dataclasses.replace(robot, torque_limits=tuple(run.torque_limits))
+        drives = tuple(
+            dataclasses.replace(d, max_torque_permille=max(1, int(lim / d.joint_torque_per_permille)))
+            for d, lim in zip(bus.drives, run.torque_limits, strict=True)
+        )
+        bus = dataclasses.replace(bus, drives=drives)
+    return robot, ctrl_cfg, bus
+
+
+def phases_for(exp: ExperimentCfg, run: RunCfg, timing: TimingCfg, q0) -> list[Phase]:
+    second = (
+        References(RefMode.FORCE, X=X0_REF, fx=run.fx)
+        if exp.second_phase == "force"
+        else References(RefMode.WORKSPACE, X=X0_REF)
+    )
+    return [
+        Phase(timing.force_from, References(RefMode.JOINT, q=q0)),
+        Phase(timing.duration - timing.force_from, second),
+    ]
+
+
+def write_csv(path: Path, tr: Trace) -> None:
+    cols = np.column_stack(
+        [tr.t, tr.mode, tr.q, tr.tau, tr.force, tr.force_filtered, tr.X, tr.X_ref, tr.tau_d_hat, tr.saturated]
+    )
+    np.savetxt(path, cols, delimiter=",", header=CSV_COLUMNS, comments="", fmt="%.9g")
+
+
+def run_one(
+    exp: ExperimentCfg,
+    run: RunCfg,
+    robot: RobotConfig,
+    ctrl_cfg: ControllerConfig,
+    bus: BusConfig,
+    short: bool = False,
+    out_dir: Path | None = None,
+) -> RunResult:
+    timing = exp.short if short else exp.timing
+    robot_r, ctrl_r, bus_r = configs_for(run, robot, ctrl_cfg, bus)
+    q0 = q0_reference(robot_r, ctrl_r.ik.elbow)
+    p = exp.plant
+    from sim_bus.scenario import EmulatorScenario  # noqa: PLC0415 - one converter for pushes
+
+    pushes = EmulatorScenario(pushes=exp.pushes).plant_pushes()
+    plant = PybulletArmPlant(
+        robot_r,
+        PybulletOptions(
+            reference_pose=q0,
+            inertia_scale=p.inertia_scale,
+            mount_x=p.mount_x if exp.second_phase == "force" else None,
+            mount_from=timing.force_from,
+            contact_stiffness=p.contact_stiffness,
+            contact_damping=p.contact_damping,
+            force_noise=p.force_noise,
+            pushes=pushes,
+        ),
+    )
+    ctrl = make_controller(run.controller, robot_r, ctrl_r, run.gain_set)
+    t0 = time.perf_counter()
+    try:
+        with in_process_arm(bus_r, plant) as arm:
+            out = run_over_bus(
+                ctrl,
+                arm.io,
+                phases_for(exp, run, timing, q0),
+                plant.arm,
+                robot_r.sample_time,
+                q0,
+                pump=arm.emulator.service,
+            )
+    finally:
+        plant.close()
+    wall = time.perf_counter() - t0
+    tr = out.trace
+    metrics = (
+        compute(tr, robot_r.torque_limits, run.fx, tuple(timing.window))
+        if exp.second_phase == "force"
+        else None
+    )
+    csv = None
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        csv = out_dir / f"{exp.name}-{run.label}.csv"
+        write_csv(csv, tr)
+    log.info("%s %s: %.0f s simulated in %.1f s", exp.name, run.label, timing.duration, wall)
+    return RunResult(exp.name, run, metrics, tuple(robot_r.torque_limits), csv, wall, tr)  # type: ignore[arg-type]
+
+
+def format_table(results: list[RunResult]) -> str:
+    """The metrics of each run beside the paper's numbers."""
+    from hpfc_hil.experiments.paper import PAPER  # noqa: PLC0415
+
+    head = (
+        f"{'run':24s} {'max F [N]':>16s} {'contact [ms]':>16s} {'mean F err [N]':>18s} "
+        f"{'rms y [mm]':>10s} {'rms phi':>8s} {'peak tau/limit':>16s} {'sat':>6s} {'losses':>6s}"
+    )
+    lines = [
+        head,
+        " " * 24 + f" {'ours':>7s} {'paper':>8s} {'ours':>7s} {'paper':>8s} {'ours':>8s} {'paper':>9s}",
+    ]
+    for r in results:
+        m = r.metrics
+        if m is None:
+            continue
+        p = PAPER.get(r.run.paper)
+
+        def paper(v: float | None, fmt: str) -> str:
+            return format(v, fmt) if v is not None else "-".rjust(len(format(0.0, fmt)))
+
+        name = f"{r.experiment} {r.run.label}"
+        peaks = " ".join(f"{x:4.2f}" for x in m.peak_tau_ratio)
+        lines.append(
+            f"{name:24s} {m.max_force_N:7.3f} {paper(p and p.max_force_N, '8.3f')} "
+            f"{m.contact_ms:7.0f} {paper(p and p.contact_ms, '8.0f')} "
+            f"{m.mean_force_error_N:8.4f} {paper(p and p.mean_force_error_N, '9.4f')} "
+            f"{m.rms_y_mm:10.3f} {m.rms_phi_mrad:8.2f} {peaks:>16s} "
+            f"{m.saturated_share:6.3f} {m.contact_losses:6d}"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,101 @@
+"""Experiment scenario files (``config/scenarios/iv_*.yaml``): what to run, for how long,
+against which plant.
+
+```yaml
+name: iv_b
+description: ...
+timing: {duration: 100.0, force_from: 30.0, window: [50.0, 100.0]}
+short:  {duration: 8.0, force_from: 4.0, window: [6.0, 8.0]}   # the test-suite variant
+plant:  {mount_x: 0.50, contact_stiffness: 1000.0, contact_damping: 50.0}
+runs:
+  - {label: proposed-2N, controller: proposed, fx: 2.0, gain_set: 2N}
+  - {label: proposed-5N, controller: proposed, fx: 5.0, gain_set: 5N,
+     torque_limits: [4.0, 4.0, 2.0]}          # lowered so that 5 N saturates (say why)
+  - {label: ..., t_ref: [1.0, 1.0, 0.7]}       # IV-D
+pushes: [...]                                 # IV-C, as in sim_bus/scenario.py
+```
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from hpfc_hil.config import default_config_dir
+from hpfc_hil.config.schema import ConfigError, choice, load_yaml, number, text, vector
+from sim_bus.scenario import PushCfg
+
+
+@dataclass(frozen=True)
+class TimingCfg:
+    duration: float = number(gt=0.0, le=3600.0, doc="[s]")
+    force_from: float = number(ge=0.0, le=3600.0, doc="force control starts [s]")
+    window: tuple[float, ...] = vector(2, ge=0.0, le=3600.0, doc="mean force error window [s]")
+
+    def __post_init__(self) -> None:
+        if not self.force_from < self.duration:
+            raise ConfigError(
+                "force_from", self.force_from, f"a time < duration = {self.duration:g}", "is too late"
+            )
+        if not self.window[0] < self.window[1]:
+            raise ConfigError(
+                "window[1]", self.window[1], f"a time > window[0] = {self.window[0]:g}", "is not after it"
+            )
+
+
+@dataclass(frozen=True)
+class PlantCfg:
+    mount_x: float = number(gt=0.3, lt=0.6, default=0.50, doc="face of the steel mount [m]")
+    contact_stiffness: float = number(gt=0.0, le=1e7, default=1e3, doc="[N/m]")
+    contact_damping: float = number(ge=0.0, le=1e5, default=50.0, doc="[N s/m]")
+    inertia_scale: float = number(gt=0.1, le=10.0, default=1.0, doc="plant inertia / J_n")
+    force_noise: float = number(ge=0.0, le=10.0, default=0.01, doc="load-cell noise [N]")
+
+
+@dataclass(frozen=True)
+class RunCfg:
+    label: str = text()
+    controller: str = choice("proposed", "hpfc", "drac")
+    fx: float = number(gt=0.0, le=50.0, doc="F_x^ref [N]")
+    gain_set: str = choice("2N", "5N", default="2N")
+    t_ref: tuple[float, ...] = vector(3, ge=0.01, le=60.0, default=(1.0, 1.0, 1.0))
+    torque_limits: tuple[float, ...] = vector(None, min_length=0, ge=0.01, le=1e4, default=())
+    paper: str = text(default="", doc="key of the paper's numbers to compare with")
+
+
+@dataclass(frozen=True)
+class ExperimentCfg:
+    name: str = text()
+    timing: TimingCfg
+    short: TimingCfg
+    runs: tuple[RunCfg, ...] = vector(None, min_length=1)
+    description: str = text(default="")
+    plant: PlantCfg = PlantCfg()
+    #: after the joint move: force control (IV-B, IV-D) or a workspace hold of X0_ref (IV-C)
+    second_phase: str = choice("force", "workspace", default="force")
+    pushes: tuple[PushCfg, ...] = vector(None, min_length=0, default=())
+
+    def __post_init__(self) -> None:
+        labels = [r.label for r in self.runs]
+        if len(set(labels)) != len(labels):
+            raise ConfigError("runs", labels, "distinct labels", "repeats a label")
+        for i, r in enumerate(self.runs):
+            if r.torque_limits and len(r.torque_limits) != 3:
+                raise ConfigError(
+                    f"runs[{i}].torque_limits",
+                    list(r.torque_limits),
+                    "3 limits or none",
+                    "has the wrong length",
+                )
+
+
+def scenario_dir() -> Path:
+    return default_config_dir() / "scenarios"
+
+
+def load_experiment(name_or_path: str | Path) -> ExperimentCfg:
+    """``iv_b`` (a file in config/scenarios/) or a path to a YAML file."""
+    p = Path(name_or_path)
+    if not p.suffix:
+        p = scenario_dir() / f"{p.name}.yaml"
+    return load_yaml(p, ExperimentCfg)

@@ -1,0 +1,58 @@
+"""The IV-B scenario's short variant (8 s: joint move, force control from 4 s) through the
+whole CAN stack. The assertions are what the emulator showed when measured
+(`hpfc reproduce --short`); each states its margin."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivers.bus_config import load_bus
+from hpfc_hil.control import RefMode
+from hpfc_hil.experiments.reproduce import format_table, run_one
+from hpfc_hil.experiments.scenario import load_experiment
+
+LABELS = ("proposed-2N", "drac-2N", "proposed-5N", "drac-5N")
+
+
+@pytest.fixture(scope="module")
+def results(robot, ctrl_cfg, tmp_path_factory):
+    exp = load_experiment("iv_b")
+    runs = {r.label: r for r in exp.runs}
+    out = tmp_path_factory.mktemp("iv_b")
+    return {
+        lab: run_one(exp, runs[lab], robot, ctrl_cfg, load_bus(), short=True, out_dir=out) for lab in LABELS
+    }
+
+
+def test_proposed_never_commands_torque_beyond_the_limits(results):
+    for lab in ("proposed-2N", "proposed-5N"):
+        r = results[lab]
+        assert np.all(np.abs(r.trace.tau) <= np.array(r.torque_limits))
+
+
+def test_proposed_peak_force_is_below_dracs(results):
+    # measured: 7.31 N vs 10.00 N at 2 N; 9.12 N vs 18.06 N at 5 N
+    assert results["proposed-2N"].metrics.max_force_N < 0.85 * results["drac-2N"].metrics.max_force_N
+    assert results["proposed-5N"].metrics.max_force_N < 0.6 * results["drac-5N"].metrics.max_force_N
+
+
+def test_proposed_keeps_contact_at_5n_and_settles_on_the_reference(results):
+    m = results["proposed-5N"].metrics
+    assert m.contact_losses == 0  # measured 0 (DRAC: 1)
+    assert abs(m.mean_force_error_N) < 0.01  # measured 0.0001 N over 6-8 s
+
+
+def test_proposed_holds_y_and_phi_tighter_than_drac(results):
+    # measured rms y 2.4 / 1.3 mm (proposed) against 16.8 / 13.3 mm (DRAC)
+    for f in ("2N", "5N"):
+        p, d = results[f"proposed-{f}"].metrics, results[f"drac-{f}"].metrics
+        assert p.rms_y_mm < 0.3 * d.rms_y_mm and p.rms_phi_mrad < 0.3 * d.rms_phi_mrad
+
+
+def test_outputs_are_written(results):
+    r = results["proposed-2N"]
+    data = np.genfromtxt(r.csv, delimiter=",", names=True)
+    assert len(data) == 8000 and set(np.unique(data["mode"])) == {int(RefMode.JOINT), int(RefMode.FORCE)}
+    table = format_table(list(results.values()))
+    assert "iv_b proposed-2N" in table and "5.015" in table  # the paper's number beside ours
