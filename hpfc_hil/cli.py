@@ -140,7 +140,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
     from drivers.bus_config import load_bus  # noqa: PLC0415 - PyBullet loads only here
-    from hpfc_hil.experiments.reproduce import format_table, run_one  # noqa: PLC0415
+    from hpfc_hil.experiments.figures import write_figures  # noqa: PLC0415 - matplotlib loads only here
+    from hpfc_hil.experiments.reproduce import format_push_table, format_table, run_one  # noqa: PLC0415
     from hpfc_hil.experiments.scenario import load_experiment  # noqa: PLC0415
 
     try:
@@ -158,15 +159,23 @@ def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
         print(f"[{i}/{len(runs)}] {exp.name} {run.label} ...", file=sys.stderr, flush=True)
         results.append(run_one(exp, run, robot, cfg, bus, short=args.short, out_dir=args.out))
     table = format_table(results)
+    for exp in experiments:
+        pushed = [r for r in results if r.experiment == exp.name and r.run.pushes]
+        if pushed:
+            table += "\n\n" + format_push_table(pushed, exp.short if args.short else exp.timing)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "table.txt").write_text(table + "\n")
+    figures = [p for exp in experiments for p in write_figures(exp, results, args.out, args.short)]
     metrics = {
         f"{r.experiment}/{r.run.label}": {**(r.metrics.as_dict() if r.metrics else {}), "wall_s": r.wall_s}
         for r in results
     }
     (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     print(table)
-    print(f"wrote {len(results)} CSV files, metrics.json and table.txt to {args.out}/", file=sys.stderr)
+    print(
+        f"wrote {len(results)} CSV files, {len(figures)} figures, metrics.json and table.txt to {args.out}/",
+        file=sys.stderr,
+    )
     return EXIT_OK
 
 

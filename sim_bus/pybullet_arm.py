@@ -48,6 +48,9 @@ class Push:
     force: tuple[float, float]  #: (F_x, F_y) at full strength [N]
     at: float = 1.0  #: position along the link, 0 = its joint, 1 = its far end
     ramp: float = 0.2  #: rise and fall time [s]
+    #: "world": ``force`` in the world frame; "link": (along the link, perpendicular to it,
+    #: counter-clockwise positive), turning with the link as a hand pushing on it would
+    frame: str = "world"
 
     def scale(self, t: float) -> float:
         if t < self.start or t > self.stop:
@@ -181,7 +184,7 @@ class PybulletArmPlant:
 
     def _place_mount(self) -> None:
         o, c = self.opt, self.client
-        half = (0.02, 0.05, 0.02)
+        half = (0.02, 0.15, 0.02)  # a steel plate 30 cm wide: the tip cannot slip past it
         shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=c)
         self.mount = pb.createMultiBody(0, shape, basePosition=(o.mount_x + half[0], 0, 0), physicsClientId=c)
         pb.changeDynamics(
@@ -237,7 +240,12 @@ class PybulletArmPlant:
             along = pb.multiplyTransforms(
                 pos, orn, (p.at * self.arm_lengths[p.link - 1], 0, 0), (0, 0, 0, 1)
             )[0]
-            force = (s * p.force[0], s * p.force[1], 0.0)
+            fx, fy = p.force
+            if p.frame == "link":
+                th = sum(self._q[: p.link])
+                c, sn = math.cos(th), math.sin(th)
+                fx, fy = c * p.force[0] - sn * p.force[1], sn * p.force[0] + c * p.force[1]
+            force = (s * fx, s * fy, 0.0)
             pb.applyExternalForce(
                 self.body, p.link - 1, force, along, pb.WORLD_FRAME, physicsClientId=self.client
             )

@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from hpfc_hil.config.schema import load_yaml, number, vector
+from hpfc_hil.config.schema import choice, load_yaml, number, vector
 from sim_bus.faults import DriveFault, FaultPlan, NodeWindow, Window
 from sim_bus.pybullet_arm import Push
 
@@ -71,6 +71,7 @@ class PushCfg:
     force: tuple[float, ...] = vector(2, ge=-1e4, le=1e4)
     at: float = number(ge=0.0, le=1.0, default=1.0)
     ramp: float = number(ge=0.0, le=100.0, default=0.2)
+    frame: str = choice("world", "link", default="world")
 
 
 @dataclass(frozen=True)
@@ -96,9 +97,11 @@ class EmulatorScenario:
         )
 
     def plant_pushes(self) -> tuple[Push, ...]:
-        return tuple(
-            Push(p.link, p.start, p.stop, (p.force[0], p.force[1]), p.at, p.ramp) for p in self.pushes
-        )
+        return pushes_of(self.pushes)
+
+
+def pushes_of(cfgs: tuple[PushCfg, ...]) -> tuple[Push, ...]:
+    return tuple(Push(p.link, p.start, p.stop, (p.force[0], p.force[1]), p.at, p.ramp, p.frame) for p in cfgs)
 
 
 def load_emulator_scenario(path: str | Path) -> EmulatorScenario:

@@ -9,7 +9,7 @@ import pytest
 
 from drivers.bus_config import load_bus
 from hpfc_hil.control import RefMode
-from hpfc_hil.experiments.reproduce import format_table, run_one
+from hpfc_hil.experiments.reproduce import format_table, push_results, run_one
 from hpfc_hil.experiments.scenario import load_experiment
 
 LABELS = ("proposed-2N", "drac-2N", "proposed-5N", "drac-5N")
@@ -56,3 +56,37 @@ def test_outputs_are_written(results):
     assert len(data) == 8000 and set(np.unique(data["mode"])) == {int(RefMode.JOINT), int(RefMode.FORCE)}
     table = format_table(list(results.values()))
     assert "iv_b proposed-2N" in table and "5.015" in table  # the paper's number beside ours
+
+
+@pytest.fixture(scope="module")
+def pushes(robot, ctrl_cfg):
+    exp = load_experiment("iv_c")
+    runs = {r.label: r for r in exp.runs}
+    labels = ("proposed-l1", "proposed-l2", "proposed-l3", "hpfc-l3", "drac-l3")
+    results = {lab: run_one(exp, runs[lab], robot, ctrl_cfg, load_bus(), short=True) for lab in labels}
+    return {lab: push_results(r, exp.short) for lab, r in results.items()}, results
+
+
+def test_iv_c_proposed_yields_monotonically_once_saturated(pushes):
+    metrics, _ = pushes
+    for lab in ("proposed-l1", "proposed-l2", "proposed-l3"):
+        for _, _, m in metrics[lab]:
+            assert m.saturated_before_yield and m.monotonic  # measured: all six pushes
+
+
+def test_iv_c_proposed_returns_without_overshoot_on_links_1_and_2(pushes):
+    metrics, _ = pushes
+    for lab in ("proposed-l1", "proposed-l2"):
+        for _, _, m in metrics[lab]:
+            assert m.overshoot_rad < 0.005  # measured 0, 0, 1.5 and 0.8 mrad
+            assert m.settle_s < 2.5  # measured 1.4-1.9 s to within 5 mrad
+
+
+def test_iv_c_link_3_baselines_run_away_while_the_proposed_stays_bounded(pushes):
+    """The pull on link 3 (14 N m against a 12.7 N m limit): measured overshoot after
+    release 0.27 rad for the proposed method, 10.1 rad (HPFC) and 6.5 rad (DRAC)."""
+    metrics, results = pushes
+    assert metrics["proposed-l3"][1][2].overshoot_rad < 0.5
+    for lab in ("hpfc-l3", "drac-l3"):
+        assert metrics[lab][1][2].overshoot_rad > 3.0
+    assert np.max(np.abs(results["proposed-l3"].trace.q)) < np.pi

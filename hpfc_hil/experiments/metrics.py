@@ -86,3 +86,70 @@ def compute(
         saturated_share=float(np.mean(np.any(trace.saturated[force_mode] > 0, axis=1))),
         contact_losses=contact_losses(f_raw, contact_threshold, loss_min_cycles),
     )
+
+
+@dataclass(frozen=True)
+class PushMetrics:
+    """IV-C: how a pushed joint yields and recovers (per push window)."""
+
+    yield_rad: float  #: largest |q_i - q_i(start of push)| during the push
+    saturated_before_yield: bool  #: the joint's torque reached its limit during the push
+    monotonic: bool  #: from saturation to the end of the push, q_i moved one way only
+    overshoot_rad: float  #: after release, the largest excursion past the hold value
+    settle_s: float  #: after release, time until |q_i - hold| < 5 mrad for good (NaN: never)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def push_metrics(
+    trace: Trace,
+    joint: int,
+    start: float,
+    stop: float,
+    sign: float,
+    torque_limit: float,
+    release_until: float,
+    ramp: float = 0.0,
+    tol_reverse: float = 1e-4,
+    settle_band: float = 5e-3,
+) -> PushMetrics:
+    """``joint`` 0-based; ``sign`` the direction the push moves the joint (+1/-1);
+    ``release_until``: end of the recovery window (the next push or the end of the run);
+    monotony is judged from the first saturated cycle to the start of the push's ramp-down
+    (``stop - ramp``)."""
+    t = trace.t
+    q = trace.q[:, joint]
+    i0 = int(np.searchsorted(t, start))
+    i1 = int(np.searchsorted(t, stop))
+    i2 = int(np.searchsorted(t, release_until))
+    hold = float(q[i0])
+    during = q[i0:i1] - hold
+    sat = np.flatnonzero(np.abs(trace.tau[i0:i1, joint]) >= torque_limit * (1 - 1e-9))
+    monotonic = True
+    i_ramp = max(i0, int(np.searchsorted(t, stop - ramp)))
+    if sat.size and i0 + sat[0] < i_ramp:
+        seg = q[i0 + sat[0] : i_ramp] * sign
+        # allow reversals within the encoder/noise tolerance
+        monotonic = (
+            bool(np.all(np.diff(np.maximum.accumulate(seg)) >= 0))
+            and float(np.max(np.maximum.accumulate(seg) - seg)) <= tol_reverse
+        )
+    after = (q[i1:i2] - hold) * sign
+    overshoot = float(max(0.0, -after.min())) if after.size else 0.0
+    outside = np.flatnonzero(np.abs(q[i1:i2] - hold) >= settle_band)
+    if not after.size:
+        settle = float("nan")
+    elif outside.size == 0:
+        settle = 0.0
+    elif outside[-1] == len(after) - 1:
+        settle = float("nan")
+    else:
+        settle = float(t[i1 + outside[-1] + 1] - t[i1])
+    return PushMetrics(
+        yield_rad=float(np.max(np.abs(during))) if during.size else 0.0,
+        saturated_before_yield=bool(sat.size),
+        monotonic=monotonic,
+        overshoot_rad=overshoot,
+        settle_s=settle,
+    )

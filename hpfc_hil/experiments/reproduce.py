@@ -25,11 +25,12 @@ from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.config import ControllerConfig, RobotConfig
 from hpfc_hil.control import References, RefMode, make_controller
 from hpfc_hil.demo import X0_REF, q0_reference
-from hpfc_hil.experiments.metrics import RunMetrics, compute
+from hpfc_hil.experiments.metrics import PushMetrics, RunMetrics, compute, push_metrics
 from hpfc_hil.experiments.scenario import ExperimentCfg, RunCfg, TimingCfg
 from hpfc_hil.trace import Phase, Trace
 from sim_bus.in_process import in_process_arm
 from sim_bus.pybullet_arm import PybulletArmPlant, PybulletOptions
+from sim_bus.scenario import pushes_of
 
 log = logging.getLogger(__name__)
 
@@ -95,9 +96,11 @@ def run_one(
     robot_r, ctrl_r, bus_r = configs_for(run, robot, ctrl_cfg, bus)
     q0 = q0_reference(robot_r, ctrl_r.ik.elbow)
     p = exp.plant
-    from sim_bus.scenario import EmulatorScenario  # noqa: PLC0415 - one converter for pushes
-
-    pushes = EmulatorScenario(pushes=exp.pushes).plant_pushes()
+    # push times count from the start of the second phase (so the short variant shares them)
+    pushes = tuple(
+        dataclasses.replace(u, start=u.start + timing.force_from, stop=u.stop + timing.force_from)
+        for u in pushes_of((*exp.pushes, *run.pushes))
+    )
     plant = PybulletArmPlant(
         robot_r,
         PybulletOptions(
@@ -172,4 +175,34 @@ def format_table(results: list[RunResult]) -> str:
             f"{m.rms_y_mm:10.3f} {m.rms_phi_mrad:8.2f} {peaks:>16s} "
             f"{m.saturated_share:6.3f} {m.contact_losses:6d}"
         )
+    return "\n".join(lines)
+
+
+def push_results(r: RunResult, timing: TimingCfg) -> list[tuple[int, float, PushMetrics]]:
+    """IV-C: (link, sign, metrics) of each push of a run."""
+    out = []
+    t0 = timing.force_from
+    pushes = r.run.pushes
+    for k, p in enumerate(pushes):
+        j = p.link - 1
+        until = pushes[k + 1].start + t0 if k + 1 < len(pushes) else timing.duration
+        sign = 1.0 if p.force[1] > 0 else -1.0
+        m = push_metrics(r.trace, j, p.start + t0, p.stop + t0, sign, r.torque_limits[j], until, p.ramp)
+        out.append((p.link, sign, m))
+    return out
+
+
+def format_push_table(results: list[RunResult], timing: TimingCfg) -> str:
+    lines = [
+        f"{'run':24s} {'push':>5s} {'yield [rad]':>11s} {'saturated':>9s} {'monotonic':>9s} "
+        f"{'overshoot [rad]':>15s} {'settle [s]':>10s}"
+    ]
+    for r in results:
+        for link, sign, m in push_results(r, timing):
+            name = f"{r.experiment} {r.run.label}"
+            lines.append(
+                f"{name:24s} {'+' if sign > 0 else '-'}l{link:<3d} {m.yield_rad:11.3f} "
+                f"{'yes' if m.saturated_before_yield else 'no':>9s} {'yes' if m.monotonic else 'no':>9s} "
+                f"{m.overshoot_rad:15.4f} {m.settle_s:10.2f}"
+            )
     return "\n".join(lines)

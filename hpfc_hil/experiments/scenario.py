@@ -61,6 +61,8 @@ class RunCfg:
     t_ref: tuple[float, ...] = vector(3, ge=0.01, le=60.0, default=(1.0, 1.0, 1.0))
     torque_limits: tuple[float, ...] = vector(None, min_length=0, ge=0.01, le=1e4, default=())
     paper: str = text(default="", doc="key of the paper's numbers to compare with")
+    #: external forces on this run (IV-C); times count from the start of the second phase
+    pushes: tuple[PushCfg, ...] = vector(None, min_length=0, default=())
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,7 @@ class ExperimentCfg:
     plant: PlantCfg = PlantCfg()
     #: after the joint move: force control (IV-B, IV-D) or a workspace hold of X0_ref (IV-C)
     second_phase: str = choice("force", "workspace", default="force")
+    #: external forces on every run; times count from the start of the second phase
     pushes: tuple[PushCfg, ...] = vector(None, min_length=0, default=())
 
     def __post_init__(self) -> None:
