@@ -82,11 +82,19 @@ def test_iv_c_proposed_returns_without_overshoot_on_links_1_and_2(pushes):
             assert m.settle_s < 2.5  # measured 1.4-1.9 s to within 5 mrad
 
 
-def test_iv_c_link_3_baselines_run_away_while_the_proposed_stays_bounded(pushes):
-    """The pull on link 3 (14 N m against a 12.7 N m limit): measured overshoot after
-    release 0.27 rad for the proposed method, 10.1 rad (HPFC) and 6.5 rad (DRAC)."""
+def test_iv_c_after_link_3_only_the_proposed_returns_to_its_pose(pushes):
+    """Push and pull on link 3 (14 N m against a 12.7 N m limit). Measured on the short
+    variant: the proposed method has joint 3 back within 5 mrad of its pre-push angle 3.0 s
+    after the pull (overshoot 0.28 rad on the way); HPFC runs away (joint angles beyond
+    10 rad) and DRAC comes back to X0_ref on the other elbow branch."""
     metrics, results = pushes
-    assert metrics["proposed-l3"][1][2].overshoot_rad < 0.5
-    for lab in ("hpfc-l3", "drac-l3"):
-        assert metrics[lab][1][2].overshoot_rad > 3.0
-    assert np.max(np.abs(results["proposed-l3"].trace.q)) < np.pi
+    pull = metrics["proposed-l3"][1][2]
+    assert pull.overshoot_rad < 0.5 and pull.settle_s < 3.5
+
+    def final_offset(lab):
+        tr = results[lab].trace
+        i_hold = int(np.searchsorted(tr.t, 3.0 + 1.0))  # the pose before the first push
+        return float(np.max(np.abs(tr.q[-1] - tr.q[i_hold])))
+
+    assert final_offset("proposed-l3") < 0.02  # measured 5.5 mrad (all joints) at the end
+    assert final_offset("hpfc-l3") > 1.0 and final_offset("drac-l3") > 1.0

@@ -113,17 +113,19 @@ def push_metrics(
     ramp: float = 0.0,
     tol_reverse: float = 1e-4,
     settle_band: float = 5e-3,
+    hold: float | None = None,
 ) -> PushMetrics:
     """``joint`` 0-based; ``sign`` the direction the push moves the joint (+1/-1);
     ``release_until``: end of the recovery window (the next push or the end of the run);
     monotony is judged from the first saturated cycle to the start of the push's ramp-down
-    (``stop - ramp``)."""
+    (``stop - ramp``); ``hold``: the joint angle held before any push (default: the angle
+    at the start of this push)."""
     t = trace.t
     q = trace.q[:, joint]
     i0 = int(np.searchsorted(t, start))
     i1 = int(np.searchsorted(t, stop))
     i2 = int(np.searchsorted(t, release_until))
-    hold = float(q[i0])
+    hold = float(q[i0]) if hold is None else hold
     during = q[i0:i1] - hold
     sat = np.flatnonzero(np.abs(trace.tau[i0:i1, joint]) >= torque_limit * (1 - 1e-9))
     monotonic = True

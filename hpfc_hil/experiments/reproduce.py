@@ -183,11 +183,17 @@ def push_results(r: RunResult, timing: TimingCfg) -> list[tuple[int, float, Push
     out = []
     t0 = timing.force_from
     pushes = r.run.pushes
+    if not pushes:
+        return out
+    i_first = int(np.searchsorted(r.trace.t, pushes[0].start + t0))
     for k, p in enumerate(pushes):
         j = p.link - 1
         until = pushes[k + 1].start + t0 if k + 1 < len(pushes) else timing.duration
         sign = 1.0 if p.force[1] > 0 else -1.0
-        m = push_metrics(r.trace, j, p.start + t0, p.stop + t0, sign, r.torque_limits[j], until, p.ramp)
+        hold = float(r.trace.q[i_first, j])  # the pose held before the first push
+        m = push_metrics(
+            r.trace, j, p.start + t0, p.stop + t0, sign, r.torque_limits[j], until, p.ramp, hold=hold
+        )
         out.append((p.link, sign, m))
     return out
 
