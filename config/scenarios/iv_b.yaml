@@ -10,6 +10,13 @@ plant:
   mount_x: 0.50            # 5 cm in front of X0_ref (the paper does not give the distance)
   contact_stiffness: 1000  # load cell + mount in series [N/m]; see docs/method.md on stiffness
   contact_damping: 50
+# Torque limits: the paper's (20.736, 20.736, 12.672 N m) in every run. The paper says the
+# 5 N runs saturate in steady state; in this plant steady contact at 5 N needs only about
+# (-0.29, 0.42, 0.15) N m, so with the paper's limits the 5 N runs saturate at impact, not in
+# steady state. Lowering the limits until 5 N saturates in steady state (0.35 N m on joint 2)
+# was tried: the joint move from the singular pose then cannot get through the
+# harmonic-drive friction (the proposed method never reaches the mount, DRAC diverges), so
+# the limits stay as the paper gives them. See README "Results".
 runs:
   - {label: proposed-2N, controller: proposed, fx: 2.0, gain_set: 2N, paper: IV-B 2N proposed}
   - {label: hpfc-2N, controller: hpfc, fx: 2.0, gain_set: 2N, paper: IV-B 2N hpfc}
