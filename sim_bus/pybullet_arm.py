@@ -184,7 +184,9 @@ class PybulletArmPlant:
 
     def _place_mount(self) -> None:
         o, c = self.opt, self.client
-        half = (0.02, 0.15, 0.02)  # a steel plate 30 cm wide: the tip cannot slip past it
+        # a steel block 30 cm wide (the tip cannot slip past it) and 10 cm deep (a soft
+        # contact's penetration stays inside it)
+        half = (0.05, 0.15, 0.02)
         shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=c)
         self.mount = pb.createMultiBody(0, shape, basePosition=(o.mount_x + half[0], 0, 0), physicsClientId=c)
         pb.changeDynamics(

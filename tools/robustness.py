@@ -4,8 +4,9 @@ changed — inertia ±30 % from J_n, the mount 2 cm nearer and farther, the cont
 stiffer and 10× softer — through the whole CAN stack, as `hpfc reproduce` runs them.
 
 A run counts as stable when nothing diverged (joint angles stay within ±2π, no NaN), no
-torque left its limit, and there is no sustained bouncing: no contact loss and a force
-standard deviation below 0.1 N over the last 10 s.
+torque left its limit, the force over the last 10 s is within 10 % of F_x^ref on average,
+and there is no sustained bouncing there: no contact loss and a force standard deviation
+below 0.1 N.
 
     python tools/robustness.py [--short] [--out runs/robustness]
 """
@@ -40,6 +41,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--short", action="store_true")
     ap.add_argument("--out", type=Path, default=Path("runs/robustness"))
+    ap.add_argument("--only", nargs="+", default=None, help="variation names to run")
     args = ap.parse_args()
     robot, ctrl_cfg, bus = load_robot(), load_controller(), load_bus()
     base = load_experiment("iv_b")
@@ -51,6 +53,8 @@ def main() -> None:
         flush=True,
     )
     for name, change in VARIATIONS.items():
+        if args.only and name not in args.only:
+            continue
         exp = dataclasses.replace(base, plant=dataclasses.replace(base.plant, **change))
         for run in base.runs:
             r = run_one(exp, run, robot, ctrl_cfg, bus, short=args.short)
@@ -60,7 +64,8 @@ def main() -> None:
             late_losses = contact_losses(tr.force[last], 0.05, 20)
             finite = bool(np.all(np.isfinite(tr.q)) and np.max(np.abs(tr.q)) < 2 * np.pi)
             within = bool(np.all(np.abs(tr.tau) <= np.array(r.torque_limits)))
-            stable = finite and within and late_losses == 0 and std < 0.1
+            in_contact = abs(float(np.mean(tr.force_filtered[last])) - run.fx) < 0.1 * run.fx
+            stable = finite and within and in_contact and late_losses == 0 and std < 0.1
             rows.append(
                 {"variation": name, "run": run.label, "stable": stable, "force_std_last": std, **m.as_dict()}
             )
