@@ -24,6 +24,25 @@ from hpfc_hil.experiments.scenario import ExperimentCfg
 _TAU_COLORS = ("tab:blue", "tab:orange", "tab:green")
 
 
+def _save(fig, title: str, path: Path) -> Path:
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def _torques(ax, tr, limits) -> None:
+    """Joint torques with their ±τ_limit dashed, in matching colours."""
+    for i in range(3):
+        ax.plot(tr.t, tr.tau[:, i], lw=0.6, color=_TAU_COLORS[i], label=f"τ{i + 1}")
+        for s in (1, -1):
+            ax.axhline(s * limits[i], color=_TAU_COLORS[i], ls="--", lw=0.6)
+    ax.set_ylabel("torque [N m]")
+    ax.set_xlabel("time [s]")
+
+
 def _shade_force(ax, tr) -> None:
     f = tr.mode == int(RefMode.FORCE)
     if f.any():
@@ -49,24 +68,14 @@ def plot_force_runs(results: list[RunResult], path: Path, title: str) -> Path:
             ax.plot(tr.t, tr.X[:, k] * scale, lw=0.8, label=name)
             ax.plot(tr.t, tr.X_ref[:, k] * scale, "k--", lw=0.6, label=f"{name}^ref")
             ax.set_ylabel(f"{name} [{unit}]")
-        for i in range(3):
-            col[4].plot(tr.t, tr.tau[:, i], lw=0.6, color=_TAU_COLORS[i], label=f"τ{i + 1}")
-            for s in (1, -1):
-                col[4].axhline(s * r.torque_limits[i], color=_TAU_COLORS[i], ls="--", lw=0.6)
-        col[4].set_ylabel("torque [N m]")
-        col[4].set_xlabel("time [s]")
+        _torques(col[4], tr, r.torque_limits)
         if j == 0:
             for ax in col:
                 ax.legend(fontsize=7, loc="upper right")
         col[0].set_ylim(bottom=min(-0.5, float(np.nanmin(tr.force_filtered))))
         x_lo = max(0.0, tr.t[tr.mode == int(RefMode.FORCE)][0] - 2.0) if (tr.mode == 2).any() else 0.0
         col[4].set_xlim(x_lo, tr.t[-1])
-    fig.suptitle(title)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, title, path)
 
 
 def plot_push_runs(
@@ -85,25 +94,16 @@ def plot_push_runs(
             ax.grid(True, lw=0.3)
         for i in range(3):
             col[0].plot(tr.t, tr.q[:, i], lw=0.8, color=_TAU_COLORS[i], label=f"q{i + 1}")
-            col[2].plot(tr.t, tr.tau[:, i], lw=0.6, color=_TAU_COLORS[i], label=f"τ{i + 1}")
-            for s in (1, -1):
-                col[2].axhline(s * r.torque_limits[i], color=_TAU_COLORS[i], ls="--", lw=0.6)
+        _torques(col[2], tr, r.torque_limits)
         col[1].plot(tr.t, tr.X[:, 0], lw=0.8, label="x [m]")
         col[1].plot(tr.t, tr.X[:, 1], lw=0.8, label="y [m]")
         col[1].plot(tr.t, tr.X[:, 2], lw=0.8, label="φ [rad]")
         col[0].set_ylabel("joint angle [rad]")
         col[1].set_ylabel("workspace")
-        col[2].set_ylabel("torque [N m]")
-        col[2].set_xlabel("time [s]")
         if j == 0:
             for ax in col:
                 ax.legend(fontsize=7, loc="upper right")
-    fig.suptitle(title)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, title, path)
 
 
 def write_figures(exp: ExperimentCfg, results: list[RunResult], out: Path, short: bool) -> list[Path]:
