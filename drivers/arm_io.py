@@ -89,8 +89,8 @@ class ArmIO:
         self._status = 0
         self._age = [10**9] * 4  # nothing received yet
         self.last_heartbeat: dict[int, tuple[int, int]] = {}  #: node -> (cycle, NMT state)
-        self._sync = can.Message(arbitration_id=cfg.sync_cob_id, data=b"", is_extended_id=False)
         self._frame = OutgoingFrames()
+        self._sync = self._frame(cfg.sync_cob_id, b"")
 
     def sync(self) -> None:
         self.cycle += 1

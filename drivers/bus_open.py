@@ -109,7 +109,9 @@ class OutgoingFrames:
 
     Building a Message costs more than sending it on the in-process bus; every python-can
     interface used here (virtual copies, socketcan and udp_multicast serialise) is done
-    with the object when ``send`` returns, so refilling it for the next cycle is safe."""
+    with the object when ``send`` returns, so refilling it for the next cycle is safe.
+    The payload is kept as immutable ``bytes``: the virtual bus deep-copies each frame per
+    receiver, and a copy of ``bytes`` is free where one of a ``bytearray`` is not."""
 
     def __init__(self) -> None:
         self._msgs: dict[int, can.Message] = {}
@@ -118,8 +120,7 @@ class OutgoingFrames:
         msg = self._msgs.get(cob)
         if msg is None:
             msg = self._msgs[cob] = can.Message(arbitration_id=cob, data=data, is_extended_id=False)
-            return msg
-        msg.data = bytearray(data)
+        msg.data = bytes(data)  # type: ignore[assignment]
         msg.dlc = len(data)
         return msg
 
