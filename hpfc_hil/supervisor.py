@@ -1,0 +1,263 @@
+"""The supervisor: modes, validated transitions applied at cycle boundaries, faults.
+
+Pure logic — no I/O, no clock, no threads — so that the daemon's real-time loop, the
+lockstep runner and the tests drive the same object:
+
+* :meth:`Supervisor.submit` validates an operator request against the ranges and the
+  current mode and queues it; a refused request changes nothing and says why;
+* :meth:`Supervisor.begin_cycle` applies the queued request (at most one per cycle, in
+  arrival order) and returns the references for this cycle, an immutable snapshot;
+* :meth:`Supervisor.end_cycle` checks the cycle's measurement and the controller's torque
+  for faults and returns the torque to send: inside the limits, rate-limited if asked,
+  finite, and zero in idle, fault and stopped.
+
+Modes: ``idle`` (torque off) → ``position`` (joint move to q0_ref) → ``force`` (only from
+a settled position) ⇄ ``hold`` (workspace hold of the current reference); any → ``fault``
+(on a detected fault) → ``idle`` by an explicit ``fault_reset`` once the cause is gone;
+``stopped`` by ``stop`` (torque off until a new ``position``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from hpfc_hil.config import RobotConfig
+from hpfc_hil.control import References, RefMode
+from hpfc_hil.control.saturation import saturate
+from hpfc_hil.kinematics import PlanarArm3, UnreachableError, Vec3
+
+
+class Mode(StrEnum):
+    IDLE = "idle"
+    POSITION = "position"
+    FORCE = "force"
+    HOLD = "hold"
+    FAULT = "fault"
+    STOPPED = "stopped"
+
+
+@dataclass(frozen=True)
+class SupervisorLimits:
+    missing_cycles: int = 3  #: a node's TPDO missing this many cycles in a row → fault
+    collision_force: float = 30.0  #: load-cell force above this → fault [N]
+    max_force_reference: float = 50.0  #: largest F_x^ref accepted [N]
+    settle_tolerance: float = 2e-3  #: |q - q_ref| for "settled" [rad]
+    settle_velocity: float = 2e-2  #: |q̇| for "settled" [rad/s]
+    settle_cycles: int = 200  #: settled this many cycles before force mode is allowed
+    torque_rate_limit: float = 0.0  #: max |Δτ| per cycle [N m]; 0 = off
+    overrun_limit: int = 5  #: consecutive deadline overruns → fault
+
+
+@dataclass(frozen=True)
+class Request:
+    """An operator request. ``kind``: position, joint, workspace, force_on, force_off,
+    stop, fault_reset."""
+
+    kind: str
+    values: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class Verdict:
+    ok: bool
+    error: str = ""
+
+
+@dataclass(frozen=True)
+class CycleInput:
+    """What the loop measured this cycle, in SI units (from ``ArmReading`` and the IDOB)."""
+
+    q: Vec3
+    dq: Vec3
+    force: float
+    fresh: tuple[bool, bool, bool, bool]
+    drive_fault: tuple[bool, bool, bool] = (False, False, False)  #: statusword fault or EMCY
+    overrun: bool = False
+
+
+@dataclass
+class _Watch:
+    missing: list[int] = field(default_factory=lambda: [0, 0, 0, 0])
+    overruns: int = 0
+    settled: int = 0
+
+
+class Supervisor:
+    def __init__(self, robot: RobotConfig, q0_ref: Vec3, limits: SupervisorLimits | None = None):
+        self.robot = robot
+        self.limits = limits or SupervisorLimits()
+        self.arm = PlanarArm3.from_lengths(robot.links.lengths)
+        self.q0_ref = q0_ref
+        self.mode = Mode.IDLE
+        self.refs = References(RefMode.JOINT, q=q0_ref)
+        self.fault_reason = ""
+        self._cause_present = False
+        self.causes: list[str] = []  #: fault causes seen in the last cycle
+        self._queue: deque[Request] = deque()
+        self._watch = _Watch()
+        self._last_tau: Vec3 = (0.0, 0.0, 0.0)
+        self.cycle = 0
+
+    # --- requests -------------------------------------------------------------------------
+    def submit(self, req: Request) -> Verdict:
+        """Validate ``req`` now; if accepted, it takes effect at the next cycle boundary."""
+        err = self._validate(req)
+        if err:
+            return Verdict(False, err)
+        self._queue.append(req)
+        return Verdict(True)
+
+    def _validate(self, req: Request) -> str:
+        v = req.values
+        if any(not math.isfinite(x) for x in v):
+            return f"{req.kind}: {list(v)} has a non-finite value; accepted: finite numbers"
+        mode = self.mode
+        if req.kind == "fault_reset":
+            if mode != Mode.FAULT:
+                return f"fault_reset: mode is {mode.value}, not fault"
+            if self._cause_present:
+                return f"fault_reset: the cause is still present ({'; '.join(self.causes)})"
+            return ""
+        if req.kind == "stop":
+            return ""
+        if mode == Mode.FAULT:
+            return f"{req.kind}: the supervisor is in fault ({self.fault_reason}); send fault_reset first"
+        if req.kind == "position":
+            return "" if not v else "position: takes no values"
+        if req.kind == "joint":
+            if len(v) != 3:
+                return f"joint: {len(v)} values; accepted: 3 joint angles [rad]"
+            jl = self.robot.joint_limits
+            for i, x in enumerate(v):
+                if not jl.lower[i] <= x <= jl.upper[i]:
+                    return f"joint: q{i + 1} = {x:g}; accepted: [{jl.lower[i]:g}, {jl.upper[i]:g}] rad"
+            return "" if mode in (Mode.POSITION, Mode.HOLD, Mode.IDLE) else f"joint: not in {mode.value} mode"
+        if req.kind == "workspace":
+            if len(v) != 3:
+                return f"workspace: {len(v)} values; accepted: x, y [m], phi [rad]"
+            err = self._workspace_error(v)  # type: ignore[arg-type]
+            if err:
+                return f"workspace: {err}"
+            if mode not in (Mode.POSITION, Mode.HOLD, Mode.FORCE):
+                return f"workspace: not in {mode.value} mode"
+            return ""
+        if req.kind == "force_on":
+            if len(v) != 1 or not 0.0 < v[0] <= self.limits.max_force_reference:
+                hi = self.limits.max_force_reference
+                return f"force_on: fx = {list(v)}; accepted: one value in (0, {hi:g}] N"
+            if mode == Mode.FORCE:
+                return ""
+            if mode not in (Mode.POSITION, Mode.HOLD):
+                return f"force_on: mode is {mode.value}; force control starts from a settled position"
+            if self._watch.settled < self.limits.settle_cycles:
+                return "force_on: the position has not settled yet; wait and try again"
+            return ""
+        if req.kind == "force_off":
+            return "" if mode == Mode.FORCE else f"force_off: mode is {mode.value}, not force"
+        return (
+            f"unknown request {req.kind!r}; accepted: position, joint, workspace, force_on, force_off, "
+            "stop, fault_reset"
+        )
+
+    def _workspace_error(self, X: Vec3) -> str:
+        wl = self.robot.workspace_limits
+        for name, val, (lo, hi) in (("x", X[0], wl.x), ("y", X[1], wl.y), ("phi", X[2], wl.phi)):
+            if not lo <= val <= hi:
+                return f"{name} = {val:g}; accepted: [{lo:g}, {hi:g}]"
+        try:
+            self.arm.ik_closed_form(X)
+        except UnreachableError as e:
+            return str(e)
+        return ""
+
+    # --- the cycle ------------------------------------------------------------------------
+    def begin_cycle(self) -> References:
+        """Apply at most one queued request (re-validated against the state now) and
+        return this cycle's references."""
+        self.cycle += 1
+        if self._queue:
+            req = self._queue.popleft()
+            if not self._validate(req):
+                self._apply(req)
+        return self.refs
+
+    def _apply(self, req: Request) -> None:
+        v = req.values
+        if req.kind == "position":
+            self.mode, self.refs = Mode.POSITION, References(RefMode.JOINT, q=self.q0_ref)
+            self._watch.settled = 0
+        elif req.kind == "joint":
+            self.mode, self.refs = Mode.POSITION, References(RefMode.JOINT, q=(v[0], v[1], v[2]))
+            self._watch.settled = 0
+        elif req.kind == "workspace":
+            X = (v[0], v[1], v[2])
+            if self.mode == Mode.FORCE:
+                self.refs = References(RefMode.FORCE, X=X, fx=self.refs.fx)
+            else:
+                self.mode, self.refs = Mode.HOLD, References(RefMode.WORKSPACE, X=X)
+        elif req.kind == "force_on":
+            X = self.refs.X if self.refs.mode != RefMode.JOINT else self.arm.fk(self.refs.q)
+            self.mode, self.refs = Mode.FORCE, References(RefMode.FORCE, X=X, fx=v[0])
+        elif req.kind == "force_off":
+            self.mode, self.refs = Mode.HOLD, References(RefMode.WORKSPACE, X=self.refs.X)
+        elif req.kind == "stop" and self.mode != Mode.FAULT:  # a fault stays until reset
+            self.mode = Mode.STOPPED
+        elif req.kind == "fault_reset":  # validated: the cause is gone
+            self.mode, self.fault_reason = Mode.IDLE, ""
+
+    def _fault(self, reason: str) -> None:
+        if self.mode != Mode.FAULT:
+            self.mode, self.fault_reason = Mode.FAULT, reason
+            self._queue.clear()
+
+    def end_cycle(self, inp: CycleInput, tau: Vec3) -> Vec3:
+        """Check this cycle for faults and return the torque to send."""
+        lim, w = self.limits, self._watch
+        causes = []
+        for i in range(4):
+            w.missing[i] = 0 if inp.fresh[i] else w.missing[i] + 1
+            if w.missing[i] >= lim.missing_cycles:
+                causes.append(
+                    f"{'load cell' if i == 3 else f'drive {i + 1}'} TPDO missing {w.missing[i]} cycles"
+                )
+        causes += [f"drive {i + 1} in fault" for i in range(3) if inp.drive_fault[i]]
+        if not math.isfinite(inp.force):
+            causes.append("load-cell force is not finite")
+        elif abs(inp.force) > lim.collision_force:
+            causes.append(
+                f"load-cell force {inp.force:.1f} N above the collision threshold {lim.collision_force:g} N"
+            )
+        if not all(math.isfinite(x) for x in (*inp.q, *inp.dq, *tau)):
+            causes.append("a non-finite value in the state or the torque")
+        else:
+            X = self.arm.fk(inp.q)
+            wl = self.robot.workspace_limits
+            if not (
+                wl.x[0] <= X[0] <= wl.x[1] and wl.y[0] <= X[1] <= wl.y[1] and wl.phi[0] <= X[2] <= wl.phi[1]
+            ):
+                causes.append(f"tip at ({X[0]:.3f}, {X[1]:.3f}, {X[2]:.3f}) outside the workspace limits")
+        w.overruns = w.overruns + 1 if inp.overrun else 0
+        if w.overruns >= lim.overrun_limit:
+            causes.append(f"{w.overruns} deadline overruns in a row")
+        self.causes = causes
+        self._cause_present = bool(causes)
+        if causes:
+            self._fault("; ".join(causes))
+        if self.mode == Mode.POSITION and self.refs.mode == RefMode.JOINT:
+            near = all(abs(inp.q[i] - self.refs.q[i]) < lim.settle_tolerance for i in range(3))
+            slow = all(abs(x) < lim.settle_velocity for x in inp.dq)
+            w.settled = w.settled + 1 if near and slow else 0
+        if self.mode in (Mode.IDLE, Mode.FAULT, Mode.STOPPED):
+            out: Vec3 = (0.0, 0.0, 0.0)
+        else:
+            out, _ = saturate(tau, self.robot.torque_limits)  # type: ignore[arg-type]
+            if lim.torque_rate_limit > 0:
+                r = lim.torque_rate_limit
+                out = tuple(  # type: ignore[assignment]
+                    self._last_tau[i] + max(-r, min(r, out[i] - self._last_tau[i])) for i in range(3)
+                )
+        self._last_tau = out
+        return out

@@ -1,0 +1,156 @@
+"""The supervisor's modes, validation and faults (pure logic, no loop)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from hpfc_hil.control import RefMode
+from hpfc_hil.demo import q0_reference
+from hpfc_hil.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
+
+OK = (True, True, True, True)
+
+
+@pytest.fixture
+def sup(robot, ctrl_cfg):
+    return Supervisor(robot, q0_reference(robot, ctrl_cfg.ik.elbow), SupervisorLimits(settle_cycles=5))
+
+
+def at_rest(s: Supervisor, **kw) -> CycleInput:
+    return CycleInput(**{"q": s.q0_ref, "dq": (0.0, 0.0, 0.0), "force": 0.0, "fresh": OK, **kw})
+
+
+def run(s: Supervisor, n: int, tau=(1.0, -1.0, 0.5), **kw):
+    out = None
+    for _ in range(n):
+        s.begin_cycle()
+        out = s.end_cycle(at_rest(s, **kw), tau)
+    return out
+
+
+def test_starts_idle_with_torque_off(sup):
+    assert sup.mode == Mode.IDLE
+    assert run(sup, 1) == (0.0, 0.0, 0.0)
+
+
+def test_a_refused_request_changes_nothing_and_says_why(sup):
+    before = (sup.mode, sup.refs)
+    v = sup.submit(Request("force_on", (2.0,)))
+    assert not v.ok and "mode is idle; force control starts from a settled position" in v.error
+    for req, msg in [
+        (Request("joint", (0.0, 0.0)), "joint: 2 values; accepted: 3 joint angles [rad]"),
+        (Request("joint", (0.0, 3.5, 0.0)), "joint: q2 = 3.5; accepted: [-2.9, 2.9] rad"),
+        (Request("joint", (0.0, math.nan, 0.0)), "has a non-finite value"),
+        (Request("workspace", (0.7, 0.0, 0.0)), "workspace: x = 0.7; accepted: [-0.05, 0.61]"),
+        (Request("force_on", (80.0,)), "accepted: one value in (0, 50] N"),
+        (Request("dance"), "unknown request 'dance'"),
+        (Request("fault_reset"), "fault_reset: mode is idle, not fault"),
+    ]:
+        v = sup.submit(req)
+        assert not v.ok and msg in v.error, v.error
+    run(sup, 3)
+    assert (sup.mode, sup.refs) == before
+
+
+def test_position_then_force_only_once_settled(sup):
+    assert sup.submit(Request("position")).ok
+    assert sup.mode == Mode.IDLE  # not before the cycle boundary
+    sup.begin_cycle()
+    assert sup.mode == Mode.POSITION and sup.refs.mode == RefMode.JOINT and sup.refs.q == sup.q0_ref
+    sup.end_cycle(at_rest(sup), (0.0, 0.0, 0.0))
+    assert "not settled" in sup.submit(Request("force_on", (2.0,))).error
+    run(sup, 5)
+    assert sup.submit(Request("force_on", (2.0,))).ok
+    refs = sup.begin_cycle()
+    assert sup.mode == Mode.FORCE and refs.mode == RefMode.FORCE and refs.fx == 2.0
+    assert pytest.approx((0.45, 0.0, 0.0), abs=1e-12) == refs.X
+    assert sup.submit(Request("force_off")).ok
+    sup.begin_cycle()
+    assert sup.mode == Mode.HOLD and sup.refs.mode == RefMode.WORKSPACE
+
+
+def test_requests_apply_one_per_cycle_in_order(sup):
+    assert sup.submit(Request("position")).ok
+    assert sup.submit(Request("joint", (0.5, -1.5, 1.0))).ok
+    sup.begin_cycle()
+    assert sup.refs.q == sup.q0_ref
+    sup.begin_cycle()
+    assert sup.refs.q == (0.5, -1.5, 1.0)
+
+
+@pytest.mark.parametrize(
+    "kw, tau, reason",
+    [
+        ({"fresh": (True, False, True, True)}, (1.0, -1.0, 0.5), "drive 2 TPDO missing 3 cycles"),
+        ({"drive_fault": (False, False, True)}, (1.0, -1.0, 0.5), "drive 3 in fault"),
+        ({"force": 45.0}, (1.0, -1.0, 0.5), "above the collision threshold 30 N"),
+        ({"force": math.inf}, (1.0, -1.0, 0.5), "load-cell force is not finite"),
+        ({}, (math.nan, 0.0, 0.0), "non-finite value"),
+        ({"overrun": True}, (1.0, -1.0, 0.5), "5 deadline overruns in a row"),
+    ],
+)
+def test_faults_cut_the_torque_in_the_same_cycle(sup, kw, tau, reason):
+    sup.submit(Request("position"))
+    run(sup, 1)
+    n = 5 if "overrun" in kw else 3 if "fresh" in kw else 1
+    outs = [run(sup, 1, tau=tau, **kw) for _ in range(n)]
+    assert sup.mode == Mode.FAULT and reason in sup.fault_reason
+    assert outs[-1] == (0.0, 0.0, 0.0)
+    assert all(o == tau for o in outs[:-1])  # the cycles before the k-th still pass the torque
+
+
+def test_workspace_limit_fault(sup, robot):
+    sup.submit(Request("position"))
+    sup.begin_cycle()
+    out = sup.end_cycle(
+        CycleInput(q=(0.0, 0.0, 0.0), dq=(0.0, 0.0, 0.0), force=0.0, fresh=OK), (1.0, 1.0, 1.0)
+    )
+    assert sup.mode == Mode.POSITION and out == (1.0, 1.0, 1.0)  # X = (0.6, 0, 0) is inside
+    sup.begin_cycle()
+    out = sup.end_cycle(
+        CycleInput(q=(0.0, 0.0, 2.0), dq=(0.0, 0.0, 0.0), force=0.0, fresh=OK), (1.0, 1.0, 1.0)
+    )
+    assert (
+        sup.mode == Mode.FAULT
+        and "outside the workspace limits" in sup.fault_reason
+        and out == (0.0, 0.0, 0.0)
+    )
+
+
+def test_fault_reset_only_once_the_cause_is_gone_and_back_to_idle(sup):
+    sup.submit(Request("position"))
+    run(sup, 1)
+    run(sup, 1, force=45.0)
+    assert sup.mode == Mode.FAULT
+    assert "force_on" in sup.submit(Request("force_on", (2.0,))).error
+    v = sup.submit(Request("fault_reset"))
+    assert not v.ok and "the cause is still present (load-cell force 45.0 N" in v.error
+    run(sup, 1)  # the force is gone
+    assert sup.submit(Request("fault_reset")).ok
+    sup.begin_cycle()
+    assert sup.mode == Mode.IDLE and sup.fault_reason == ""
+
+
+def test_stop_turns_the_torque_off_but_never_clears_a_fault(sup):
+    sup.submit(Request("position"))
+    run(sup, 1)
+    sup.submit(Request("stop"))
+    assert run(sup, 1) == (0.0, 0.0, 0.0) and sup.mode == Mode.STOPPED
+    sup.submit(Request("position"))
+    run(sup, 1)
+    run(sup, 1, force=45.0)
+    sup.submit(Request("stop"))
+    run(sup, 1)
+    assert sup.mode == Mode.FAULT
+
+
+def test_torque_is_saturated_and_rate_limited(robot, ctrl_cfg):
+    s = Supervisor(robot, q0_reference(robot, ctrl_cfg.ik.elbow), SupervisorLimits(torque_rate_limit=0.5))
+    s.submit(Request("position"))
+    outs = [run(s, 1, tau=(100.0, -100.0, 0.2)) for _ in range(3)]
+    assert outs == [(0.5, -0.5, 0.2), (1.0, -1.0, 0.2), (1.5, -1.5, 0.2)]
+    s2 = Supervisor(robot, q0_reference(robot, ctrl_cfg.ik.elbow))
+    s2.submit(Request("position"))
+    assert run(s2, 1, tau=(100.0, -100.0, 0.2)) == (20.736, -20.736, 0.2)
