@@ -173,3 +173,27 @@ def test_force_gain_rule(robot, ctrl_cfg):
     assert ctrl.force_gain(2.0) == 20.0 and ctrl.force_gain(5.0) == 50.0
     assert ctrl.force_gain(0.0) == ctrl_cfg.force.gain_floor
     assert math.isclose(2.0 / ctrl.force_gain(2.0), 5.0 / ctrl.force_gain(5.0))  # x̃ = 0.1 m free
+
+
+def test_observer_follows_the_torque_actually_applied(robot, ctrl_cfg):
+    """When the supervisor gates the torque to zero, the IDOB must be told: on a
+    disturbance-free nominal plant τ̂_d then stays at round-off; without the correction it
+    would read the controller's unsent torque as a disturbance."""
+    for tell in (True, False):
+        ctrl = make_controller("proposed", robot, ctrl_cfg)
+        plant = DoubleIntegrators(robot.nominal_inertia, robot.sample_time)
+        plant.q = np.array((0.5, -1.5, 1.0))
+        ctrl.reset(tuple(plant.q))
+        refs = References(RefMode.JOINT, q=(0.7, -1.5, 1.0))
+        worst = 0.0
+        for _ in range(300):
+            cmd = ctrl.update(Measurement(tuple(plant.q), 0.0), refs)
+            sent = (0.0, 0.0, 0.0)  # a gate that never lets torque through
+            if tell:
+                ctrl.torque_applied(sent)
+            plant.step(sent)
+            worst = max(worst, float(np.max(np.abs(cmd.internals.tau_d_hat))))
+        if tell:
+            assert worst < 1e-6
+        else:
+            assert worst > 1.0

@@ -26,6 +26,9 @@ class Controller(Protocol):
     def update(self, meas: Measurement, refs: References) -> Command:
         """One control period: measurement and references in, saturated torques out."""
 
+    def torque_applied(self, tau: Vec3) -> None:
+        """Tell the controller the torque really sent this cycle, if it differs."""
+
 
 class IdobAccelerationController:
     """Base: IDOB + low-pass in, τ = sat(J_n q̈^ref + τ̂_d) out, observer fed sat(τ)."""
@@ -44,10 +47,21 @@ class IdobAccelerationController:
         self.observer = IdentityDisturbanceObserver(robot.nominal_inertia, self.Ts, cfg.idob.poles)
         self.lowpass = ForceLowPass(cfg.force.lowpass_time_constant, self.Ts)
         self._fcfg = cfg.force
+        self._last_tau: Vec3 = (0.0, 0.0, 0.0)
 
     def reset(self, q0: Vec3) -> None:
         self.observer.reset(q0)
         self.lowpass.reset(0.0)
+        self._last_tau: Vec3 = (0.0, 0.0, 0.0)
+
+    def torque_applied(self, tau: Vec3) -> None:
+        """The torque that was really sent this cycle, when something after the controller
+        (the supervisor's gate or rate limit) changed it: the IDOB must see that one."""
+        last = self._last_tau
+        delta = (tau[0] - last[0], tau[1] - last[1], tau[2] - last[2])
+        if delta != (0.0, 0.0, 0.0):
+            self.observer.adjust_input(delta)
+            self._last_tau = (tau[0], tau[1], tau[2])
 
     def force_gain(self, fx_ref: float) -> float:
         """K_f = 10 F_x^ref (configurable rule), eq. (13)."""
@@ -83,6 +97,7 @@ class IdobAccelerationController:
         tau_raw = (jn[0] * ddq[0] + td[0], jn[1] * ddq[1] + td[1], jn[2] * ddq[2] + td[2])
         tau, clipped = saturate(tau_raw, self.tau_limit)
         self.observer.predict(tau)
+        self._last_tau = tau
         du = ddq if ddq_unconstrained is None else ddq_unconstrained
         tau_unc = (jn[0] * du[0] + td[0], jn[1] * du[1] + td[1], jn[2] * du[2] + td[2])
         sat = (

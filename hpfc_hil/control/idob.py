@@ -132,6 +132,15 @@ class IdentityDisturbanceObserver:
         self.estimate = ObserverEstimate((q[0], q[1], q[2]), (dq[0], dq[1], dq[2]), (td[0], td[1], td[2]))
         return self.estimate
 
+    def adjust_input(self, delta: Vec3) -> None:
+        """The torque actually applied differed from the one :meth:`predict` was given by
+        ``delta``: correct the prediction (it is linear in the input)."""
+        q, dq = self._q, self._dq
+        for i in range(3):
+            _, _, _, b0, b1 = self._coef[i][:5]
+            q[i] += b0 * delta[i]
+            dq[i] += b1 * delta[i]
+
     def predict(self, tau: Vec3) -> None:
         """Propagate through A_d, B_d with the torque applied this cycle (saturated)."""
         q, dq, td = self._q, self._dq, self._td

@@ -1,0 +1,266 @@
+"""The control loop: it owns time.
+
+One cycle: ``supervisor.begin_cycle()`` (requests applied at the boundary) → SYNC →
+(lockstep: let the plant answer) → ``ArmIO.read()`` → ``controller.update()`` →
+``supervisor.end_cycle()`` (faults, torque gate) → ``ArmIO.write()`` → record.
+
+Two clocks, nothing else changes:
+
+* :class:`LockstepClock` — simulated time; the next SYNC as soon as the plant has
+  answered (``pump``), deterministic;
+* :class:`RealTimeClock` — absolute deadlines on CLOCK_MONOTONIC (k · T_s from the
+  start, so sleeps never accumulate drift), with wake-up latency, compute time and
+  overruns measured every cycle.
+
+:func:`apply_realtime` asks for SCHED_FIFO, CPU affinity and ``mlockall``; each is refused
+cleanly (logged with the reason) where not permitted. Garbage collection is frozen and
+disabled during the loop so that it cannot run inside a cycle.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import logging
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from drivers import cia402 as ds
+from drivers.arm_io import ArmIO
+from hpfc_hil.control import Controller, Measurement
+from hpfc_hil.supervisor import CycleInput, Mode, Supervisor
+
+log = logging.getLogger(__name__)
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+@dataclass(frozen=True)
+class RealtimeSettings:
+    fifo_priority: int = 0  #: SCHED_FIFO priority 1-99; 0 = leave the scheduler alone
+    cpus: tuple[int, ...] = ()  #: CPU affinity; () = leave it
+    lock_memory: bool = False  #: mlockall(MCL_CURRENT | MCL_FUTURE)
+
+
+def apply_realtime(s: RealtimeSettings) -> list[str]:
+    """Ask for what ``s`` says; return one line per request saying what happened."""
+    out = []
+    if s.fifo_priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(s.fifo_priority))
+            out.append(f"SCHED_FIFO priority {s.fifo_priority}: granted")
+        except (PermissionError, OSError) as e:
+            out.append(f"SCHED_FIFO priority {s.fifo_priority}: refused ({e.strerror or e})")
+    if s.cpus:
+        try:
+            os.sched_setaffinity(0, set(s.cpus))
+            out.append(f"CPU affinity {list(s.cpus)}: granted")
+        except (PermissionError, OSError) as e:
+            out.append(f"CPU affinity {list(s.cpus)}: refused ({e.strerror or e})")
+    if s.lock_memory:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            out.append("mlockall: granted")
+        else:
+            out.append(f"mlockall: refused ({os.strerror(ctypes.get_errno())})")
+    for line in out:
+        log.info("real-time: %s", line)
+    return out
+
+
+class LockstepClock:
+    """Simulated time: no waiting; ``pump`` lets the plant answer after SYNC."""
+
+    def __init__(self, pump: Callable[[], object] | None = None, read_timeout: float = 0.0):
+        self.pump = pump
+        self.read_timeout = read_timeout
+
+    def start(self, period: float) -> None:
+        pass
+
+    def wait(self) -> tuple[float, bool]:
+        return 0.0, False
+
+    def done(self) -> float:
+        return 0.0
+
+
+class RealTimeClock:
+    """Absolute deadlines k·T_s after :meth:`start`; :meth:`wait` sleeps to the next one."""
+
+    pump = None
+
+    def __init__(self, read_timeout: float = 0.0008):
+        self.read_timeout = read_timeout
+        self._t0 = 0
+        self._k = 0
+        self._period_ns = 1_000_000
+        self._woke = 0
+
+    def start(self, period: float) -> None:
+        self._period_ns = round(period * 1e9)
+        self._t0 = time.monotonic_ns()
+        self._k = 0
+
+    def wait(self) -> tuple[float, bool]:
+        """Sleep until the next deadline; return (wake-up latency [s], late)."""
+        self._k += 1
+        deadline = self._t0 + self._k * self._period_ns
+        now = time.monotonic_ns()
+        late = now > deadline
+        if not late:
+            time.sleep((deadline - now) / 1e9)
+        self._woke = time.monotonic_ns()
+        return (self._woke - deadline) / 1e9, late
+
+    def done(self) -> float:
+        """Compute time of this cycle [s] (from wake-up to now)."""
+        return (time.monotonic_ns() - self._woke) / 1e9
+
+
+class FaultRing:
+    """Pre-allocated record of the last ``n`` cycles, written to a file on a fault."""
+
+    def __init__(self, n: int = 500):
+        self.n = n
+        self.k = 0
+        self.cycle = np.zeros(n, dtype=np.int64)
+        self.mode = np.zeros(n, dtype="U8")
+        self.vec = {f: np.zeros((n, 3)) for f in ("q", "dq", "tau_d", "q_ref", "X_ref", "tau")}
+        self.scalar = {f: np.zeros(n) for f in ("fx_ref", "force", "latency", "compute")}
+
+    def record(self, cycle: int, mode: str, vec: dict[str, tuple], scalar: dict[str, float]) -> None:
+        i = self.k % self.n
+        self.cycle[i] = cycle
+        self.mode[i] = mode
+        for f, v in vec.items():
+            self.vec[f][i] = v
+        for f, v in scalar.items():
+            self.scalar[f][i] = v
+        self.k += 1
+
+    def last(self, name: str):
+        """The most recent value of a field."""
+        i = (self.k - 1) % self.n
+        return self.vec[name][i] if name in self.vec else self.scalar[name][i]
+
+    def dump(self, path: Path) -> Path:
+        """Oldest first."""
+        m = min(self.k, self.n)
+        order = (np.arange(m) + (self.k - m)) % self.n
+        np.savez(
+            path,
+            cycle=self.cycle[order],
+            mode=self.mode[order],
+            **{f: a[order] for f, a in self.vec.items()},
+            **{f: a[order] for f, a in self.scalar.items()},
+        )
+        return path
+
+
+@dataclass
+class LoopStats:
+    cycles: int = 0
+    overruns: int = 0
+    incomplete_reads: int = 0
+    max_latency_s: float = 0.0
+    max_compute_s: float = 0.0
+    last100_met: int = 0  #: of the last 100 cycles, how many met their deadline
+
+
+class ControlLoop:
+    def __init__(
+        self,
+        io: ArmIO,
+        controller: Controller,
+        supervisor: Supervisor,
+        clock: LockstepClock | RealTimeClock,
+        fault_dir: Path | None = None,
+        ring: int = 500,
+    ):
+        self.io, self.controller, self.supervisor, self.clock = io, controller, supervisor, clock
+        self.fault_dir = fault_dir
+        self.ring = FaultRing(ring)
+        self.stats = LoopStats()
+        self._met = np.ones(100, dtype=bool)
+        self.fault_files: list[Path] = []
+        self.period = supervisor.robot.sample_time
+        self._hb_every = max(1, round(io.cfg.heartbeat_period_ms * 1e-3 / self.period))
+
+    def start(self, q0: tuple[float, float, float]) -> None:
+        self.controller.reset(q0)
+        self.io.heartbeat()
+        self.clock.start(self.period)
+        gc.collect()
+        gc.freeze()
+
+    def run(self, cycles: int, on_cycle: Callable[[ControlLoop], None] | None = None) -> LoopStats:
+        gc_was = gc.isenabled()
+        gc.disable()
+        try:
+            for _ in range(cycles):
+                self.step()
+                if on_cycle is not None:
+                    on_cycle(self)
+        finally:
+            if gc_was:
+                gc.enable()
+        return self.stats
+
+    def step(self) -> None:
+        latency, late = self.clock.wait()
+        sup, io = self.supervisor, self.io
+        mode_before = sup.mode
+        refs = sup.begin_cycle()
+        io.sync()
+        if self.clock.pump is not None:
+            self.clock.pump()
+        r = io.read(self.clock.read_timeout)
+        cmd = self.controller.update(Measurement(r.q, r.force), refs)
+        drive_fault = tuple(
+            ds.decode_statusword(sw) in (ds.State.FAULT, ds.State.FAULT_REACTION_ACTIVE)
+            or any(e.node_id == d.node_id for e in r.emcy)
+            for sw, d in zip(r.statusword, io.cfg.drives, strict=True)
+        )
+        compute = self.clock.done()
+        overrun = late or compute > self.period
+        it = cmd.internals
+        tau = sup.end_cycle(CycleInput(it.q_hat, it.dq_hat, r.force, r.fresh, drive_fault, overrun), cmd.tau)  # type: ignore[arg-type]
+        self.controller.torque_applied(tau)
+        io.write(tau)
+        if io.cycle % self._hb_every == self._hb_every // 2:
+            io.heartbeat()
+        s = self.stats
+        s.cycles += 1
+        s.overruns += overrun
+        s.incomplete_reads += not r.complete
+        s.max_latency_s = max(s.max_latency_s, latency)
+        s.max_compute_s = max(s.max_compute_s, compute)
+        self._met[s.cycles % 100] = not overrun
+        s.last100_met = int(self._met.sum())
+        self.ring.record(
+            s.cycles,
+            sup.mode.value,
+            {
+                "q": r.q,
+                "dq": it.dq_hat,
+                "tau_d": it.tau_d_hat,
+                "q_ref": it.q_ref,
+                "X_ref": it.X_ref,
+                "tau": tau,
+            },
+            {"fx_ref": refs.fx, "force": r.force, "latency": latency, "compute": compute},
+        )
+        if sup.mode == Mode.FAULT and mode_before != Mode.FAULT:
+            log.error("fault at cycle %d: %s", s.cycles, sup.fault_reason)
+            if self.fault_dir is not None:
+                self.fault_dir.mkdir(parents=True, exist_ok=True)
+                path = self.ring.dump(self.fault_dir / f"fault-cycle{s.cycles}.npz")
+                self.fault_files.append(path)
+                log.error("last %d cycles written to %s", min(self.ring.k, self.ring.n), path)

@@ -1,0 +1,126 @@
+"""The control loop with the supervisor, through the bus: lockstep runs (simulated time)
+and a real-time smoke run (no wall-clock assertion)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from bus_helpers import bring_up, buses, emulator
+
+from drivers.arm_io import ArmIO
+from drivers.bus_config import load_bus
+from hpfc_hil import rt_loop
+from hpfc_hil.control import make_controller
+from hpfc_hil.demo import q0_reference
+from hpfc_hil.rt_loop import ControlLoop, LockstepClock, RealTimeClock, RealtimeSettings, apply_realtime
+from hpfc_hil.supervisor import Mode, Request, Supervisor, SupervisorLimits
+from sim_bus.faults import DriveFault, FaultPlan
+from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
+
+
+def _loop(robot, ctrl_cfg, mbus, ebus, plan=None, fault_dir=None, wall_from=3.0):
+    cfg = load_bus()
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_from=wall_from))
+    emu = emulator(ebus, cfg, plant, plan)
+    bring_up(mbus, emu, cfg)
+    sup = Supervisor(robot, q0, SupervisorLimits(settle_cycles=200))
+    loop = ControlLoop(
+        ArmIO(mbus, cfg),
+        make_controller("proposed", robot, ctrl_cfg),
+        sup,
+        LockstepClock(pump=emu.service),
+        fault_dir=fault_dir,
+    )
+    loop.start(q0)
+    return loop, sup, emu
+
+
+def test_supervised_sequence_position_then_force(robot, ctrl_cfg):
+    with buses(2) as (mbus, ebus):
+        loop, sup, _ = _loop(robot, ctrl_cfg, mbus, ebus)
+        loop.run(10)
+        assert sup.mode == Mode.IDLE
+        assert sup.submit(Request("position")).ok
+        loop.run(3000)
+        assert sup.mode == Mode.POSITION
+        assert sup.submit(Request("force_on", (2.0,))).ok
+        forces = []
+        loop.run(
+            3000,
+            on_cycle=lambda lp: forces.append(
+                lp.io.read.__self__ and lp.ring.scalar["force"][(lp.ring.k - 1) % lp.ring.n]
+            ),
+        )
+    assert sup.mode == Mode.FORCE
+    assert np.mean(forces[-1000:]) == pytest.approx(2.0, abs=0.05)
+    assert loop.stats.cycles == 6010 and loop.stats.incomplete_reads == 0
+
+
+def test_drive_fault_cuts_torque_in_the_same_cycle_and_dumps_the_ring(robot, ctrl_cfg, tmp_path):
+    plan = FaultPlan(drive_faults=(DriveFault(2, at_cycle=1500, cause_cycles=100),))
+    with buses(2) as (mbus, ebus):
+        loop, sup, _ = _loop(robot, ctrl_cfg, mbus, ebus, plan, fault_dir=tmp_path)
+        sup.submit(Request("position"))
+        sent = []
+        loop.run(
+            1600, on_cycle=lambda lp: sent.append(lp.ring.vec["tau"][(lp.ring.k - 1) % lp.ring.n].copy())
+        )
+        assert sup.mode == Mode.FAULT and "drive 2 in fault" in sup.fault_reason
+        # the SYNC of cycle 1500 brought the EMCY: that very cycle's RPDO carried zero torque
+        assert (
+            np.any(sent[1498] != 0.0) and np.all(sent[1499] == 0.0) and np.all(np.array(sent[1499:]) == 0.0)
+        )
+        assert not sup.submit(Request("fault_reset")).ok  # the cause lasts 100 cycles
+        assert len(loop.fault_files) == 1
+        dump = np.load(loop.fault_files[0])
+        assert len(dump["cycle"]) == 500 and dump["cycle"][-1] == 1500 and dump["mode"][-1] == "fault"
+        assert list(dump["cycle"]) == list(range(1001, 1501))
+
+
+def test_real_time_clock_runs_the_same_loop(robot, ctrl_cfg):
+    """A short run on real deadlines with the emulator in a thread; only counts are
+    checked (timing here is the VM's, not the code's)."""
+    cfg = load_bus()
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    with buses(2) as (mbus, ebus):
+        plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_x=None))
+        emu = emulator(ebus, cfg, plant)
+        bring_up(mbus, emu, cfg)
+        th = emu.start_thread()
+        try:
+            sup = Supervisor(robot, q0)
+            loop = ControlLoop(
+                ArmIO(mbus, cfg),
+                make_controller("proposed", robot, ctrl_cfg),
+                sup,
+                RealTimeClock(read_timeout=0.02),
+            )
+            loop.start(q0)
+            sup.submit(Request("position"))
+            stats = loop.run(300)
+        finally:
+            emu.stop()
+            th.join()
+    assert stats.cycles == 300 and 0 <= stats.last100_met <= 100
+    assert stats.max_latency_s >= 0.0 and stats.max_compute_s > 0.0
+
+
+def test_realtime_requests_are_refused_cleanly(monkeypatch):
+    def denied(*_):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", denied)
+    monkeypatch.setattr(os, "sched_setaffinity", denied)
+
+    class NoLock:
+        def mlockall(self, flags):
+            return -1
+
+    monkeypatch.setattr(rt_loop.ctypes, "CDLL", lambda *a, **k: NoLock())
+    lines = apply_realtime(RealtimeSettings(fifo_priority=80, cpus=(1,), lock_memory=True))
+    assert lines[0] == "SCHED_FIFO priority 80: refused (Operation not permitted)"
+    assert lines[1] == "CPU affinity [1]: refused (Operation not permitted)"
+    assert lines[2].startswith("mlockall: refused")
