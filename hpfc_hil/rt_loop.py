@@ -35,6 +35,7 @@ from drivers import cia402 as ds
 from drivers.arm_io import ArmIO
 from hpfc_hil.control import Controller, Measurement
 from hpfc_hil.supervisor import CycleInput, Mode, Supervisor
+from hpfc_hil.telemetry import TelemetryQueue, TelemetrySample, encode
 
 log = logging.getLogger(__name__)
 
@@ -192,6 +193,10 @@ class ControlLoop:
         self.fault_files: list[Path] = []
         self.period = supervisor.robot.sample_time
         self._hb_every = max(1, round(io.cfg.heartbeat_period_ms * 1e-3 / self.period))
+        #: T_ref accepted by a command, applied at the next cycle boundary
+        self.pending_t_ref: tuple[float, float, float] | None = None
+        #: where each cycle's telemetry sample goes (None: nowhere)
+        self.telemetry: TelemetryQueue | None = None
 
     def start(self, q0: tuple[float, float, float]) -> None:
         self.controller.reset(q0)
@@ -218,6 +223,9 @@ class ControlLoop:
         sup, io = self.supervisor, self.io
         mode_before = sup.mode
         refs = sup.begin_cycle()
+        t_ref, self.pending_t_ref = self.pending_t_ref, None
+        if t_ref is not None:
+            self.controller.set_t_ref(t_ref)  # type: ignore[attr-defined]  # validated by the command
         io.sync()
         if self.clock.pump is not None:
             self.clock.pump()
@@ -257,6 +265,28 @@ class ControlLoop:
             },
             {"fx_ref": refs.fx, "force": r.force, "latency": latency, "compute": compute},
         )
+        if self.telemetry is not None:
+            self.telemetry.push(
+                encode(
+                    TelemetrySample(
+                        s.cycles,
+                        s.cycles * self.period,
+                        sup.mode.value,
+                        it.saturated,
+                        it.q_hat,
+                        it.dq_hat,
+                        it.tau_d_hat,
+                        it.q_ref,
+                        it.X_hat,
+                        it.X_ref,
+                        it.force_filtered,
+                        refs.fx,
+                        tau,
+                        latency,
+                        compute,
+                    )
+                )
+            )
         if sup.mode == Mode.FAULT and mode_before != Mode.FAULT:
             log.error("fault at cycle %d: %s", s.cycles, sup.fault_reason)
             if self.fault_dir is not None:

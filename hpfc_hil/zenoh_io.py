@@ -1,0 +1,87 @@
+"""Zenoh sessions for the daemon and its clients: loopback by default, multicast scouting
+always off, explicit endpoints.
+
+* :class:`CommandServer` — queryables ``hpfc/cmd/<name>`` on the daemon; each query is
+  answered by :func:`hpfc_hil.commands.handle` (validation happens there; the loop is
+  never made to wait: accepted requests are queued for the next cycle boundary);
+* telemetry samples on ``hpfc/telemetry`` (binary, :mod:`hpfc_hil.telemetry`), status
+  JSON on ``hpfc/status`` at 10 Hz;
+* :func:`command` — the client side: zero replies is an error, never a silent success.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import zenoh
+
+from hpfc_hil import commands
+from hpfc_hil.config import default_config_dir
+
+CMD_PREFIX = "hpfc/cmd"
+TELEMETRY_KEY = "hpfc/telemetry"
+STATUS_KEY = "hpfc/status"
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class NoDaemonError(RuntimeError):
+    """No daemon answered a command."""
+
+
+def session_config(
+    listen: list[str] | None = None, connect: list[str] | None = None, path: Path | None = None
+) -> zenoh.Config:
+    """``config/zenoh.json5`` (or ``path``) with the endpoints overridden; scouting off."""
+    cfg = zenoh.Config.from_file(str(path or default_config_dir() / "zenoh.json5"))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    if listen is not None:
+        cfg.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect is not None:
+        cfg.insert_json5("listen/endpoints", "[]")
+        cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    return cfg
+
+
+class CommandServer:
+    def __init__(self, session: zenoh.Session, loop):
+        self.loop = loop
+        self.session = session
+        self._queryable = session.declare_queryable(f"{CMD_PREFIX}/*", self._on_query)
+        self._status_pub = session.declare_publisher(STATUS_KEY)
+        self._telemetry_pub = session.declare_publisher(TELEMETRY_KEY)
+        self._stop = threading.Event()
+        self._status_thread = threading.Thread(target=self._status_loop, name="status", daemon=True)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        name = str(query.key_expr).rsplit("/", 1)[-1]
+        payload = query.payload.to_bytes() if query.payload is not None else None
+        reply = commands.handle(self.loop, name, payload)
+        query.reply(query.key_expr, json.dumps(reply))
+
+    def publish_telemetry(self, data: bytes) -> None:
+        self._telemetry_pub.put(data)
+
+    def _status_loop(self) -> None:
+        while not self._stop.wait(0.1):
+            self._status_pub.put(json.dumps(commands.status(self.loop)))
+
+    def start(self) -> CommandServer:
+        self._status_thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self._status_thread.join(timeout=2)
+        self._queryable.undeclare()
+
+
+def command(session: zenoh.Session, name: str, payload: dict | None = None, timeout: float = 2.0) -> dict:
+    """Send one command; raise :class:`NoDaemonError` if nobody answers."""
+    body = json.dumps(payload or {})
+    replies = list(session.get(f"{CMD_PREFIX}/{name}", payload=body, timeout=timeout))
+    for r in replies:
+        if r.ok is not None:
+            return json.loads(r.ok.payload.to_string())
+    raise NoDaemonError(f"no daemon answered {CMD_PREFIX}/{name} within {timeout:g} s")

@@ -1,0 +1,111 @@
+"""Commands and telemetry over real Zenoh sessions on loopback (multicast scouting off,
+explicit tcp/127.0.0.1 endpoints)."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+import zenoh
+from bus_helpers import bring_up, buses, emulator
+
+from drivers.arm_io import ArmIO
+from drivers.bus_config import load_bus
+from hpfc_hil.control import make_controller
+from hpfc_hil.demo import q0_reference
+from hpfc_hil.rt_loop import ControlLoop, LockstepClock
+from hpfc_hil.supervisor import Mode, Supervisor, SupervisorLimits
+from hpfc_hil.telemetry import SAMPLE, PublisherThread, TelemetryQueue, decode
+from hpfc_hil.zenoh_io import TELEMETRY_KEY, CommandServer, NoDaemonError, command, session_config
+from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def daemon(robot, ctrl_cfg):
+    cfg = load_bus()
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    with buses(2) as (mbus, ebus):
+        plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_x=None))
+        emu = emulator(ebus, cfg, plant)
+        bring_up(mbus, emu, cfg)
+        sup = Supervisor(robot, q0, SupervisorLimits(settle_cycles=100))
+        loop = ControlLoop(
+            ArmIO(mbus, cfg),
+            make_controller("proposed", robot, ctrl_cfg),
+            sup,
+            LockstepClock(pump=emu.service),
+        )
+        loop.start(q0)
+        server_session = zenoh.open(session_config(listen=[endpoint]))
+        server = CommandServer(server_session, loop).start()
+        client = zenoh.open(session_config(connect=[endpoint]))
+        time.sleep(0.3)  # let the client's session reach the daemon's
+        try:
+            yield loop, server, client
+        finally:
+            server.close()
+            client.close()
+            server_session.close()
+
+
+def test_commands_are_validated_and_applied_at_the_cycle_boundary(daemon):
+    loop, _, client = daemon
+    assert command(client, "status")["mode"] == "idle"
+    r = command(client, "force_on", {"fx": 2.0})
+    assert not r["ok"] and "force control starts from a settled position" in r["error"]
+    assert command(client, "force_on", {"fx": "two"})["error"] == "fx = 'two'; accepted: a finite number"
+    assert command(client, "force_on", {"f": 2})["error"] == "force_on: unknown field 'f'; accepted: fx"
+    assert "x = 0.9; accepted: [-0.05, 0.61]" in command(client, "ref", {"x": 0.9, "y": 0, "phi": 0})["error"]
+    assert "tref: t_ref[2]" in command(client, "tref", {"t_ref": [1.0, 1.0, 0.001]})["error"]
+    assert loop.supervisor.mode == Mode.IDLE  # nothing changed
+    assert command(client, "position")["ok"]
+    assert loop.supervisor.mode == Mode.IDLE  # not before the boundary
+    loop.run(1)
+    assert loop.supervisor.mode == Mode.POSITION
+    assert command(client, "tref", {"t_ref": [1.2, 0.5, 0.7]})["ok"]
+    loop.run(6000)  # the joint move settles to 2 mrad in a few seconds
+    assert loop.controller.t_ref == (1.2, 0.5, 0.7)
+    r = command(client, "force_on", {"fx": 2.0})
+    assert r["ok"], r
+    loop.run(1)
+    st = command(client, "status")
+    assert st["mode"] == "force" and st["cycles"] == 6002
+
+
+def test_no_daemon_is_an_error_not_a_silent_success():
+    client = zenoh.open(session_config(connect=[f"tcp/127.0.0.1:{free_port()}"]))
+    try:
+        with pytest.raises(NoDaemonError, match="no daemon answered hpfc/cmd/status"):
+            command(client, "status", timeout=0.5)
+    finally:
+        client.close()
+
+
+def test_telemetry_arrives_complete_and_decodes(daemon):
+    loop, server, client = daemon
+    got: list[bytes] = []
+    sub = client.declare_subscriber(TELEMETRY_KEY, lambda s: got.append(bytes(s.payload.to_bytes())))
+    time.sleep(0.3)
+    loop.telemetry = TelemetryQueue()
+    pub = PublisherThread(loop.telemetry, server.publish_telemetry).start()
+    command(client, "position")
+    loop.run(2000)
+    pub.stop()
+    deadline = time.monotonic() + 5
+    while len(got) < 2000 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    sub.undeclare()
+    assert loop.telemetry.queued == loop.telemetry.published == 2000 and loop.telemetry.dropped == 0
+    assert len(got) == 2000 and all(len(g) == SAMPLE.size for g in got)
+    first, last = decode(got[0]), decode(got[-1])
+    assert first.cycle == 1 and last.cycle == 2000 and last.mode == "position"
+    assert [decode(g).cycle for g in got] == list(range(1, 2001))
