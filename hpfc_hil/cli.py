@@ -7,6 +7,7 @@ import json
 import logging
 import math
 import sys
+import time
 from pathlib import Path
 
 from hpfc_hil.config import ConfigError, load_controller, load_robot
@@ -15,7 +16,7 @@ from hpfc_hil.demo import demo, demo_over_bus
 
 log = logging.getLogger("hpfc")
 
-EXIT_OK, EXIT_USAGE, EXIT_CONFIG = 0, 2, 3
+EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_CONFIG, EXIT_NO_DAEMON = 0, 1, 2, 3, 4
 
 
 def _number(name: str, lo: float, hi: float, lo_open: bool = True):
@@ -96,7 +97,122 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--short", action="store_true", help="the short variant of each scenario (seconds)")
     r.add_argument("--only", nargs="+", default=None, help="run only these run labels")
     r.add_argument("--out", type=Path, default=Path("runs"), help="output directory (default: runs/)")
+    dm = sub.add_parser("daemon", help="run the 1 kHz control daemon (bring-up, loop, Zenoh, systemd notify)")
+    dm.add_argument(
+        "--sim", action="store_true", help="the emulated arm in this process instead of bus.yaml's bus"
+    )
+    dm.add_argument("--controller", choices=CONTROLLER_NAMES, default="proposed")
+    dm.add_argument("--gain-set", choices=("2N", "5N"), default="2N", help="baseline gains (hpfc, drac)")
+    dm.add_argument("--listen", default="tcp/127.0.0.1:7447", help="Zenoh endpoint to listen on")
+    dm.add_argument("--fifo-priority", type=int, default=0, help="SCHED_FIFO priority 1-99 (0: off)")
+    dm.add_argument("--cpus", type=int, nargs="*", default=[], help="CPU affinity")
+    dm.add_argument("--mlockall", action="store_true", help="lock the process's memory")
+    dm.add_argument("--seconds", type=_positive("--seconds", 1e7), default=None, help="stop after this long")
+    dm.add_argument(
+        "--overrun-limit",
+        type=int,
+        default=None,
+        help="consecutive overruns that fault the loop (default 5; 1000 with --sim)",
+    )
+    dm.add_argument(
+        "--missing-cycles",
+        type=int,
+        default=None,
+        help="cycles a TPDO may be missing before a fault (default 3; 50 with --sim, whose "
+        "emulator shares this interpreter and its scheduling)",
+    )
+    for name, help_ in (
+        ("status", "mode, fault and loop counters of the running daemon"),
+        ("position", "joint move to q0_ref"),
+        ("stop", "torque off"),
+        ("fault-reset", "leave fault for idle, once the cause is gone"),
+    ):
+        c = sub.add_parser(name, help=help_)
+        _client_args(c)
+    c = sub.add_parser("ref", help="workspace reference X Y PHI, or --joint Q1 Q2 Q3")
+    c.add_argument("values", type=float, nargs=3, metavar="V")
+    c.add_argument("--joint", action="store_true", help="the three values are joint angles [rad]")
+    _client_args(c)
+    c = sub.add_parser("force", help="force control: `force on --fx N` or `force off`")
+    c.add_argument("state", choices=("on", "off"))
+    c.add_argument("--fx", type=float, default=None, help="F_x^ref [N] (with on)")
+    _client_args(c)
+    c = sub.add_parser("tref", help="PFC target response times T1 T2 T3 [s]")
+    c.add_argument("values", type=float, nargs=3, metavar="T")
+    _client_args(c)
+    c = sub.add_parser("watch", help="print the daemon's status twice a second")
+    c.add_argument("--seconds", type=float, default=None, help="stop after this long (default: until Ctrl-C)")
+    _client_args(c)
     return p
+
+
+def _client_args(c: argparse.ArgumentParser) -> None:
+    c.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the daemon's Zenoh endpoint")
+    c.add_argument("--json", action="store_true", help="print the reply as JSON")
+    c.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the daemon")
+
+
+def _client(args: argparse.Namespace) -> int:
+    import zenoh  # noqa: PLC0415 - only the client commands need it
+
+    from hpfc_hil.zenoh_io import NoDaemonError, command, session_config  # noqa: PLC0415
+
+    name, payload = {
+        "status": ("status", None),
+        "position": ("position", None),
+        "stop": ("stop", None),
+        "fault-reset": ("fault_reset", None),
+        "tref": ("tref", {"t_ref": getattr(args, "values", None)}),
+        "watch": ("status", None),
+    }.get(args.command, (None, None))
+    if args.command == "ref":
+        v = args.values
+        name, payload = (
+            ("ref_joint", {"q": v}) if args.joint else ("ref", {"x": v[0], "y": v[1], "phi": v[2]})
+        )
+    elif args.command == "force":
+        if args.state == "on" and args.fx is None:
+            print("hpfc force on: --fx is required (F_x^ref in N)", file=sys.stderr)
+            return EXIT_USAGE
+        name, payload = ("force_on", {"fx": args.fx}) if args.state == "on" else ("force_off", None)
+    session = zenoh.open(session_config(connect=[args.connect]))
+    try:
+        deadline = (
+            None if args.command != "watch" or args.seconds is None else time.monotonic() + args.seconds
+        )
+        while True:
+            try:
+                reply = command(session, name, payload, timeout=args.timeout)
+            except NoDaemonError as e:
+                print(
+                    f"hpfc {args.command}: {e} (is `hpfc daemon` running and listening on {args.connect}?)",
+                    file=sys.stderr,
+                )
+                return EXIT_NO_DAEMON
+            if args.json:
+                print(json.dumps(reply))
+            elif not reply.get("ok"):
+                pass
+            elif args.command in ("status", "watch"):
+                print(
+                    f"mode {reply['mode']}"
+                    + (f" (fault: {reply['fault']})" if reply["fault"] else "")
+                    + f"  cycles {reply['cycles']}  on time (last 100) {reply['deadline_met_last_100']}%"
+                    + f"  overruns {reply['overruns']}",
+                    flush=True,
+                )
+            else:
+                print("ok")
+            if not reply.get("ok"):
+                print(f"hpfc {args.command}: refused: {reply.get('error')}", file=sys.stderr)
+                return EXIT_REFUSED
+            if args.command != "watch" or (deadline is not None and time.monotonic() >= deadline):
+                return EXIT_OK
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        return EXIT_OK
+    finally:
+        session.close()
 
 
 def _nonnegative(name: str, hi: float):
@@ -115,6 +231,10 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
+    if args.command in ("status", "position", "stop", "fault-reset", "ref", "force", "tref", "watch"):
+        return _client(args)
+    if args.command == "daemon":
+        return _daemon(args, robot, cfg)
     if args.command == "reproduce":
         return _reproduce(args, robot, cfg)
     if args.command == "sim":
@@ -136,6 +256,35 @@ def main(argv: list[str] | None = None) -> int:
             for k, v in figures.items():
                 print(f"  {k:28s} {v:10.4f}")
     return EXIT_OK
+
+
+def _daemon(args: argparse.Namespace, robot, cfg) -> int:
+    from drivers.bus_config import load_bus  # noqa: PLC0415
+    from hpfc_hil.daemon import DaemonOptions, run_daemon  # noqa: PLC0415
+    from hpfc_hil.rt_loop import RealtimeSettings  # noqa: PLC0415
+    from hpfc_hil.supervisor import SupervisorLimits  # noqa: PLC0415
+
+    try:
+        bus = load_bus(args.config_dir / "bus.yaml" if args.config_dir else None)
+    except ConfigError as e:
+        print(f"hpfc: config error: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    if not 0 <= args.fifo_priority <= 99:
+        print(f"hpfc daemon: --fifo-priority = {args.fifo_priority}; accepted: 0-99", file=sys.stderr)
+        return EXIT_USAGE
+    opts = DaemonOptions(
+        sim=args.sim,
+        controller=args.controller,
+        gain_set=args.gain_set,
+        zenoh_listen=(args.listen,),
+        realtime=RealtimeSettings(args.fifo_priority, tuple(args.cpus), args.mlockall),
+        limits=SupervisorLimits(
+            overrun_limit=max(1, args.overrun_limit or (1000 if args.sim else 5)),
+            missing_cycles=max(1, args.missing_cycles or (50 if args.sim else 3)),
+        ),
+        seconds=args.seconds,
+    )
+    return run_daemon(robot, cfg, bus, opts)
 
 
 def _reproduce(args: argparse.Namespace, robot, cfg) -> int:

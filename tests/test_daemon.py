@@ -1,0 +1,101 @@
+"""The daemon as systemd runs it: notify protocol on a real datagram socket, SIGTERM
+handling, and the unit file checked by systemd-analyze."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hpfc_hil.sd_notify import Notifier
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_notify_sends_datagrams_to_the_socket(tmp_path):
+    path = str(tmp_path / "notify.sock")
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as srv:
+        srv.bind(path)
+        n = Notifier(path)
+        assert n.notify(READY=1, STATUS="mode idle")
+        assert srv.recv(1024) == b"READY=1\nSTATUS=mode idle"
+        n.close()
+    assert not Notifier("").notify(READY=1)  # outside systemd: a no-op
+
+
+def test_abstract_socket_names(tmp_path):
+    name = f"hpfc-test-{os.getpid()}"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as srv:
+        srv.bind("\0" + name)
+        Notifier("@" + name).notify(WATCHDOG=1)
+        assert srv.recv(64) == b"WATCHDOG=1"
+
+
+def test_daemon_notifies_and_stops_cleanly_on_sigterm(tmp_path):
+    path = str(tmp_path / "notify.sock")
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as srv:
+        srv.bind(path)
+        srv.settimeout(60)
+        env = {**os.environ, "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000", "WATCHDOG_PID": ""}
+        port = _free_port()
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "hpfc_hil.cli", "daemon", "--sim", "--listen", f"tcp/127.0.0.1:{port}"],
+            env=env,
+            cwd=tmp_path,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            msgs = [srv.recv(4096).decode()]
+            assert msgs[0].startswith("READY=1"), msgs
+            while not any("WATCHDOG=1" in m for m in msgs):
+                msgs.append(srv.recv(4096).decode())
+            t0 = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            rc = proc.wait(timeout=30)
+            stop_s = time.monotonic() - t0
+            srv.settimeout(1)
+            while True:
+                try:
+                    msgs.append(srv.recv(4096).decode())
+                except TimeoutError:
+                    break
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        err = proc.stderr.read() if proc.stderr else ""
+    assert rc == 0, err
+    assert any(m.startswith("STATUS=mode idle") for m in msgs)
+    assert any(m.startswith("STOPPING=1") for m in msgs)
+    assert "daemon stopped after" in err
+    print(f"SIGTERM to exit: {stop_s:.3f} s")  # reported; no wall-clock assertion
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_unit_file_passes_systemd_analyze_verify(tmp_path):
+    """The shipped unit, with its /opt/hpfc-hil prefix pointed at this checkout."""
+    unit = (
+        (ROOT / "config" / "hpfc.service")
+        .read_text()
+        .replace("/opt/hpfc-hil/.venv/bin/hpfc", str(Path(sys.executable).parent / "hpfc"))
+        .replace("/opt/hpfc-hil", str(ROOT))
+    )
+    path = tmp_path / "hpfc.service"
+    path.write_text(unit)
+    r = subprocess.run(["systemd-analyze", "verify", str(path)], capture_output=True, text=True, check=False)
+    assert r.returncode == 0, r.stderr
+    assert "Type=notify" in unit and "WatchdogSec=" in unit and "LimitMEMLOCK=infinity" in unit
