@@ -101,6 +101,13 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument(
         "--sim", action="store_true", help="the emulated arm in this process instead of bus.yaml's bus"
     )
+    dm.add_argument(
+        "--interface",
+        choices=("virtual", "socketcan", "udp_multicast"),
+        default=None,
+        help="python-can interface (default: bus.yaml)",
+    )
+    dm.add_argument("--channel", default=None, help="bus channel, e.g. can0 (default: bus.yaml)")
     dm.add_argument("--controller", choices=CONTROLLER_NAMES, default="proposed")
     dm.add_argument("--gain-set", choices=("2N", "5N"), default="2N", help="baseline gains (hpfc, drac)")
     dm.add_argument("--listen", default="tcp/127.0.0.1:7447", help="Zenoh endpoint to listen on")
@@ -274,6 +281,8 @@ def _daemon(args: argparse.Namespace, robot, cfg) -> int:
         return EXIT_USAGE
     opts = DaemonOptions(
         sim=args.sim,
+        interface=args.interface,
+        channel=args.channel,
         controller=args.controller,
         gain_set=args.gain_set,
         zenoh_listen=(args.listen,),

@@ -42,6 +42,8 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class DaemonOptions:
     sim: bool = False
+    interface: str | None = None  #: override bus.yaml's interface
+    channel: str | None = None  #: override bus.yaml's channel
     controller: str = "proposed"
     gain_set: str = "2N"
     zenoh_listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
@@ -81,7 +83,7 @@ def run_daemon(
         emu.power_on()
         emu_thread = emu.start_thread()
     else:
-        bus = open_bus(bus_cfg, "master")
+        bus = open_bus(bus_cfg, "master", opts.interface, opts.channel)
     master = Master(bus, bus_cfg)
     session = server = publisher = None
     try:

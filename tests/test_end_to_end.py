@@ -1,0 +1,111 @@
+"""End to end: `hpfc sim` and `hpfc daemon` as separate processes on the netns
+udp_multicast bus, the CLI running a 2 N force experiment, the result read from
+telemetry. Runs where the suite runs in a private network namespace (CI); skips
+elsewhere, saying why."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from drivers.bus_open import only_loopback
+from hpfc_hil.telemetry import decode
+from hpfc_hil.zenoh_io import TELEMETRY_KEY, session_config
+
+pytestmark = pytest.mark.skipif(
+    not only_loopback()[0],
+    reason="needs a private network namespace with lo alone; `.ci/run` runs the suite inside `unshare -n`",
+)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cli(*args: str, endpoint: str) -> tuple[int, dict]:
+    r = subprocess.run(
+        [sys.executable, "-m", "hpfc_hil.cli", *args, "--connect", endpoint, "--json"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=60,
+    )
+    return r.returncode, json.loads(r.stdout.strip().splitlines()[-1]) if r.stdout.strip() else {}
+
+
+def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    py = [sys.executable, "-m", "hpfc_hil.cli"]
+    sim = subprocess.Popen(
+        [*py, "sim", "--interface", "udp_multicast", "--mount-from", "2.0"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        cwd=tmp_path,
+    )
+    time.sleep(3.0)  # PyBullet loads
+    daemon = subprocess.Popen(
+        [
+            *py,
+            "daemon",
+            "--interface",
+            "udp_multicast",
+            "--listen",
+            endpoint,
+            "--missing-cycles",
+            "50",
+            "--overrun-limit",
+            "1000",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+    )
+    samples: list[bytes] = []
+    session = zenoh.open(session_config(connect=[endpoint]))
+    try:
+        for _ in range(60):
+            rc, st = _cli("status", endpoint=endpoint)
+            if rc == 0:
+                break
+            time.sleep(0.5)
+        assert rc == 0 and st["mode"] == "idle", st
+        sub = session.declare_subscriber(TELEMETRY_KEY, lambda s: samples.append(bytes(s.payload.to_bytes())))
+        assert _cli("position", endpoint=endpoint)[0] == 0
+        for _ in range(40):  # wait for the move to settle, then ask for force control
+            rc, r = _cli("force", "on", "--fx", "2", endpoint=endpoint)
+            if rc == 0:
+                break
+            assert "not settled" in r.get("error", ""), r
+            time.sleep(0.5)
+        assert rc == 0, r
+        time.sleep(6.0)
+        rc, st = _cli("status", endpoint=endpoint)
+        sub.undeclare()
+    finally:
+        session.close()
+        daemon.send_signal(signal.SIGTERM)
+        d_rc = daemon.wait(timeout=30)
+        sim.send_signal(signal.SIGTERM)
+        sim.wait(timeout=30)
+    err = daemon.stderr.read() if daemon.stderr else ""
+    assert d_rc == 0, err
+    assert st["mode"] == "force", st
+    dec = [decode(s) for s in samples]
+    force_phase = [d for d in dec if d.mode == "force"]
+    last = np.array([d.force for d in force_phase[-1000:]])
+    assert len(force_phase) > 3000
+    assert last.mean() == pytest.approx(2.0, abs=0.05)
+    assert all(
+        abs(t) <= lim + 1e-6 for d in dec for t, lim in zip(d.tau, (20.736, 20.736, 12.672), strict=True)
+    )
