@@ -116,6 +116,12 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--mlockall", action="store_true", help="lock the process's memory")
     dm.add_argument("--seconds", type=_positive("--seconds", 1e7), default=None, help="stop after this long")
     dm.add_argument(
+        "--sim-mount-from",
+        type=_nonnegative("--sim-mount-from", 1e6),
+        default=0.0,
+        help="--sim: earliest time the mount appears [s]; it waits for the arm to be out of its way",
+    )
+    dm.add_argument(
         "--overrun-limit",
         type=int,
         default=None,
@@ -159,7 +165,7 @@ def _client_args(c: argparse.ArgumentParser) -> None:
     c.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the daemon")
 
 
-def _client(args: argparse.Namespace) -> int:
+def _client(args: argparse.Namespace, robot) -> int:
     import zenoh  # noqa: PLC0415 - only the client commands need it
 
     from hpfc_hil.zenoh_io import NoDaemonError, command, session_config  # noqa: PLC0415
@@ -183,6 +189,14 @@ def _client(args: argparse.Namespace) -> int:
             return EXIT_USAGE
         name, payload = ("force_on", {"fx": args.fx}) if args.state == "on" else ("force_off", None)
     session = zenoh.open(session_config(connect=[args.connect]))
+    latest: list[bytes] = []
+    if args.command == "watch":
+        from hpfc_hil.zenoh_io import TELEMETRY_KEY  # noqa: PLC0415
+
+        def keep(sample) -> None:
+            latest[:] = [bytes(sample.payload.to_bytes())]
+
+        session.declare_subscriber(TELEMETRY_KEY, keep)
     try:
         deadline = (
             None if args.command != "watch" or args.seconds is None else time.monotonic() + args.seconds
@@ -210,6 +224,8 @@ def _client(args: argparse.Namespace) -> int:
                 )
             else:
                 print("ok")
+            if args.command == "watch" and latest and not args.json:
+                print("  " + _telemetry_line(latest[-1], robot.torque_limits), flush=True)
             if not reply.get("ok"):
                 print(f"hpfc {args.command}: refused: {reply.get('error')}", file=sys.stderr)
                 return EXIT_REFUSED
@@ -220,6 +236,22 @@ def _client(args: argparse.Namespace) -> int:
         return EXIT_OK
     finally:
         session.close()
+
+
+def _telemetry_line(data: bytes, lim: tuple[float, ...]) -> str:
+    """The latest sample in one line: forces, workspace against references, torques
+    against limits, loop timing."""
+    from hpfc_hil.telemetry import decode  # noqa: PLC0415
+
+    s = decode(data)
+    taus = " ".join(
+        f"{t:+6.2f}/{m:.1f}{'!' if sat else ''}" for t, m, sat in zip(s.tau, lim, s.saturated, strict=True)
+    )
+    return (
+        f"F {s.force:6.3f} N (ref {s.fx_ref:.2f})  X ({s.X_hat[0]:.4f}, {s.X_hat[1]:+.4f}, {s.X_hat[2]:+.4f})"
+        f" ref ({s.X_ref[0]:.4f}, {s.X_ref[1]:+.4f}, {s.X_ref[2]:+.4f})  tau {taus} N m"
+        f"  latency {s.latency * 1e6:5.0f} us  compute {s.compute * 1e6:4.0f} us"
+    )
 
 
 def _nonnegative(name: str, hi: float):
@@ -239,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
     if args.command in ("status", "position", "stop", "fault-reset", "ref", "force", "tref", "watch"):
-        return _client(args)
+        return _client(args, robot)
     if args.command == "daemon":
         return _daemon(args, robot, cfg)
     if args.command == "reproduce":
@@ -292,6 +324,7 @@ def _daemon(args: argparse.Namespace, robot, cfg) -> int:
             missing_cycles=max(1, args.missing_cycles or (50 if args.sim else 3)),
         ),
         seconds=args.seconds,
+        sim_mount_from=args.sim_mount_from,
     )
     return run_daemon(robot, cfg, bus, opts)
 

@@ -50,6 +50,9 @@ class DaemonOptions:
     realtime: RealtimeSettings = field(default_factory=RealtimeSettings)
     limits: SupervisorLimits = field(default_factory=SupervisorLimits)
     seconds: float | None = None  #: stop by itself after this long (tests, demos)
+    #: --sim: the earliest time the emulated mount is put in place [s of loop time]; it waits
+    #: anyway until the arm is out of its way (the stretched start pose lies through it)
+    sim_mount_from: float = 0.0
     fault_dir: Path = Path("runs/faults")
 
 
@@ -77,7 +80,10 @@ def run_daemon(
         bus: can.BusABC = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
         ebus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
         plant = PybulletArmPlant(
-            robot, PybulletOptions(reference_pose=q0_reference(robot, ctrl_cfg.ik.elbow))
+            robot,
+            PybulletOptions(
+                reference_pose=q0_reference(robot, ctrl_cfg.ik.elbow), mount_from=opts.sim_mount_from
+            ),
         )
         emu = ArmEmulator(ebus, bus_cfg, plant)
         emu.power_on()

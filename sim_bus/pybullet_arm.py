@@ -18,8 +18,8 @@ Built from ``config/robot.yaml`` (a URDF is generated from it):
   sphere; the load cell's compliance in series with the contact is PyBullet's soft
   contact (``contactStiffness``, ``contactDamping``); the load cell reads the contact
   normal force along the end-effector axis, plus Gaussian noise (seeded);
-* the mount can be put in place after the start (the stretched start pose lies through
-  it): ``mount_from`` [s].
+* the mount is put in place at ``mount_from`` [s] or later, as soon as no part of the arm
+  is where it goes (the stretched start pose lies through it).
 """
 
 from __future__ import annotations
@@ -198,6 +198,18 @@ class PybulletArmPlant:
             physicsClientId=c,
         )
 
+    def _clear_of_mount(self) -> bool:
+        """The mount is only put in place once no part of the arm is where it goes (an
+        operator installs it after the arm has moved out of the way)."""
+        x_max = self.opt.mount_x - self.opt.tip_radius - 1e-3  # type: ignore[operator]
+        th, x = 0.0, 0.0
+        for q, length in zip(self._q, self.arm_lengths, strict=True):
+            th += q
+            x += length * math.cos(th)
+            if x >= x_max:
+                return False
+        return True
+
     def reset(self, q: Vec3, dq: Vec3 = (0.0, 0.0, 0.0)) -> None:
         for j, d, qi, vi in zip(self.joints, self.discs, q, dq, strict=True):
             pb.resetJointState(self.body, j, qi, vi, physicsClientId=self.client)
@@ -218,7 +230,12 @@ class PybulletArmPlant:
 
     def step(self, tau: Vec3) -> None:
         o, c = self.opt, self.client
-        if o.mount_x is not None and self.mount is None and self.t >= o.mount_from - 1e-12:
+        if (
+            o.mount_x is not None
+            and self.mount is None
+            and self.t >= o.mount_from - 1e-12
+            and self._clear_of_mount()
+        ):
             self._place_mount()
         for _ in range(o.substeps):
             self._apply_pushes()
