@@ -62,4 +62,9 @@ def run_emulator(
         plant.close()
         bus.shutdown()
     log.info("emulator stopped after %d SYNCs: %s", emu.stats.syncs, emu.stats)
+    log.info(
+        "drive states at exit: %s; NMT: %s",
+        ", ".join(f"{d.cfg.node_id}: {d.sm.state.value}" for d in emu.drives),
+        ", ".join(f"{n}: {s:#04x}" for n, s in emu.nmt.items()),
+    )
     return emu.stats

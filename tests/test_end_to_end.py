@@ -49,7 +49,8 @@ def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
     sim = subprocess.Popen(
         [*py, "sim", "--interface", "udp_multicast", "--mount-from", "2.0"],
         stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
         cwd=tmp_path,
     )
     time.sleep(3.0)  # PyBullet loads
@@ -94,13 +95,19 @@ def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
         sub.undeclare()
     finally:
         session.close()
-        daemon.send_signal(signal.SIGTERM)
+        daemon.send_signal(signal.SIGTERM)  # in force mode
         d_rc = daemon.wait(timeout=30)
         sim.send_signal(signal.SIGTERM)
         sim.wait(timeout=30)
     err = daemon.stderr.read() if daemon.stderr else ""
+    sim_log = sim.stderr.read() if sim.stderr else ""
     assert d_rc == 0, err
     assert st["mode"] == "force", st
+    # the SIGTERM disabled the drives on the bus: controlword 0 (switch on disabled), NMT stopped
+    assert (
+        "drive states at exit: 1: switch on disabled, 2: switch on disabled, 3: switch on disabled" in sim_log
+    )
+    assert "NMT: 1: 0x04, 2: 0x04, 3: 0x04" in sim_log
     dec = [decode(s) for s in samples]
     force_phase = [d for d in dec if d.mode == "force"]
     last = np.array([d.force for d in force_phase[-1000:]])

@@ -109,3 +109,31 @@ def test_telemetry_arrives_complete_and_decodes(daemon):
     first, last = decode(got[0]), decode(got[-1])
     assert first.cycle == 1 and last.cycle == 2000 and last.mode == "position"
     assert [decode(g).cycle for g in got] == list(range(1, 2001))
+
+
+def test_bad_commands_are_rejected_with_reasons_and_change_nothing(daemon):
+    loop, _, client = daemon
+    from hpfc_hil.zenoh_io import CMD_PREFIX  # noqa: PLC0415
+
+    def raw(name: str, body: str) -> dict:
+        import json  # noqa: PLC0415
+
+        reply = next(iter(client.get(f"{CMD_PREFIX}/{name}", payload=body, timeout=2.0)))
+        return json.loads(reply.ok.payload.to_string())
+
+    before = (loop.supervisor.mode, loop.supervisor.refs)
+    cases = [
+        ("force_on", '{"fx": NaN}', "fx = nan; accepted: a finite number"),
+        ("force_on", '{"fx": Infinity}', "fx = inf; accepted: a finite number"),
+        ("force_on", '{"fx": 500}', "accepted: one value in (0, 50] N"),
+        ("force_on", '{"fx": 2.0}', "force control starts from a settled position"),  # from idle
+        ("ref", '{"x": 0.55, "y": 0.3, "phi": 1.0}', "accepted: a wrist distance in"),  # unreachable
+        ("dance", "{}", "unknown command 'dance'; accepted: status, position"),
+        ("ref", '{"x": 0.3,', "ref: the payload is not JSON"),
+        ("ref_joint", "[1, 2, 3]", "the payload is list; accepted: a JSON object"),
+    ]
+    for name, body, msg in cases:
+        r = raw(name, body)
+        assert r["ok"] is False and msg in r["error"], (name, body, r)
+    loop.run(3)
+    assert (loop.supervisor.mode, loop.supervisor.refs) == before
