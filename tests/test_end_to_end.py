@@ -116,3 +116,59 @@ def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
     assert all(
         abs(t) <= lim + 1e-6 for d in dec for t, lim in zip(d.tau, (20.736, 20.736, 12.672), strict=True)
     )
+
+
+def test_emulator_killed_mid_run_the_daemon_faults_and_stays_up(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    py = [sys.executable, "-m", "hpfc_hil.cli"]
+    sim = subprocess.Popen(
+        [*py, "sim", "--interface", "udp_multicast"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        cwd=tmp_path,
+    )
+    time.sleep(3.0)
+    daemon = subprocess.Popen(
+        [
+            *py,
+            "daemon",
+            "--interface",
+            "udp_multicast",
+            "--listen",
+            endpoint,
+            "--missing-cycles",
+            "50",
+            "--overrun-limit",
+            "1000",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+    )
+    try:
+        for _ in range(60):
+            rc, st = _cli("status", endpoint=endpoint)
+            if rc == 0:
+                break
+            time.sleep(0.5)
+        assert rc == 0 and st["mode"] == "idle", st
+        assert _cli("position", endpoint=endpoint)[0] == 0
+        time.sleep(1.0)
+        sim.kill()
+        sim.wait(timeout=10)
+        for _ in range(20):
+            rc, st = _cli("status", endpoint=endpoint)
+            if st.get("mode") == "fault":
+                break
+            time.sleep(0.25)
+        assert rc == 0 and st["mode"] == "fault" and "TPDO missing" in st["fault"], st
+        assert st["fault_files"], st  # the ring of the last cycles was written
+        rc, r = _cli("fault-reset", endpoint=endpoint)
+        assert rc == 1 and "the cause is still present" in r["error"]  # the drives are gone
+        assert daemon.poll() is None  # still up
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+        daemon.send_signal(signal.SIGTERM)
+        daemon.wait(timeout=30)
