@@ -43,20 +43,27 @@ def _cli(*args: str, endpoint: str) -> tuple[int, dict]:
     return r.returncode, json.loads(r.stdout.strip().splitlines()[-1]) if r.stdout.strip() else {}
 
 
-def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    py = [sys.executable, "-m", "hpfc_hil.cli"]
+PY = [sys.executable, "-m", "hpfc_hil.cli"]
+
+
+def _start_sim(cwd, *args: str) -> subprocess.Popen:
+    """`hpfc sim` on the netns udp_multicast bus; its log on stderr (a pipe)."""
     sim = subprocess.Popen(
-        [*py, "sim", "--interface", "udp_multicast", "--mount-from", "2.0"],
+        [*PY, "sim", "--interface", "udp_multicast", *args],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
-        cwd=tmp_path,
+        cwd=cwd,
     )
     time.sleep(3.0)  # PyBullet loads
+    return sim
+
+
+def _start_daemon(cwd, endpoint: str) -> subprocess.Popen:
+    """`hpfc daemon` on the same bus, answering on ``endpoint``; returns once it does."""
     daemon = subprocess.Popen(
         [
-            *py,
+            *PY,
             "daemon",
             "--interface",
             "udp_multicast",
@@ -70,17 +77,26 @@ def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
-        cwd=tmp_path,
+        cwd=cwd,
     )
+    for _ in range(60):
+        rc, st = _cli("status", endpoint=endpoint)
+        if rc == 0:
+            break
+        time.sleep(0.5)
+    assert rc == 0 and st["mode"] == "idle", st
+    return daemon
+
+
+def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    # the mount appears 2 s (of the emulator's SYNC time) in, once the joint move has taken
+    # the tip back from the stretched start pose
+    sim = _start_sim(tmp_path, "--mount-from", "2.0")
+    daemon = _start_daemon(tmp_path, endpoint)
     samples: list[bytes] = []
     session = zenoh.open(session_config(connect=[endpoint]))
     try:
-        for _ in range(60):
-            rc, st = _cli("status", endpoint=endpoint)
-            if rc == 0:
-                break
-            time.sleep(0.5)
-        assert rc == 0 and st["mode"] == "idle", st
         sub = session.declare_subscriber(TELEMETRY_KEY, lambda s: samples.append(bytes(s.payload.to_bytes())))
         assert _cli("position", endpoint=endpoint)[0] == 0
         for _ in range(40):  # wait for the move to settle, then ask for force control
@@ -120,39 +136,9 @@ def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
 
 def test_emulator_killed_mid_run_the_daemon_faults_and_stays_up(tmp_path):
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    py = [sys.executable, "-m", "hpfc_hil.cli"]
-    sim = subprocess.Popen(
-        [*py, "sim", "--interface", "udp_multicast"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        cwd=tmp_path,
-    )
-    time.sleep(3.0)
-    daemon = subprocess.Popen(
-        [
-            *py,
-            "daemon",
-            "--interface",
-            "udp_multicast",
-            "--listen",
-            endpoint,
-            "--missing-cycles",
-            "50",
-            "--overrun-limit",
-            "1000",
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=tmp_path,
-    )
+    sim = _start_sim(tmp_path)
+    daemon = _start_daemon(tmp_path, endpoint)
     try:
-        for _ in range(60):
-            rc, st = _cli("status", endpoint=endpoint)
-            if rc == 0:
-                break
-            time.sleep(0.5)
-        assert rc == 0 and st["mode"] == "idle", st
         assert _cli("position", endpoint=endpoint)[0] == 0
         time.sleep(1.0)
         sim.kill()
