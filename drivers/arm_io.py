@@ -195,8 +195,12 @@ class ArmIO:
 
     def heartbeat(self) -> None:
         """The master's heartbeat (NMT state operational)."""
-        msg = can.Message(
-            arbitration_id=HEARTBEAT_BASE + self.cfg.master_node_id, data=b"\x05", is_extended_id=False
-        )
-        self.bus.send(msg)
+        self.bus.send(self._frame(HEARTBEAT_BASE + self.cfg.master_node_id, b"\x05"))
         self.counters.frames_out += 1
+
+    def heartbeat_if_due(self, cycle_s: float) -> None:
+        """Send the heartbeat every ``heartbeat_period_ms``, half a period away from the
+        drives' (which beat at cycle ≡ node id), so that they never share a cycle."""
+        every = max(1, round(self.cfg.heartbeat_period_ms * 1e-3 / cycle_s))
+        if self.cycle % every == every // 2:
+            self.heartbeat()

@@ -41,7 +41,6 @@ def run_over_bus(
     n = cycles(phases, Ts)
     rec = TraceRecorder(n, Ts, arm)
     sent = np.zeros((n, 3), dtype=np.int32)
-    hb_every = max(1, round(io.cfg.heartbeat_period_ms * 1e-3 / Ts))
     incomplete = 0
     io.heartbeat()
     for k, refs in enumerate(references_per_cycle(phases, Ts)):
@@ -55,7 +54,6 @@ def run_over_bus(
         meas = Measurement(r.q, r.force)
         cmd = controller.update(meas, refs)
         sent[k] = io.write(cmd.tau)
-        if io.cycle % hb_every == hb_every // 2:  # half a period away from the drives'
-            io.heartbeat()
+        io.heartbeat_if_due(Ts)
         rec.add(meas, cmd, refs)
     return BusRun(rec.trace(), incomplete, sent)

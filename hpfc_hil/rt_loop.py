@@ -192,7 +192,6 @@ class ControlLoop:
         self._met = np.ones(100, dtype=bool)
         self.fault_files: list[Path] = []
         self.period = supervisor.robot.sample_time
-        self._hb_every = max(1, round(io.cfg.heartbeat_period_ms * 1e-3 / self.period))
         #: T_ref accepted by a command, applied at the next cycle boundary
         self.pending_t_ref: tuple[float, float, float] | None = None
         #: where each cycle's telemetry sample goes (None: nowhere)
@@ -242,8 +241,7 @@ class ControlLoop:
         tau = sup.end_cycle(CycleInput(it.q_hat, it.dq_hat, r.force, r.fresh, drive_fault, overrun), cmd.tau)  # type: ignore[arg-type]
         self.controller.torque_applied(tau)
         io.write(tau)
-        if io.cycle % self._hb_every == self._hb_every // 2:
-            io.heartbeat()
+        io.heartbeat_if_due(self.period)
         s = self.stats
         s.cycles += 1
         s.overruns += overrun
