@@ -162,11 +162,18 @@ class Supervisor:
             "stop, fault_reset"
         )
 
-    def _workspace_error(self, X: Vec3) -> str:
+    def _outside_limits(self, X: Vec3) -> str:
+        """Which coordinate of X leaves the workspace box and the box's range, or ""."""
         wl = self.robot.workspace_limits
         for name, val, (lo, hi) in (("x", X[0], wl.x), ("y", X[1], wl.y), ("phi", X[2], wl.phi)):
             if not lo <= val <= hi:
                 return f"{name} = {val:g}; accepted: [{lo:g}, {hi:g}]"
+        return ""
+
+    def _workspace_error(self, X: Vec3) -> str:
+        err = self._outside_limits(X)
+        if err:
+            return err
         try:
             self.arm.ik_closed_form(X)
         except UnreachableError as e:
@@ -234,10 +241,7 @@ class Supervisor:
             causes.append("a non-finite value in the state or the torque")
         else:
             X = self.arm.fk(inp.q)
-            wl = self.robot.workspace_limits
-            if not (
-                wl.x[0] <= X[0] <= wl.x[1] and wl.y[0] <= X[1] <= wl.y[1] and wl.phi[0] <= X[2] <= wl.phi[1]
-            ):
+            if self._outside_limits(X):
                 causes.append(f"tip at ({X[0]:.3f}, {X[1]:.3f}, {X[2]:.3f}) outside the workspace limits")
         w.overruns = w.overruns + 1 if inp.overrun else 0
         if w.overruns >= lim.overrun_limit:
