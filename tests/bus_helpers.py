@@ -8,11 +8,9 @@ from contextlib import contextmanager
 import can
 import numpy as np
 
-from drivers.bus_config import BusConfig
 from hpfc_hil.control import RefMode
 from hpfc_hil.demo import X0_REF
 from sim_bus.emulator import ArmEmulator
-from sim_bus.faults import FaultPlan
 from sim_bus.in_process import bring_up_in_process
 
 _ids = itertools.count()
@@ -34,12 +32,9 @@ def buses(n: int):
             b.shutdown()
 
 
-def bring_up(master_bus, emu: ArmEmulator, cfg: BusConfig, sdo_timeout: float = 0.3):
-    return bring_up_in_process(master_bus, emu, cfg, sdo_timeout)
-
-
-def emulator(bus, cfg, plant, faults: FaultPlan | None = None) -> ArmEmulator:
-    return ArmEmulator(bus, cfg, plant, faults)
+#: the library's own helpers under the short names the tests use
+bring_up = bring_up_in_process
+emulator = ArmEmulator
 
 
 def assert_reached_x0_then_held(trace, fx: float, force_tol: float, x0_tol: float = 1e-3) -> None:
