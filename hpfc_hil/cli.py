@@ -108,12 +108,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="python-can interface (default: bus.yaml)",
     )
     dm.add_argument("--channel", default=None, help="bus channel, e.g. can0 (default: bus.yaml)")
-    dm.add_argument("--controller", choices=CONTROLLER_NAMES, default="proposed")
-    dm.add_argument("--gain-set", choices=("2N", "5N"), default="2N", help="baseline gains (hpfc, drac)")
-    dm.add_argument("--listen", default="tcp/127.0.0.1:7447", help="Zenoh endpoint to listen on")
-    dm.add_argument("--fifo-priority", type=int, default=0, help="SCHED_FIFO priority 1-99 (0: off)")
-    dm.add_argument("--cpus", type=int, nargs="*", default=[], help="CPU affinity")
-    dm.add_argument("--mlockall", action="store_true", help="lock the process's memory")
+    dm.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="service config (default: service.yaml in the config dir); the flags below override it",
+    )
+    dm.add_argument("--controller", choices=CONTROLLER_NAMES, default=None)
+    dm.add_argument("--gain-set", choices=("2N", "5N"), default=None, help="baseline gains (hpfc, drac)")
+    dm.add_argument("--listen", default=None, help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447")
+    dm.add_argument("--fifo-priority", type=int, default=None, help="SCHED_FIFO priority 1-99 (0: off)")
+    dm.add_argument("--cpus", type=int, nargs="*", default=None, help="CPU affinity")
+    dm.add_argument("--mlockall", action="store_true", default=None, help="lock the process's memory")
+    dm.add_argument(
+        "--fault-reaction", choices=("zero_torque", "quick_stop"), default=None, help="how a fault is met"
+    )
     dm.add_argument("--seconds", type=_positive("--seconds", 1e7), default=None, help="stop after this long")
     dm.add_argument(
         "--sim-mount-from",
@@ -125,23 +134,23 @@ def build_parser() -> argparse.ArgumentParser:
         "--overrun-limit",
         type=int,
         default=None,
-        help="consecutive overruns that fault the loop (default 5; 1000 with --sim)",
+        help="consecutive overruns that fault the loop (service.yaml; at least 1000 with --sim)",
     )
     dm.add_argument(
         "--missing-cycles",
         type=int,
         default=None,
-        help="cycles a TPDO may be missing before a fault (default 3; 50 with --sim, whose "
-        "emulator shares this interpreter and its scheduling)",
+        help="cycles a TPDO may be missing before a fault (service.yaml; at least 50 with --sim, "
+        "whose emulator shares this interpreter and its scheduling)",
     )
     for name, help_ in (
         ("status", "mode, fault and loop counters of the running daemon"),
         ("position", "joint move to q0_ref"),
         ("stop", "torque off"),
-        ("fault-reset", "leave fault for idle, once the cause is gone"),
+        ("fault-reset", "leave fault for idle once the cause is gone (bus faults: bring-up first)"),
     ):
         c = sub.add_parser(name, help=help_)
-        _client_args(c)
+        _client_args(c, timeout=10.0 if name == "fault-reset" else 2.0)
     c = sub.add_parser("ref", help="workspace reference X Y PHI, or --joint Q1 Q2 Q3")
     c.add_argument("values", type=float, nargs=3, metavar="V")
     c.add_argument("--joint", action="store_true", help="the three values are joint angles [rad]")
@@ -159,10 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _client_args(c: argparse.ArgumentParser) -> None:
+def _client_args(c: argparse.ArgumentParser, timeout: float = 2.0) -> None:
     c.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the daemon's Zenoh endpoint")
     c.add_argument("--json", action="store_true", help="print the reply as JSON")
-    c.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the daemon")
+    c.add_argument(
+        "--timeout", type=float, default=timeout, help=f"seconds to wait for the daemon (default {timeout:g})"
+    )
 
 
 def _client(args: argparse.Namespace, robot) -> int:
@@ -297,34 +308,56 @@ def main(argv: list[str] | None = None) -> int:
     return EXIT_OK
 
 
+def service_config(args: argparse.Namespace):
+    """service.yaml with the command line's overrides, checked as one config."""
+    import dataclasses  # noqa: PLC0415
+
+    from hpfc_hil.config.schema import build  # noqa: PLC0415
+    from hpfc_hil.config.service import ServiceConfig, load_service  # noqa: PLC0415
+
+    base = load_service(args.config or (args.config_dir / "service.yaml" if args.config_dir else None))
+    d = dataclasses.asdict(base)
+    top = {"controller": args.controller, "gain_set": args.gain_set}
+    d.update({k: v for k, v in top.items() if v is not None})
+    if args.listen is not None:
+        d["zenoh_listen"] = [args.listen]
+    rt = {"fifo_priority": args.fifo_priority, "cpus": args.cpus, "lock_memory": args.mlockall}
+    d["realtime"].update({k: v for k, v in rt.items() if v is not None})
+    sv = {
+        "overrun_limit": args.overrun_limit,
+        "missing_cycles": args.missing_cycles,
+        "fault_reaction": args.fault_reaction,
+    }
+    d["supervisor"].update({k: v for k, v in sv.items() if v is not None})
+    if args.sim:  # the in-process emulator shares this interpreter and its scheduling
+        if args.overrun_limit is None:
+            d["supervisor"]["overrun_limit"] = max(1000, d["supervisor"]["overrun_limit"])
+        if args.missing_cycles is None:
+            d["supervisor"]["missing_cycles"] = max(50, d["supervisor"]["missing_cycles"])
+    try:
+        return build(ServiceConfig, d)
+    except ConfigError as e:  # an override out of range: name the flag's key
+        raise ConfigError(f"hpfc daemon options: {e.path}", e.value, e.accepted, e.problem) from None
+
+
 def _daemon(args: argparse.Namespace, robot, cfg) -> int:
     from drivers.bus_config import load_bus  # noqa: PLC0415
     from hpfc_hil.daemon import DaemonOptions, run_daemon  # noqa: PLC0415
-    from hpfc_hil.rt_loop import RealtimeSettings  # noqa: PLC0415
-    from hpfc_hil.supervisor import SupervisorLimits  # noqa: PLC0415
 
     try:
         bus = load_bus(args.config_dir / "bus.yaml" if args.config_dir else None)
+        service = service_config(args)
     except ConfigError as e:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
-    if not 0 <= args.fifo_priority <= 99:
-        print(f"hpfc daemon: --fifo-priority = {args.fifo_priority}; accepted: 0-99", file=sys.stderr)
-        return EXIT_USAGE
     opts = DaemonOptions(
+        service=service,
         sim=args.sim,
         interface=args.interface,
         channel=args.channel,
-        controller=args.controller,
-        gain_set=args.gain_set,
-        zenoh_listen=(args.listen,),
-        realtime=RealtimeSettings(args.fifo_priority, tuple(args.cpus), args.mlockall),
-        limits=SupervisorLimits(
-            overrun_limit=max(1, args.overrun_limit or (1000 if args.sim else 5)),
-            missing_cycles=max(1, args.missing_cycles or (50 if args.sim else 3)),
-        ),
         seconds=args.seconds,
         sim_mount_from=args.sim_mount_from,
+        config_dir=args.config_dir,
     )
     return run_daemon(robot, cfg, bus, opts)
 

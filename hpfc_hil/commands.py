@@ -11,7 +11,7 @@ changes. Served over Zenoh as ``hpfc/cmd/<name>`` (see :mod:`hpfc_hil.zenoh_io`)
 | force_off | — | back to a workspace hold |
 | tref | ``{"t_ref": [s, s, s]}`` | PFC target response times (proposed controller) |
 | stop | — | torque off |
-| fault_reset | — | fault → idle, once the cause is gone |
+| fault_reset | — | fault → idle, once the cause is gone (after a bus fault: bring-up again first) |
 
 A command that is refused changes nothing, and its ``error`` says what was wrong and what
 is accepted. Accepted requests take effect at the next cycle boundary.
@@ -24,6 +24,7 @@ import math
 from typing import Any
 
 from hpfc_hil.control.pfc import design_pfc
+from hpfc_hil.recovery import needs_bus_recovery
 from hpfc_hil.supervisor import Request
 
 FIELDS: dict[str, tuple[str, ...]] = {
@@ -111,6 +112,9 @@ def handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
         }[name]()
     except ValueError as e:
         return _err(str(e))
+    slot = getattr(loop, "fault_reset_slot", None)
+    if name == "fault_reset" and slot is not None and needs_bus_recovery(loop):
+        return slot.request()  # the loop thread brings the bus up again, then resets
     v = sup.submit(req)
     return {"ok": True} if v.ok else _err(v.error)
 
@@ -121,6 +125,7 @@ def status(loop) -> dict[str, Any]:
         "mode": sup.mode.value,
         "fault": sup.fault_reason,
         "causes": list(sup.causes),
+        "reaction": sup.reaction,
         "cycles": s.cycles,
         "overruns": s.overruns,
         "deadline_met_last_100": s.last100_met,

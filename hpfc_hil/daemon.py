@@ -8,6 +8,11 @@ commands and publish telemetry over Zenoh, and talk to systemd.
   WATCHDOG=1 only while the loop is healthy (not in fault, and at least half of the last
   100 cycles on time); STOPPING=1 on shutdown.
 * SIGTERM / SIGINT: zero torque, drives disabled (controlword 0, NMT stop), exit 0.
+* ``fault_reset`` after a bus fault: the loop thread brings the bus up again between two
+  cycles (:mod:`hpfc_hil.recovery`), so that a power-cycled drive or a restarted emulator
+  can be used again without restarting the daemon.
+
+Settings come from ``config/service.yaml`` (:class:`hpfc_hil.config.service.ServiceConfig`).
 """
 
 from __future__ import annotations
@@ -27,33 +32,31 @@ from drivers.arm_io import ArmIO
 from drivers.bring_up import Master
 from drivers.bus_config import BusConfig
 from drivers.bus_open import open_bus
-from hpfc_hil.config import ControllerConfig, RobotConfig
+from hpfc_hil.config import ControllerConfig, RobotConfig, default_config_dir
+from hpfc_hil.config.service import ServiceConfig
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference
-from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, RealtimeSettings, apply_realtime
+from hpfc_hil.recovery import FaultResetSlot, recover
+from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, apply_realtime
 from hpfc_hil.sd_notify import Notifier
-from hpfc_hil.supervisor import Mode, Supervisor, SupervisorLimits
+from hpfc_hil.supervisor import Mode, Supervisor
 from hpfc_hil.telemetry import PublisherThread, TelemetryQueue
-from hpfc_hil.zenoh_io import DEFAULT_ENDPOINT, CommandServer, session_config
+from hpfc_hil.zenoh_io import CommandServer, session_config
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class DaemonOptions:
+    service: ServiceConfig = field(default_factory=ServiceConfig)
     sim: bool = False
     interface: str | None = None  #: override bus.yaml's interface
     channel: str | None = None  #: override bus.yaml's channel
-    controller: str = "proposed"
-    gain_set: str = "2N"
-    zenoh_listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
-    realtime: RealtimeSettings = field(default_factory=RealtimeSettings)
-    limits: SupervisorLimits = field(default_factory=SupervisorLimits)
     seconds: float | None = None  #: stop by itself after this long (tests, demos)
     #: --sim: the earliest time the emulated mount is put in place [s of loop time]; it waits
     #: anyway until the arm is out of its way (the stretched start pose lies through it)
     sim_mount_from: float = 0.0
-    fault_dir: Path = Path("runs/faults")
+    config_dir: Path | None = None  #: where zenoh_config is looked up (default: config/)
 
 
 def _disable_drives(master: Master, cfg: BusConfig) -> None:
@@ -68,6 +71,7 @@ def _disable_drives(master: Master, cfg: BusConfig) -> None:
 def run_daemon(
     robot: RobotConfig, ctrl_cfg: ControllerConfig, bus_cfg: BusConfig, opts: DaemonOptions
 ) -> int:
+    svc = opts.service
     notifier = Notifier()
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
@@ -96,21 +100,28 @@ def run_daemon(
         with master:
             master.bring_up()
         q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
-        sup = Supervisor(robot, q0, opts.limits)
+        sup = Supervisor(robot, q0, svc.supervisor)
         loop = ControlLoop(
             ArmIO(bus, bus_cfg),
-            make_controller(opts.controller, robot, ctrl_cfg, opts.gain_set),
+            make_controller(svc.controller, robot, ctrl_cfg, svc.gain_set),
             sup,
-            RealTimeClock(read_timeout=0.0008),
-            fault_dir=opts.fault_dir,
+            RealTimeClock(read_timeout=svc.realtime.read_timeout_us * 1e-6),
+            fault_dir=Path(svc.fault_dir),
         )
-        session = zenoh.open(session_config(listen=list(opts.zenoh_listen)))
+        loop.fault_reset_slot = slot = FaultResetSlot()
+        zenoh_file = (opts.config_dir or default_config_dir()) / svc.zenoh_config
+        session = zenoh.open(session_config(listen=list(svc.zenoh_listen), path=zenoh_file))
         server = CommandServer(session, loop).start()
         loop.telemetry = TelemetryQueue()
         publisher = PublisherThread(loop.telemetry, server.publish_telemetry).start()
-        apply_realtime(opts.realtime)
+        apply_realtime(svc.realtime)
         notifier.notify(READY=1, STATUS="drives enabled; mode idle")
-        log.info("daemon ready: zenoh on %s", ", ".join(opts.zenoh_listen))
+        log.info(
+            "daemon ready: %s controller, fault reaction %s, zenoh on %s",
+            svc.controller,
+            svc.supervisor.fault_reaction,
+            ", ".join(svc.zenoh_listen),
+        )
         wd_usec = notifier.watchdog_usec()
         wd_every = max(1, int(wd_usec / 2 / 1000)) if wd_usec else 0  # cycles of 1 ms
         t_end = time.monotonic() + opts.seconds if opts.seconds else None
@@ -118,6 +129,9 @@ def run_daemon(
         last_mode = None
         while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
             loop.step()
+            job = slot.take()
+            if job is not None:  # between two cycles, on this thread
+                slot.finish(job, recover(loop, master))
             k = loop.stats.cycles
             if sup.mode != last_mode or k % 1000 == 0:
                 last_mode = sup.mode

@@ -32,7 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from drivers import cia402 as ds
-from drivers.arm_io import ArmIO
+from drivers.arm_io import ArmIO, ArmReading
+from hpfc_hil.config.service import RealtimeSettings
 from hpfc_hil.control import Controller, Measurement
 from hpfc_hil.supervisor import CycleInput, Mode, Supervisor
 from hpfc_hil.telemetry import TelemetryQueue, TelemetrySample, encode
@@ -40,13 +41,6 @@ from hpfc_hil.telemetry import TelemetryQueue, TelemetrySample, encode
 log = logging.getLogger(__name__)
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
-
-
-@dataclass(frozen=True)
-class RealtimeSettings:
-    fifo_priority: int = 0  #: SCHED_FIFO priority 1-99; 0 = leave the scheduler alone
-    cpus: tuple[int, ...] = ()  #: CPU affinity; () = leave it
-    lock_memory: bool = False  #: mlockall(MCL_CURRENT | MCL_FUTURE)
 
 
 def apply_realtime(s: RealtimeSettings) -> list[str]:
@@ -196,6 +190,10 @@ class ControlLoop:
         self.pending_t_ref: tuple[float, float, float] | None = None
         #: where each cycle's telemetry sample goes (None: nowhere)
         self.telemetry: TelemetryQueue | None = None
+        #: the last cycle's reading (statusword, freshness) for the command thread
+        self.last_reading: ArmReading | None = None
+        #: set by the daemon: fault resets that need the bus brought up again
+        self.fault_reset_slot = None
 
     def start(self, q0: tuple[float, float, float]) -> None:
         self.controller.reset(q0)
@@ -203,6 +201,18 @@ class ControlLoop:
         self.clock.start(self.period)
         gc.collect()
         gc.freeze()
+
+    def restart(self) -> None:
+        """After a pause (a bus recovery): read where the arm is now, reset the controller
+        to that pose, restart the clock. The supervisor keeps its mode."""
+        self.io.sync()
+        if self.clock.pump is not None:
+            self.clock.pump()
+        r = self.io.read(max(self.clock.read_timeout, 0.05))
+        self.last_reading = r
+        self.controller.reset(r.q)
+        self.io.heartbeat()
+        self.clock.start(self.period)
 
     def run(self, cycles: int, on_cycle: Callable[[ControlLoop], None] | None = None) -> LoopStats:
         gc_was = gc.isenabled()
@@ -228,7 +238,7 @@ class ControlLoop:
         io.sync()
         if self.clock.pump is not None:
             self.clock.pump()
-        r = io.read(self.clock.read_timeout)
+        r = self.last_reading = io.read(self.clock.read_timeout)
         cmd = self.controller.update(Measurement(r.q, r.force), refs)
         drive_fault = tuple(
             ds.decode_statusword(sw) in (ds.State.FAULT, ds.State.FAULT_REACTION_ACTIVE)

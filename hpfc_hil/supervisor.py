@@ -15,6 +15,15 @@ Modes: ``idle`` (torque off) → ``position`` (joint move to q0_ref) → ``force
 a settled position) ⇄ ``hold`` (workspace hold of the current reference); any → ``fault``
 (on a detected fault) → ``idle`` by an explicit ``fault_reset`` once the cause is gone;
 ``stopped`` by ``stop`` (torque off until a new ``position``).
+
+Fault reaction (``fault_reaction`` in the service config):
+
+* ``zero_torque`` — zero torque from the cycle the fault is seen;
+* ``quick_stop`` — the joints are braked to rest with τ = −D q̂̇ (saturated, D =
+  ``quick_stop_damping``) until every joint is slower than ``settle_velocity`` or
+  ``quick_stop_time`` has passed, then zero torque. Braking needs a state that can be
+  trusted, so a fault with a bus cause (a TPDO missing, a drive in fault) or a non-finite
+  state is always met with zero torque, whatever the setting.
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 from hpfc_hil.config import RobotConfig
+from hpfc_hil.config.service import SupervisorLimits
 from hpfc_hil.control import References, RefMode
 from hpfc_hil.control.saturation import saturate
 from hpfc_hil.kinematics import PlanarArm3, UnreachableError, Vec3
@@ -39,16 +49,10 @@ class Mode(StrEnum):
     STOPPED = "stopped"
 
 
-@dataclass(frozen=True)
-class SupervisorLimits:
-    missing_cycles: int = 3  #: a node's TPDO missing this many cycles in a row → fault
-    collision_force: float = 30.0  #: load-cell force above this → fault [N]
-    max_force_reference: float = 50.0  #: largest F_x^ref accepted [N]
-    settle_tolerance: float = 2e-3  #: |q - q_ref| for "settled" [rad]
-    settle_velocity: float = 2e-2  #: |q̇| for "settled" [rad/s]
-    settle_cycles: int = 200  #: settled this many cycles before force mode is allowed
-    torque_rate_limit: float = 0.0  #: max |Δτ| per cycle [N m]; 0 = off
-    overrun_limit: int = 5  #: consecutive deadline overruns → fault
+#: fault kinds after which the state cannot be trusted for braking, and the bus must be
+#: brought up again before a fault reset (see :mod:`hpfc_hil.recovery`)
+BUS_FAULTS = frozenset({"tpdo_missing", "drive_fault"})
+UNTRUSTED_STATE = BUS_FAULTS | {"non_finite"}
 
 
 @dataclass(frozen=True)
@@ -96,6 +100,10 @@ class Supervisor:
         self.fault_reason = ""
         self._cause_present = False
         self.causes: list[str] = []  #: fault causes seen in the last cycle
+        self.cause_kinds: frozenset[str] = frozenset()  #: their kinds (tpdo_missing, collision, …)
+        self.fault_kinds: frozenset[str] = frozenset()  #: the kinds that caused the present fault
+        self.reaction = ""  #: "zero torque" or "quick stop": how the present fault was met
+        self._brake_cycles = 0
         self._queue: deque[Request] = deque()
         self._watch = _Watch()
         self._last_tau: Vec3 = (0.0, 0.0, 0.0)
@@ -120,6 +128,8 @@ class Supervisor:
                 return f"fault_reset: mode is {mode.value}, not fault"
             if self._cause_present:
                 return f"fault_reset: the cause is still present ({'; '.join(self.causes)})"
+            if self.braking:
+                return "fault_reset: the quick stop is still braking the arm; wait until it is at rest"
             return ""
         if req.kind == "stop":
             return ""
@@ -213,49 +223,67 @@ class Supervisor:
         elif req.kind == "stop" and self.mode != Mode.FAULT:  # a fault stays until reset
             self.mode = Mode.STOPPED
         elif req.kind == "fault_reset":  # validated: the cause is gone
-            self.mode, self.fault_reason = Mode.IDLE, ""
+            self.mode, self.fault_reason, self.fault_kinds, self.reaction = Mode.IDLE, "", frozenset(), ""
+            self._brake_cycles = 0
 
-    def _fault(self, reason: str) -> None:
+    def _fault(self, reason: str, kinds: frozenset[str]) -> None:
         if self.mode != Mode.FAULT:
-            self.mode, self.fault_reason = Mode.FAULT, reason
+            self.mode, self.fault_reason, self.fault_kinds = Mode.FAULT, reason, kinds
             self._queue.clear()
+            brake = self.limits.fault_reaction == "quick_stop" and not kinds & UNTRUSTED_STATE
+            self.reaction = "quick stop" if brake else "zero torque"
+            self._brake_cycles = round(self.limits.quick_stop_time / self.robot.sample_time) if brake else 0
 
     def end_cycle(self, inp: CycleInput, tau: Vec3) -> Vec3:
         """Check this cycle for faults and return the torque to send."""
         lim, w = self.limits, self._watch
-        causes = []
+        causes: list[str] = []
+        kinds: set[str] = set()
+
+        def cause(kind: str, text: str) -> None:
+            causes.append(text)
+            kinds.add(kind)
+
         for i in range(4):
             w.missing[i] = 0 if inp.fresh[i] else w.missing[i] + 1
             if w.missing[i] >= lim.missing_cycles:
-                causes.append(
-                    f"{'load cell' if i == 3 else f'drive {i + 1}'} TPDO missing {w.missing[i]} cycles"
-                )
-        causes += [f"drive {i + 1} in fault" for i in range(3) if inp.drive_fault[i]]
+                node = "load cell" if i == 3 else f"drive {i + 1}"
+                cause("tpdo_missing", f"{node} TPDO missing {w.missing[i]} cycles")
+        for i in range(3):
+            if inp.drive_fault[i]:
+                cause("drive_fault", f"drive {i + 1} in fault")
         if not math.isfinite(inp.force):
-            causes.append("load-cell force is not finite")
+            cause("force_non_finite", "load-cell force is not finite")
         elif abs(inp.force) > lim.collision_force:
-            causes.append(
-                f"load-cell force {inp.force:.1f} N above the collision threshold {lim.collision_force:g} N"
+            cause(
+                "collision",
+                f"load-cell force {inp.force:.1f} N above the collision threshold {lim.collision_force:g} N",
             )
         if not all(math.isfinite(x) for x in (*inp.q, *inp.dq, *tau)):
-            causes.append("a non-finite value in the state or the torque")
+            cause("non_finite", "a non-finite value in the state or the torque")
         else:
             X = self.arm.fk(inp.q)
             if self._outside_limits(X):
-                causes.append(f"tip at ({X[0]:.3f}, {X[1]:.3f}, {X[2]:.3f}) outside the workspace limits")
+                where = f"({X[0]:.3f}, {X[1]:.3f}, {X[2]:.3f})"
+                cause("workspace", f"tip at {where} outside the workspace limits")
         w.overruns = w.overruns + 1 if inp.overrun else 0
         if w.overruns >= lim.overrun_limit:
-            causes.append(f"{w.overruns} deadline overruns in a row")
+            cause("overruns", f"{w.overruns} deadline overruns in a row")
         self.causes = causes
+        self.cause_kinds = frozenset(kinds)
         self._cause_present = bool(causes)
         if causes:
-            self._fault("; ".join(causes))
+            if self.mode == Mode.FAULT and kinds & UNTRUSTED_STATE:
+                self._brake_cycles = 0  # a quick stop in progress ends once the state is not trusted
+            self._fault("; ".join(causes), frozenset(kinds))
         if self.mode == Mode.POSITION and self.refs.mode == RefMode.JOINT:
             near = all(abs(inp.q[i] - self.refs.q[i]) < lim.settle_tolerance for i in range(3))
             slow = all(abs(x) < lim.settle_velocity for x in inp.dq)
             w.settled = w.settled + 1 if near and slow else 0
-        if self.mode in (Mode.IDLE, Mode.FAULT, Mode.STOPPED):
-            out: Vec3 = (0.0, 0.0, 0.0)
+        if self.mode == Mode.FAULT and self._brake_cycles > 0:
+            out = self._quick_stop(inp.dq)
+        elif self.mode in (Mode.IDLE, Mode.FAULT, Mode.STOPPED):
+            out = (0.0, 0.0, 0.0)
         else:
             out, _ = saturate(tau, self.robot.torque_limits)  # type: ignore[arg-type]
             if lim.torque_rate_limit > 0:
@@ -265,3 +293,18 @@ class Supervisor:
                 )
         self._last_tau = out
         return out
+
+    def _quick_stop(self, dq: Vec3) -> Vec3:
+        """One cycle of the quick stop: τ = −D q̂̇ inside the limits, until at rest."""
+        if all(abs(x) < self.limits.settle_velocity for x in dq):
+            self._brake_cycles = 0
+            return (0.0, 0.0, 0.0)
+        self._brake_cycles -= 1
+        d = self.limits.quick_stop_damping
+        out, _ = saturate((-d[0] * dq[0], -d[1] * dq[1], -d[2] * dq[2]), self.robot.torque_limits)
+        return out  # type: ignore[return-value]
+
+    @property
+    def braking(self) -> bool:
+        """A quick stop is in progress."""
+        return self.mode == Mode.FAULT and self._brake_cycles > 0

@@ -134,7 +134,7 @@ def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
     )
 
 
-def test_emulator_killed_mid_run_the_daemon_faults_and_stays_up(tmp_path):
+def test_emulator_killed_mid_run_the_daemon_faults_stays_up_and_recovers_once_it_is_back(tmp_path):
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     sim = _start_sim(tmp_path)
     daemon = _start_daemon(tmp_path, endpoint)
@@ -152,7 +152,24 @@ def test_emulator_killed_mid_run_the_daemon_faults_and_stays_up(tmp_path):
         assert st["fault_files"], st  # the ring of the last cycles was written
         rc, r = _cli("fault-reset", endpoint=endpoint)
         assert rc == 1 and "the cause is still present" in r["error"]  # the drives are gone
+        assert "bring-up to recover failed" in r["error"] and "no SDO response" in r["error"], r
         assert daemon.poll() is None  # still up
+        assert _cli("status", endpoint=endpoint)[1]["mode"] == "fault"
+
+        sim = _start_sim(tmp_path)  # the emulator is back: pre-operational, no PDO mapping
+        rc, r = _cli("fault-reset", endpoint=endpoint)
+        assert rc == 0, r
+        rc, st = _cli("status", endpoint=endpoint)
+        assert st["mode"] == "idle" and st["fault"] == "", st
+        assert _cli("position", endpoint=endpoint)[0] == 0
+        for _ in range(40):  # the joint move settles at q0_ref: force control is accepted again
+            rc, r = _cli("force", "on", "--fx", "2", endpoint=endpoint)
+            if rc == 0:
+                break
+            assert "not settled" in r.get("error", ""), r
+            time.sleep(0.5)
+        assert rc == 0, r
+        assert _cli("status", endpoint=endpoint)[1]["mode"] == "force"
     finally:
         if sim.poll() is None:
             sim.kill()

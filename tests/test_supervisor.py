@@ -44,7 +44,7 @@ def test_a_refused_request_changes_nothing_and_says_why(sup):
         (Request("joint", (0.0, 3.5, 0.0)), "joint: q2 = 3.5; accepted: [-2.9, 2.9] rad"),
         (Request("joint", (0.0, math.nan, 0.0)), "has a non-finite value"),
         (Request("workspace", (0.7, 0.0, 0.0)), "workspace: x = 0.7; accepted: [-0.05, 0.61]"),
-        (Request("force_on", (80.0,)), "accepted: one value in (0, 50] N"),
+        (Request("force_on", (80.0,)), "accepted: one value in (0, 20] N"),
         (Request("dance"), "unknown request 'dance'"),
         (Request("fault_reset"), "fault_reset: mode is idle, not fault"),
     ]:
@@ -154,3 +154,59 @@ def test_torque_is_saturated_and_rate_limited(robot, ctrl_cfg):
     s2 = Supervisor(robot, q0_reference(robot, ctrl_cfg.ik.elbow))
     s2.submit(Request("position"))
     assert run(s2, 1, tau=(100.0, -100.0, 0.2)) == (20.736, -20.736, 0.2)
+
+
+def _quick_stop_supervisor(robot, ctrl_cfg) -> Supervisor:
+    lim = SupervisorLimits(
+        fault_reaction="quick_stop", quick_stop_damping=(25.0, 15.0, 8.0), quick_stop_time=0.5
+    )
+    s = Supervisor(robot, q0_reference(robot, ctrl_cfg.ik.elbow), lim)
+    s.submit(Request("position"))
+    run(s, 1)
+    return s
+
+
+def test_quick_stop_brakes_with_damping_inside_the_limits_then_zero_torque(robot, ctrl_cfg):
+    s = _quick_stop_supervisor(robot, ctrl_cfg)
+    s.begin_cycle()
+    out = s.end_cycle(at_rest(s, force=45.0, dq=(0.2, -2.0, 0.5)), (1.0, -1.0, 0.5))
+    assert s.mode == Mode.FAULT and s.reaction == "quick stop" and s.braking
+    # tau = -D dq, joint 2 saturated at its 20.736 N m limit
+    assert out == pytest.approx((-5.0, 20.736, -4.0))
+    v = s.submit(Request("fault_reset"))
+    assert not v.ok  # the collision force is still there
+    s.begin_cycle()
+    out = s.end_cycle(at_rest(s, dq=(0.1, 0.0, 0.0)), (1.0, -1.0, 0.5))  # the force is gone
+    assert out == pytest.approx((-2.5, 0.0, 0.0))
+    v = s.submit(Request("fault_reset"))
+    assert not v.ok and "still braking" in v.error
+    s.begin_cycle()
+    assert s.end_cycle(at_rest(s), (1.0, -1.0, 0.5)) == (0.0, 0.0, 0.0)  # at rest: torque off
+    assert not s.braking and s.submit(Request("fault_reset")).ok
+
+
+def test_quick_stop_ends_after_quick_stop_time_even_if_still_moving(robot, ctrl_cfg):
+    s = _quick_stop_supervisor(robot, ctrl_cfg)
+    outs = [run(s, 1, force=45.0, dq=(0.0, 0.0, 1.0))[2] for _ in range(502)]
+    assert outs[0] == -8.0 and outs[499] == -8.0  # 0.5 s of 1 ms cycles braking
+    assert outs[500:] == [0.0, 0.0]
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [{"fresh": (False, True, True, True)}, {"drive_fault": (True, False, False)}, {"dq": (math.nan, 0, 0)}],
+)
+def test_quick_stop_is_not_trusted_to_a_lost_bus_or_a_bad_state(robot, ctrl_cfg, kw):
+    s = _quick_stop_supervisor(robot, ctrl_cfg)
+    kw = {"dq": (0.0, 0.0, 1.0), **kw}
+    outs = [run(s, 1, **kw) for _ in range(3)]
+    assert s.mode == Mode.FAULT and s.reaction == "zero torque"
+    assert outs[-1] == (0.0, 0.0, 0.0)
+
+
+def test_a_bus_cause_during_a_quick_stop_ends_the_braking(robot, ctrl_cfg):
+    s = _quick_stop_supervisor(robot, ctrl_cfg)
+    assert run(s, 1, force=45.0, dq=(0.0, 0.0, 1.0)) == (0.0, 0.0, -8.0)
+    for _ in range(3):  # drive 1's TPDOs stop coming: the velocity cannot be trusted
+        out = run(s, 1, force=45.0, dq=(0.0, 0.0, 1.0), fresh=(False, True, True, True))
+    assert out == (0.0, 0.0, 0.0) and not s.braking

@@ -125,7 +125,7 @@ def test_bad_commands_are_rejected_with_reasons_and_change_nothing(daemon):
     cases = [
         ("force_on", '{"fx": NaN}', "fx = nan; accepted: a finite number"),
         ("force_on", '{"fx": Infinity}', "fx = inf; accepted: a finite number"),
-        ("force_on", '{"fx": 500}', "accepted: one value in (0, 50] N"),
+        ("force_on", '{"fx": 500}', "accepted: one value in (0, 20] N"),
         ("force_on", '{"fx": 2.0}', "force control starts from a settled position"),  # from idle
         ("ref", '{"x": 0.55, "y": 0.3, "phi": 1.0}', "accepted: a wrist distance in"),  # unreachable
         ("dance", "{}", "unknown command 'dance'; accepted: status, position"),

@@ -241,6 +241,8 @@ def _describe_type(tp: Any, md: Mapping[str, Any]) -> str:
         elem = (
             "mappings"
             if dataclasses.is_dataclass(elem_tp)
+            else "strings"
+            if elem_tp is str
             else Bounds(**{**dataclasses.asdict(bounds), "integer": elem_tp is int})
             .describe()
             .replace("a finite number", "finite numbers")

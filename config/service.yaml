@@ -1,0 +1,27 @@
+# hpfc daemon: controller, Zenoh, real-time settings, supervisor limits and fault reaction.
+# `hpfc daemon --config config/service.yaml`; flags of `hpfc daemon` override single values.
+controller: proposed          # proposed | hpfc | drac
+gain_set: 2N                  # gains of the baselines: 2N | 5N (the paper's Table II)
+zenoh_listen: ["tcp/127.0.0.1:7447"]   # commands, telemetry, status; loopback by default
+zenoh_config: zenoh.json5     # relative to the config dir; zenoh-lab.json5 for a lab network
+fault_dir: runs/faults        # ring of the last 500 cycles, one .npz per fault
+
+realtime:
+  fifo_priority: 0            # SCHED_FIFO 1-99 (the unit grants 80 via LimitRTPRIO); 0: leave it
+  cpus: []                    # CPU affinity of the loop, e.g. [1] on an isolated core; []: all
+  lock_memory: false          # mlockall(MCL_CURRENT | MCL_FUTURE)
+  read_timeout_us: 800        # how long a cycle waits for its TPDOs after SYNC [µs], 50-950
+
+supervisor:
+  missing_cycles: 3           # a node's TPDO missing this many cycles in a row -> fault
+  collision_force: 30.0       # |F| above this -> fault [N]
+  max_force_reference: 20.0   # largest F_x^ref accepted [N]; below collision_force
+  settle_tolerance: 2.0e-3    # |q - q_ref| for "settled" [rad]
+  settle_velocity: 2.0e-2     # |dq| for "settled" (and "at rest" after a quick stop) [rad/s]
+  settle_cycles: 200          # settled this long before force mode is accepted [cycles]
+  torque_rate_limit: 0.0      # max |d tau| per cycle [N m]; 0: off
+  overrun_limit: 5            # consecutive deadline overruns -> fault
+  fault_reaction: zero_torque # zero_torque | quick_stop (brake with -D dq, then zero torque;
+                              #   bus faults and a non-finite state always get zero torque)
+  quick_stop_damping: [25.0, 15.0, 8.0]   # D [N m s/rad], ~0.1 s time constant with J_n
+  quick_stop_time: 1.0        # longest quick stop [s]

@@ -1,0 +1,83 @@
+"""Service configuration (``config/service.yaml``): what ``hpfc daemon --config`` reads.
+
+Sections: the controller and its gain set, Zenoh endpoints, where fault rings go, the
+real-time settings of the loop (:class:`RealtimeSettings`) and the supervisor's limits
+and fault reaction (:class:`SupervisorLimits`). Every value is range-checked on load; an
+error names the key, the value and the accepted range. Command-line flags of ``hpfc
+daemon`` override single values of the file.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hpfc_hil.config.schema import ConfigError, choice, load_yaml, number, text, vector
+
+CONTROLLERS = ("proposed", "hpfc", "drac")
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream)/\S+$")
+
+
+@dataclass(frozen=True)
+class RealtimeSettings:
+    """The ``realtime:`` section; each request is refused cleanly where not permitted."""
+
+    fifo_priority: int = number(ge=0, le=99, default=0, doc="SCHED_FIFO priority; 0 = leave it")
+    cpus: tuple[int, ...] = vector(None, ge=0, le=4095, min_length=0, default=(), doc="affinity; [] = all")
+    lock_memory: bool = False  #: mlockall(MCL_CURRENT | MCL_FUTURE)
+    read_timeout_us: int = number(
+        ge=50, le=950, default=800, doc="how long a cycle waits for its TPDOs after SYNC [µs]"
+    )
+
+
+@dataclass(frozen=True)
+class SupervisorLimits:
+    """The ``supervisor:`` section of ``config/service.yaml`` (ranges checked on load)."""
+
+    missing_cycles: int = number(ge=1, le=1000, default=3, doc="a TPDO missing this many cycles → fault")
+    collision_force: float = number(gt=0.0, le=1000.0, default=30.0, doc="|F| above this → fault [N]")
+    max_force_reference: float = number(gt=0.0, le=1000.0, default=20.0, doc="largest F_x^ref [N]")
+    settle_tolerance: float = number(gt=0.0, le=0.5, default=2e-3, doc="|q - q_ref| for settled [rad]")
+    settle_velocity: float = number(gt=0.0, le=10.0, default=2e-2, doc="|q̇| for settled [rad/s]")
+    settle_cycles: int = number(ge=1, le=100_000, default=200, doc="settled cycles before force mode")
+    torque_rate_limit: float = number(ge=0.0, le=1000.0, default=0.0, doc="max |Δτ| per cycle [N m]; 0 off")
+    overrun_limit: int = number(ge=1, le=100_000, default=5, doc="consecutive overruns → fault")
+    fault_reaction: str = choice("zero_torque", "quick_stop", default="zero_torque")
+    quick_stop_damping: tuple[float, ...] = vector(
+        3, ge=0.0, le=1000.0, default=(25.0, 15.0, 8.0), doc="D of the quick stop [N m s/rad]"
+    )
+    quick_stop_time: float = number(gt=0.0, le=10.0, default=1.0, doc="longest quick stop [s]")
+
+    def __post_init__(self) -> None:
+        if self.max_force_reference >= self.collision_force:
+            raise ConfigError(
+                "max_force_reference",
+                self.max_force_reference,
+                f"a force below collision_force ({self.collision_force:g} N)",
+                "would fault the loop on its own reference",
+            )
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    controller: str = choice(*CONTROLLERS, default="proposed")
+    gain_set: str = choice("2N", "5N", default="2N", doc="gains of the baselines (hpfc, drac)")
+    zenoh_listen: tuple[str, ...] = vector(None, default=("tcp/127.0.0.1:7447",), doc="Zenoh endpoints")
+    zenoh_config: str = text(default="zenoh.json5", doc="Zenoh config file, relative to the config dir")
+    fault_dir: str = text(default="runs/faults", doc="where the ring of the last cycles goes on a fault")
+    realtime: RealtimeSettings = field(default_factory=RealtimeSettings)
+    supervisor: SupervisorLimits = field(default_factory=SupervisorLimits)
+
+    def __post_init__(self) -> None:
+        for i, e in enumerate(self.zenoh_listen):
+            if not _ENDPOINT.match(e):
+                raise ConfigError(
+                    f"zenoh_listen[{i}]", e, "an endpoint such as tcp/127.0.0.1:7447", "is not an endpoint"
+                )
+
+
+def load_service(path: str | Path | None = None) -> ServiceConfig:
+    from hpfc_hil.config import default_config_dir  # noqa: PLC0415 - the package imports this module
+
+    return load_yaml(path or default_config_dir() / "service.yaml", ServiceConfig)

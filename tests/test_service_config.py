@@ -1,0 +1,81 @@
+"""config/service.yaml and the daemon's command-line overrides: every value range-checked,
+errors naming the key, the value and the accepted range."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from hpfc_hil.cli import build_parser, service_config
+from hpfc_hil.config import ConfigError, default_config_dir
+from hpfc_hil.config.service import ServiceConfig, load_service
+
+
+def test_the_shipped_file_is_the_documented_default():
+    assert load_service(default_config_dir() / "service.yaml") == ServiceConfig()
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        (
+            "supervisor: {fault_reaction: brake}",
+            "supervisor.fault_reaction = 'brake' is not one of the choices; "
+            "accepted: one of 'zero_torque', 'quick_stop'",
+        ),
+        (
+            "realtime: {fifo_priority: 120}",
+            "realtime.fifo_priority = 120 is out of range; accepted: an integer >= 0 and <= 99",
+        ),
+        ("realtime: {cpus: [-1]}", "realtime.cpus[0] = -1 is out of range"),
+        ("realtime: {read_timeout_us: 2000}", "realtime.read_timeout_us = 2000 is out of range"),
+        (
+            "supervisor: {max_force_reference: 40.0}",
+            "supervisor.max_force_reference = 40.0 would fault the loop "
+            "on its own reference; accepted: a force below collision_force (30 N)",
+        ),
+        (
+            "supervisor: {quick_stop_damping: [1, 2]}",
+            "supervisor.quick_stop_damping = [1, 2] has the wrong length (2)",
+        ),
+        ("zenoh_listen: ['127.0.0.1:7447']", "zenoh_listen[0] = '127.0.0.1:7447' is not an endpoint"),
+        ("controler: hpfc", "controler = 'hpfc' is an unknown key"),
+    ],
+)
+def test_bad_values_are_named_with_their_range(tmp_path, text, message):
+    p = tmp_path / "service.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_service(p)
+    assert message in str(e.value)
+
+
+def test_flags_override_the_file_and_are_checked_the_same_way(tmp_path):
+    p = tmp_path / "service.yaml"
+    p.write_text("controller: hpfc\nsupervisor: {overrun_limit: 7}\n")
+    args = build_parser().parse_args(["daemon", "--config", str(p), "--fault-reaction", "quick_stop"])
+    svc = service_config(args)
+    assert svc.controller == "hpfc" and svc.supervisor.overrun_limit == 7
+    assert svc.supervisor.fault_reaction == "quick_stop"
+    args = build_parser().parse_args(["daemon", "--config", str(p), "--sim"])
+    assert service_config(args).supervisor.overrun_limit == 1000  # --sim loosens it
+    args = build_parser().parse_args(["daemon", "--config", str(p), "--fifo-priority", "120"])
+    with pytest.raises(ConfigError, match=r"realtime.fifo_priority = 120 is out of range"):
+        service_config(args)
+
+
+def test_the_daemon_refuses_a_bad_file_with_exit_code_3(tmp_path):
+    p = tmp_path / "service.yaml"
+    p.write_text("supervisor: {collision_force: -1}\n")
+    r = subprocess.run(
+        [sys.executable, "-m", "hpfc_hil.cli", "daemon", "--config", str(p)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert r.returncode == 3
+    want = "supervisor.collision_force = -1 is out of range; accepted: a finite number > 0 and <= 1000"
+    assert want in r.stderr
