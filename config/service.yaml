@@ -11,6 +11,7 @@ realtime:
   cpus: []                    # CPU affinity of the loop, e.g. [1] on an isolated core; []: all
   lock_memory: false          # mlockall(MCL_CURRENT | MCL_FUTURE)
   read_timeout_us: 800        # how long a cycle waits for its TPDOs after SYNC [µs], 50-950
+  switch_interval_us: 100     # sys.setswitchinterval: longest wait of the woken loop for the GIL [µs]
 
 supervisor:
   missing_cycles: 3           # a node's TPDO missing this many cycles in a row -> fault

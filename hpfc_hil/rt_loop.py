@@ -24,6 +24,7 @@ import ctypes.util
 import gc
 import logging
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -44,7 +45,11 @@ MCL_CURRENT, MCL_FUTURE = 1, 2
 
 
 def apply_realtime(s: RealtimeSettings) -> list[str]:
-    """Ask for what ``s`` says; return one line per request saying what happened."""
+    """Ask for what ``s`` says; return one line per request saying what happened.
+
+    The interpreter's switch interval is set too: a thread waiting for the GIL (the loop,
+    woken at its deadline) asks the holder to drop it only after this interval, 5 ms by
+    default — longer than a cycle."""
     out = []
     if s.fifo_priority:
         try:
@@ -64,6 +69,8 @@ def apply_realtime(s: RealtimeSettings) -> list[str]:
             out.append("mlockall: granted")
         else:
             out.append(f"mlockall: refused ({os.strerror(ctypes.get_errno())})")
+    sys.setswitchinterval(s.switch_interval_us * 1e-6)
+    out.append(f"GIL switch interval: {s.switch_interval_us} µs")
     for line in out:
         log.info("real-time: %s", line)
     return out
@@ -245,13 +252,15 @@ class ControlLoop:
             or any(e.node_id == d.node_id for e in r.emcy)
             for sw, d in zip(r.statusword, io.cfg.drives, strict=True)
         )
-        compute = self.clock.done()
-        overrun = late or compute > self.period
         it = cmd.internals
-        tau = sup.end_cycle(CycleInput(it.q_hat, it.dq_hat, r.force, r.fresh, drive_fault, overrun), cmd.tau)  # type: ignore[arg-type]
+        # ``late``: the previous cycle's work ran past this cycle's deadline (the lateness
+        # of the scheduler itself is in ``latency``, not here)
+        tau = sup.end_cycle(CycleInput(it.q_hat, it.dq_hat, r.force, r.fresh, drive_fault, late), cmd.tau)  # type: ignore[arg-type]
         self.controller.torque_applied(tau)
         io.write(tau)
         io.heartbeat_if_due(self.period)
+        compute = self.clock.done()  # wake-up → RPDO sent: the cycle's work, TPDO wait included
+        overrun = late or compute > self.period
         s = self.stats
         s.cycles += 1
         s.overruns += overrun

@@ -4,6 +4,7 @@ and a real-time smoke run (no wall-clock assertion)."""
 from __future__ import annotations
 
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -109,6 +110,8 @@ def test_real_time_clock_runs_the_same_loop(robot, ctrl_cfg):
 
 
 def test_realtime_requests_are_refused_cleanly(monkeypatch):
+    before = sys.getswitchinterval()
+
     def denied(*_):
         raise PermissionError(1, "Operation not permitted")
 
@@ -120,7 +123,14 @@ def test_realtime_requests_are_refused_cleanly(monkeypatch):
             return -1
 
     monkeypatch.setattr(rt_loop.ctypes, "CDLL", lambda *a, **k: NoLock())
-    lines = apply_realtime(RealtimeSettings(fifo_priority=80, cpus=(1,), lock_memory=True))
+    try:
+        lines = apply_realtime(RealtimeSettings(fifo_priority=80, cpus=(1,), lock_memory=True))
+        interval = sys.getswitchinterval()
+    finally:
+        sys.setswitchinterval(before)
     assert lines[0] == "SCHED_FIFO priority 80: refused (Operation not permitted)"
     assert lines[1] == "CPU affinity [1]: refused (Operation not permitted)"
     assert lines[2].startswith("mlockall: refused")
+    assert lines[3] == "GIL switch interval: 100 µs" and interval == pytest.approx(
+        1e-4, rel=0.02
+    )  # microsecond resolution

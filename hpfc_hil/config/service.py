@@ -29,6 +29,12 @@ class RealtimeSettings:
     read_timeout_us: int = number(
         ge=50, le=950, default=800, doc="how long a cycle waits for its TPDOs after SYNC [µs]"
     )
+    switch_interval_us: int = number(
+        ge=10,
+        le=5000,
+        default=100,
+        doc="sys.setswitchinterval: how long the loop may wait for the GIL held by another thread [µs]",
+    )
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,262 @@
+"""The daemon at 1 kHz against the emulator in another process, beside cyclictest.
+
+    sudo .venv/bin/python tools/bench_daemon.py [--seconds 60] [--policy both|other|fifo]
+
+What it runs, per scheduling policy (``other``: SCHED_OTHER for both; ``fifo``: SCHED_FIFO
+priority 80 for the daemon's loop thread and for cyclictest):
+
+1. ``hpfc sim`` (PyBullet behind the emulated drives and load cell) in its own process on
+   a ``udp_multicast`` bus — so the script needs a private network namespace with ``lo``
+   alone; run as root it makes one itself (``unshare -n``);
+2. ``hpfc daemon`` on the same bus, Zenoh on 127.0.0.1;
+3. this process subscribes to the daemon's telemetry (one sample per cycle, carrying
+   the cycle number, the wake-up latency and the compute time), sends ``position`` and,
+   once settled, ``force on --fx 2``;
+4. at the same time and for the same number of 1 ms cycles, ``cyclictest`` (Debian's
+   ``rt-tests``) measures the wake-up latency of the plain C loop on the same machine.
+
+Printed side by side: p50/p99/p99.9/max of the wake-up latency (ours and cyclictest's,
+and their ratio at p99), of our period between wake-ups and of our compute time per
+cycle (wake-up → RPDO sent, which includes waiting for the emulator's TPDOs). Our wake-up
+latency is given for the cycles that slept to their deadline — what cyclictest measures —
+and for every cycle, where a cycle that began late because the previous one overran
+counts its lateness; deadline misses (a wake-up more than 1 ms late), the loop's own overruns (late, or
+compute beyond the period), and telemetry samples lost (cycle numbers missing at the
+subscriber, and the daemon's own dropped count). No pass/fail: figures to read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from drivers.bus_open import only_loopback  # noqa: E402
+from hpfc_hil.telemetry import decode  # noqa: E402
+
+PY = [sys.executable, "-m", "hpfc_hil.cli"]
+PCT = (50.0, 99.0, 99.9)
+
+
+def _reexec_in_netns() -> int:
+    """Run this script again inside a fresh network namespace with lo alone (root)."""
+    if os.geteuid() != 0 or not shutil.which("unshare"):
+        print(
+            "bench_daemon: needs a private network namespace with lo alone (the bus is udp_multicast); "
+            "run as root, or inside `unshare -n`",
+            file=sys.stderr,
+        )
+        return 2
+    setup = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
+    inner = " ".join([sys.executable, str(Path(__file__).resolve()), *map(_quote, sys.argv[1:])])
+    return subprocess.call(["unshare", "-n", "sh", "-c", f"{setup} && exec {inner}"])
+
+
+def _quote(a: str) -> str:
+    return "'" + a.replace("'", "'\\''") + "'"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cli(endpoint: str, *args: str) -> tuple[int, dict]:
+    r = subprocess.run(
+        [*PY, *args, "--connect", endpoint, "--json"], capture_output=True, text=True, timeout=30, check=False
+    )
+    out = r.stdout.strip().splitlines()
+    return r.returncode, json.loads(out[-1]) if out else {}
+
+
+def _cyclictest(cycles: int, priority: int) -> subprocess.Popen:
+    return subprocess.Popen(
+        ["cyclictest", "-m", "-i", "1000", "-l", str(cycles), "-q", "-h", "20000", "-p", str(priority)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def _histogram_percentiles(text: str) -> dict[str, float]:
+    """Percentiles [µs] from cyclictest's histogram (1 µs bins); overflows count as max."""
+    counts: dict[int, int] = {}
+    mx = overflow = 0
+    for line in text.splitlines():
+        parts = line.split()
+        if len(parts) == 2 and parts[0].isdigit() and parts[1].isdigit():
+            counts[int(parts[0])] = int(parts[1])
+        elif line.startswith("# Max Latencies:"):
+            mx = int(line.split(":")[1].split()[0])
+        elif line.startswith("# Histogram Overflows:"):
+            overflow = int(line.split(":")[1].split()[0])
+    bins = np.array(sorted(counts))
+    n = np.array([counts[b] for b in bins])
+    total = n.sum() + overflow
+    cum = np.cumsum(n)
+    out = {}
+    for p in PCT:
+        i = np.searchsorted(cum, p / 100 * total)
+        out[f"p{p:g}"] = float(bins[i]) if i < len(bins) else float(mx)
+    out["max"] = float(mx)
+    out["n"] = float(total)
+    out["over_1ms"] = float(n[bins > 1000].sum() + overflow)
+    return out
+
+
+def _percentiles(a_us: np.ndarray) -> dict[str, float]:
+    return {**{f"p{p:g}": float(np.percentile(a_us, p)) for p in PCT}, "max": float(a_us.max())}
+
+
+def run_one(policy: str, seconds: float, workdir: Path) -> dict:
+    import zenoh  # noqa: PLC0415
+
+    from hpfc_hil.zenoh_io import TELEMETRY_KEY, session_config  # noqa: PLC0415
+
+    prio = 80 if policy == "fifo" else 0
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    # the emulator stands in for the drives, which are hardware of their own: under the
+    # fifo policy it gets SCHED_FIFO too (below the loop), so that it answers promptly
+    chrt = ["chrt", "-f", "70"] if prio and shutil.which("chrt") else []
+    sim = subprocess.Popen(
+        [*chrt, *PY, "sim", "--interface", "udp_multicast", "--mount-from", "2.0"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        cwd=workdir,
+    )
+    time.sleep(3.0)
+    daemon_cmd = [*PY, "daemon", "--interface", "udp_multicast", "--listen", endpoint]
+    daemon_cmd += ["--overrun-limit", "100000", "--missing-cycles", "1000"]  # measure, never fault
+    if prio:
+        daemon_cmd += ["--fifo-priority", str(prio)]
+    log_path = workdir / f"daemon-{policy}.log"
+    log_file = log_path.open("w")
+    daemon = subprocess.Popen(daemon_cmd, stdout=subprocess.DEVNULL, stderr=log_file, cwd=workdir)
+    samples: list[bytes] = []
+    try:
+        for _ in range(60):
+            if _cli(endpoint, "status")[0] == 0:
+                break
+            time.sleep(0.5)
+        session = zenoh.open(session_config(connect=[endpoint]))
+        sub = session.declare_subscriber(TELEMETRY_KEY, lambda s: samples.append(s.payload.to_bytes()))
+        ct = _cyclictest(round(seconds * 1000), prio)
+        t0 = time.monotonic()
+        _cli(endpoint, "position")
+        forced = False
+        while time.monotonic() - t0 < seconds:
+            time.sleep(0.5)
+            if not forced:
+                forced = _cli(endpoint, "force", "on", "--fx", "2")[0] == 0
+        ct_out, _ = ct.communicate(timeout=seconds + 60)
+        if ct.returncode != 0:
+            raise RuntimeError(f"cyclictest failed ({ct.returncode}): {ct_out[-500:]}")
+        _, status = _cli(endpoint, "status")
+        sub.undeclare()
+        session.close()
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        daemon.wait(timeout=30)
+        sim.send_signal(signal.SIGTERM)
+        sim.wait(timeout=30)
+        log_file.close()
+    granted = "SCHED_FIFO priority 80: granted" in log_path.read_text()
+    dec = [decode(s) for s in samples]
+    cyc = np.array([d.cycle for d in dec])
+    lat = np.array([d.latency for d in dec]) * 1e6
+    comp = np.array([d.compute for d in dec]) * 1e6
+    period = 1000.0 + np.diff(lat)
+    # a cycle that did not sleep: the previous one's work (wake-up → RPDO sent) ran past
+    # this one's deadline; its "latency" is our overrun, not the scheduler's wake-up
+    consecutive = np.diff(cyc) == 1
+    late = np.zeros(len(lat), dtype=bool)
+    late[1:] = consecutive & (lat[:-1] + comp[:-1] > 1000.0)
+    expected = int(cyc.max() - cyc.min() + 1)
+    return {
+        "policy": policy,
+        "fifo_granted": granted if prio else None,
+        "samples": len(dec),
+        "lost_at_subscriber": expected - len(set(cyc.tolist())),
+        "daemon_dropped": status.get("telemetry", {}).get("dropped"),
+        "daemon_cycles": status.get("cycles"),
+        "daemon_overruns": status.get("overruns"),
+        "mode_at_end": status.get("mode"),
+        "misses_over_1ms": int((lat > 1000.0).sum()),
+        "latency_all": _percentiles(lat),
+        "latency": _percentiles(lat[~late]),
+        "cycles_that_did_not_sleep": int(late.sum()),
+        "period": _percentiles(period),
+        "compute": _percentiles(comp),
+        "cyclictest": _histogram_percentiles(ct_out),
+    }
+
+
+def _print(r: dict) -> None:
+    c, ours = r["cyclictest"], r["latency"]
+    print(f"\n== {r['policy']}  ({r['samples']} cycles of telemetry; mode at the end: {r['mode_at_end']})")
+    if r["fifo_granted"] is not None:
+        print(f"   SCHED_FIFO for the loop thread: {'granted' if r['fifo_granted'] else 'REFUSED'}")
+    print(f"   {'[µs]':28s} {'p50':>9s} {'p99':>9s} {'p99.9':>9s} {'max':>9s}")
+    for name, d in (
+        ("wake-up latency, ours", ours),
+        ("  every cycle (+ overruns)", r["latency_all"]),
+        ("wake-up latency, cyclictest", c),
+        ("period between wake-ups", r["period"]),
+        ("compute per cycle", r["compute"]),
+    ):
+        print(f"   {name:28s} {d['p50']:9.1f} {d['p99']:9.1f} {d['p99.9']:9.1f} {d['max']:9.1f}")
+    ratio = ours["p99"] / c["p99"] if c["p99"] > 0 else float("inf")
+    ratio_all = r["latency_all"]["p99"] / c["p99"] if c["p99"] > 0 else float("inf")
+    print(
+        f"   ratio ours/cyclictest at p99: {ratio:.2f} (target <= 1.5); every cycle: {ratio_all:.2f} "
+        f"({r['cycles_that_did_not_sleep']} cycles began late because the previous one overran)"
+    )
+    print(
+        f"   deadline misses (> 1 ms late): ours {r['misses_over_1ms']}, cyclictest {int(c['over_1ms'])}; "
+        f"loop overruns (late or compute > 1 ms): {r['daemon_overruns']} of {r['daemon_cycles']}"
+    )
+    print(
+        f"   telemetry lost: {r['lost_at_subscriber']} at the subscriber, "
+        f"{r['daemon_dropped']} dropped in the daemon (target 0)"
+    )
+    r["ratio_p99"] = ratio
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--policy", choices=("both", "other", "fifo"), default="both")
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    args = ap.parse_args()
+    if not shutil.which("cyclictest"):
+        print("bench_daemon: cyclictest not found; install Debian's rt-tests (apt-get install rt-tests)")
+        return 2
+    if not only_loopback()[0]:
+        return _reexec_in_netns()
+    results = []
+    with tempfile.TemporaryDirectory() as wd:
+        for policy in ("other", "fifo") if args.policy == "both" else (args.policy,):
+            r = run_one(policy, args.seconds, Path(wd))
+            _print(r)
+            results.append(r)
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
