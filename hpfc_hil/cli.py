@@ -162,6 +162,31 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("tref", help="PFC target response times T1 T2 T3 [s]")
     c.add_argument("values", type=float, nargs=3, metavar="T")
     _client_args(c)
+    db = sub.add_parser(
+        "dashboard",
+        help="the daemon's telemetry, live, in Rerun (or a recorded run to .rrd with --from)",
+        description="Subscribe to the daemon's telemetry on Zenoh and stream it to Rerun with the "
+        "dashboard's layout: the native viewer (--spawn), a running viewer (--viewer URL), the web "
+        "viewer served on 127.0.0.1 (--serve-web), and/or a .rrd file (--save). With --from, turn a "
+        "reproduction CSV or a raw telemetry .bin into a .rrd instead.",
+    )
+    db.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the daemon's Zenoh endpoint")
+    db.add_argument("--spawn", action="store_true", help="start the native Rerun viewer")
+    db.add_argument("--viewer", default=None, help="a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    db.add_argument("--serve-web", action="store_true", help="serve the web viewer on 127.0.0.1")
+    db.add_argument("--web-port", type=int, default=9090, help="--serve-web: HTTP port (default 9090)")
+    db.add_argument("--grpc-port", type=int, default=9876, help="--serve-web: gRPC port (default 9876)")
+    db.add_argument("--save", type=Path, default=None, help="write the recording to this .rrd")
+    db.add_argument("--record-raw", type=Path, default=None, help="also write the raw samples to this .bin")
+    db.add_argument("--from", dest="source", type=Path, default=None, help="offline: a .csv or .bin")
+    db.add_argument(
+        "--window", type=_positive("--window", 3600.0), default=10.0, help="seconds the plots show (10)"
+    )
+    db.add_argument("--seconds", type=_positive("--seconds", 1e7), default=None, help="stop after this long")
+    db.add_argument(
+        "--mount-x", type=_number("--mount-x", -5.0, 5.0), default=0.48, help="face of the mount drawn [m]"
+    )
+    db.add_argument("--no-mount", action="store_true", help="draw no mount")
     c = sub.add_parser("watch", help="print the daemon's status twice a second")
     c.add_argument("--seconds", type=float, default=None, help="stop after this long (default: until Ctrl-C)")
     _client_args(c)
@@ -285,6 +310,8 @@ def main(argv: list[str] | None = None) -> int:
         return _client(args, robot)
     if args.command == "daemon":
         return _daemon(args, robot, cfg)
+    if args.command == "dashboard":
+        return _dashboard(args, robot)
     if args.command == "reproduce":
         return _reproduce(args, robot, cfg)
     if args.command == "sim":
@@ -360,6 +387,60 @@ def _daemon(args: argparse.Namespace, robot, cfg) -> int:
         config_dir=args.config_dir,
     )
     return run_daemon(robot, cfg, bus, opts)
+
+
+def _dashboard(args: argparse.Namespace, robot) -> int:
+    mount = None if args.no_mount else args.mount_x
+    for flag, port in (("--web-port", args.web_port), ("--grpc-port", args.grpc_port)):
+        if not 1 <= port <= 65535:
+            print(f"hpfc dashboard: {flag} = {port}; accepted: 1-65535", file=sys.stderr)
+            return EXIT_USAGE
+    if args.source is not None:
+        if args.save is None or args.spawn or args.viewer or args.serve_web:
+            print("hpfc dashboard --from FILE: give --save OUT.rrd (and no live sink)", file=sys.stderr)
+            return EXIT_USAGE
+        if not args.source.is_file():
+            print(f"hpfc dashboard: --from {args.source}: no such file", file=sys.stderr)
+            return EXIT_USAGE
+        from hpfc_hil.dashboard.offline import to_rrd  # noqa: PLC0415 - Rerun loads only here
+
+        try:
+            n = to_rrd(args.source, args.save, robot, args.window, mount)
+        except ValueError as e:
+            print(f"hpfc dashboard: {e}", file=sys.stderr)
+            return EXIT_USAGE
+        print(f"{n} cycles of {args.source} written to {args.save}")
+        return EXIT_OK
+    if not (args.spawn or args.viewer or args.serve_web or args.save):
+        msg = "hpfc dashboard: choose --spawn, --viewer URL, --serve-web and/or --save FILE.rrd"
+        print(msg, file=sys.stderr)
+        return EXIT_USAGE
+    if args.spawn and args.serve_web:
+        print("hpfc dashboard: --spawn and --serve-web each start a viewer; choose one", file=sys.stderr)
+        return EXIT_USAGE
+    from hpfc_hil.dashboard.live import LiveOptions, run_live  # noqa: PLC0415 - Rerun loads only here
+
+    opts = LiveOptions(
+        connect=args.connect,
+        spawn=args.spawn,
+        viewer=args.viewer,
+        serve_web=(args.grpc_port, args.web_port) if args.serve_web else None,
+        save=args.save,
+        record_raw=args.record_raw,
+        window=args.window,
+        seconds=args.seconds,
+        mount_x=mount,
+    )
+    try:
+        counters = run_live(robot, opts, announce=lambda line: print(line, flush=True))
+    except Exception as e:  # zenoh.ZError when nothing listens, or the viewer failing to start
+        print(f"hpfc dashboard: {e} (is `hpfc daemon` listening on {args.connect}?)", file=sys.stderr)
+        return EXIT_NO_DAEMON
+    print(
+        f"{counters.received} samples received, {counters.sent} sent to Rerun, "
+        f"{counters.gaps} missing in the stream, {counters.rejected} rejected"
+    )
+    return EXIT_OK
 
 
 def _reproduce(args: argparse.Namespace, robot, cfg) -> int:

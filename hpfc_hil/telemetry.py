@@ -18,7 +18,8 @@ Layout (little-endian, version 1; ``SAMPLE.size`` = 116 bytes):
 
 :class:`TelemetryQueue` is what the loop sees: a non-blocking append to a bounded deque;
 a sample that does not fit is counted in ``dropped``, never lost silently. A publisher
-thread drains it (``drain``) and puts each sample on Zenoh.
+thread drains it (``drain``) and puts each sample on Zenoh. :func:`decode_many` reads
+many samples at once into a numpy record array (the dashboard, recordings).
 """
 
 from __future__ import annotations
@@ -29,9 +30,34 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 VERSION = 1
 MODES = ("idle", "position", "force", "hold", "fault", "stopped")
 SAMPLE = struct.Struct("<HBBId" + "f" * 25)
+
+#: the same layout as a numpy record, for decoding many samples at once
+DTYPE = np.dtype(
+    [
+        ("version", "<u2"),
+        ("mode", "u1"),
+        ("saturated", "u1"),
+        ("cycle", "<u4"),
+        ("t", "<f8"),
+        ("q_hat", "<f4", 3),
+        ("dq_hat", "<f4", 3),
+        ("tau_d_hat", "<f4", 3),
+        ("q_ref", "<f4", 3),
+        ("X_hat", "<f4", 3),
+        ("X_ref", "<f4", 3),
+        ("force", "<f4"),
+        ("fx_ref", "<f4"),
+        ("tau", "<f4", 3),
+        ("latency", "<f4"),
+        ("compute", "<f4"),
+    ]
+)
+assert DTYPE.itemsize == SAMPLE.size
 
 
 @dataclass(frozen=True)
@@ -105,6 +131,23 @@ def decode(data: bytes) -> TelemetrySample:
         latency=f[23],
         compute=f[24],
     )
+
+
+def decode_many(data: bytes) -> np.ndarray:
+    """Concatenated samples → a record array of :data:`DTYPE` (one row per cycle)."""
+    if len(data) % SAMPLE.size:
+        raise ValueError(
+            f"telemetry of {len(data)} bytes is not a whole number of {SAMPLE.size}-byte samples"
+        )
+    rows = np.frombuffer(data, dtype=DTYPE)
+    bad = rows["version"] != VERSION
+    if bad.any():
+        v = int(rows["version"][bad][0])
+        at = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"telemetry version {v} in sample {at}; accepted: {VERSION}")
+    if rows.size and int(rows["mode"].max()) >= len(MODES):
+        raise ValueError(f"telemetry mode index {int(rows['mode'].max())}; accepted: 0-{len(MODES) - 1}")
+    return rows
 
 
 class TelemetryQueue:

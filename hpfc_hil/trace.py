@@ -43,6 +43,8 @@ class Trace:
     tau_d_hat: np.ndarray
     saturated: np.ndarray
     mode: np.ndarray
+    q_ref: np.ndarray | None = None  #: joint set point [rad] (None in hand-made traces)
+    fx_ref: np.ndarray | None = None  #: F_x^ref [N]
 
 
 class TraceRecorder:
@@ -51,10 +53,11 @@ class TraceRecorder:
     def __init__(self, n: int, Ts: float, arm: PlanarArm3):
         self.arm = arm
         self.k = 0
-        self._v = {k: np.zeros((n, 3)) for k in ("q", "tau", "X", "X_ref", "tau_d_hat", "saturated")}
+        self._v = {k: np.zeros((n, 3)) for k in ("q", "tau", "X", "X_ref", "tau_d_hat", "saturated", "q_ref")}
         self._t = np.arange(n) * Ts
         self._force = np.zeros(n)
         self._force_f = np.zeros(n)
+        self._fx_ref = np.zeros(n)
         self._mode = np.zeros(n, dtype=np.int8)
 
     def add(self, meas: Measurement, cmd: Command, refs: References) -> None:
@@ -65,6 +68,8 @@ class TraceRecorder:
         v["X_ref"][k] = it.X_ref
         v["tau_d_hat"][k] = it.tau_d_hat
         v["saturated"][k] = it.saturated
+        v["q_ref"][k] = it.q_ref
+        self._fx_ref[k] = refs.fx
         self._force[k] = meas.force
         self._force_f[k] = it.force_filtered
         self._mode[k] = int(refs.mode)
@@ -76,6 +81,7 @@ class TraceRecorder:
             t=self._t[:n],
             force=self._force[:n],
             force_filtered=self._force_f[:n],
+            fx_ref=self._fx_ref[:n],
             mode=self._mode[:n],
             **{k: a[:n] for k, a in self._v.items()},
         )

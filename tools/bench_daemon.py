@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import signal
 import socket
@@ -44,29 +43,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from netns import reexec_in_netns  # noqa: E402 - tools/netns.py
+
 from drivers.bus_open import only_loopback  # noqa: E402
 from hpfc_hil.telemetry import decode  # noqa: E402
 
 PY = [sys.executable, "-m", "hpfc_hil.cli"]
 PCT = (50.0, 99.0, 99.9)
-
-
-def _reexec_in_netns() -> int:
-    """Run this script again inside a fresh network namespace with lo alone (root)."""
-    if os.geteuid() != 0 or not shutil.which("unshare"):
-        print(
-            "bench_daemon: needs a private network namespace with lo alone (the bus is udp_multicast); "
-            "run as root, or inside `unshare -n`",
-            file=sys.stderr,
-        )
-        return 2
-    setup = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
-    inner = " ".join([sys.executable, str(Path(__file__).resolve()), *map(_quote, sys.argv[1:])])
-    return subprocess.call(["unshare", "-n", "sh", "-c", f"{setup} && exec {inner}"])
-
-
-def _quote(a: str) -> str:
-    return "'" + a.replace("'", "'\\''") + "'"
 
 
 def _free_port() -> int:
@@ -246,7 +229,7 @@ def main() -> int:
         print("bench_daemon: cyclictest not found; install Debian's rt-tests (apt-get install rt-tests)")
         return 2
     if not only_loopback()[0]:
-        return _reexec_in_netns()
+        return reexec_in_netns(__file__, "bench_daemon")
     results = []
     with tempfile.TemporaryDirectory() as wd:
         for policy in ("other", "fifo") if args.policy == "both" else (args.policy,):

@@ -35,7 +35,8 @@ from sim_bus.scenario import pushes_of
 log = logging.getLogger(__name__)
 
 CSV_COLUMNS = (
-    "t,mode,q1,q2,q3,tau1,tau2,tau3,F,F_filt,x,y,phi,x_ref,y_ref,phi_ref,tau_d1,tau_d2,tau_d3,sat1,sat2,sat3"
+    "t,mode,q1,q2,q3,tau1,tau2,tau3,F,F_filt,x,y,phi,x_ref,y_ref,phi_ref,tau_d1,tau_d2,tau_d3,sat1,sat2,sat3,"
+    "q_ref1,q_ref2,q_ref3,fx_ref"
 )
 
 
@@ -77,8 +78,24 @@ def phases_for(exp: ExperimentCfg, run: RunCfg, timing: TimingCfg, q0) -> list[P
 
 
 def write_csv(path: Path, tr: Trace) -> None:
+    n = len(tr.t)
+    q_ref = tr.q_ref if tr.q_ref is not None else np.full((n, 3), np.nan)
+    fx_ref = tr.fx_ref if tr.fx_ref is not None else np.full(n, np.nan)
     cols = np.column_stack(
-        [tr.t, tr.mode, tr.q, tr.tau, tr.force, tr.force_filtered, tr.X, tr.X_ref, tr.tau_d_hat, tr.saturated]
+        [
+            tr.t,
+            tr.mode,
+            tr.q,
+            tr.tau,
+            tr.force,
+            tr.force_filtered,
+            tr.X,
+            tr.X_ref,
+            tr.tau_d_hat,
+            tr.saturated,
+            q_ref,
+            fx_ref,
+        ]
     )
     np.savetxt(path, cols, delimiter=",", header=CSV_COLUMNS, comments="", fmt="%.9g")
 

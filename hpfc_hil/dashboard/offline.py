@@ -1,0 +1,92 @@
+"""A run's record → ``.rrd`` with the dashboard's blueprint.
+
+Inputs:
+
+* a reproduction CSV (``hpfc reproduce``: one row per cycle, columns named in
+  :data:`hpfc_hil.experiments.reproduce.CSV_COLUMNS`). The CSV has no supervisor mode: the
+  reference mode is shown instead (joint → ``position``, workspace → ``hold``, force →
+  ``force``); its pose is the forward kinematics of the measured q; it has no loop timing
+  (shown as 0);
+* a raw telemetry file (``.bin``: concatenated 116-byte samples, as ``hpfc dashboard
+  --record-raw`` writes them from a live stream).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from hpfc_hil.config import RobotConfig
+from hpfc_hil.dashboard.columns import TelemetryLogger
+from hpfc_hil.dashboard.layout import blueprint
+from hpfc_hil.dashboard.sinks import open_sink
+from hpfc_hil.telemetry import DTYPE, MODES, VERSION, decode_many
+
+#: RefMode (0 joint, 1 workspace, 2 force) → supervisor mode index
+_REF_TO_MODE = np.array([MODES.index("position"), MODES.index("hold"), MODES.index("force")])
+_NEEDED = ("t", "mode", "q1", "tau1", "F_filt", "x", "x_ref", "tau_d1")
+
+
+def rows_from_csv(path: Path, sample_time: float) -> np.ndarray:
+    """A reproduction CSV as telemetry rows; ValueError names what is missing."""
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    names = data.dtype.names or ()
+    missing = [c for c in _NEEDED if c not in names]
+    if missing:
+        raise ValueError(
+            f"{path}: column {missing[0]!r} missing; accepted: a CSV written by `hpfc reproduce`"
+        )
+    n = data.size
+    rows = np.zeros(n, dtype=DTYPE)
+    rows["version"] = VERSION
+    rows["cycle"] = np.round(data["t"] / sample_time).astype(np.int64) + 1
+    rows["t"] = data["t"]
+    rows["mode"] = _REF_TO_MODE[np.clip(data["mode"].astype(int), 0, 2)]
+    sat = sum((data[f"sat{i + 1}"] > 0.5).astype(np.uint8) << i for i in range(3))
+    rows["saturated"] = sat
+
+    def vec(prefix: str, suffix: str = "") -> np.ndarray:
+        return np.column_stack([data[f"{prefix}{i}{suffix}"] for i in (1, 2, 3)])
+
+    rows["q_hat"] = vec("q")
+    rows["tau"] = vec("tau")
+    rows["tau_d_hat"] = vec("tau_d")
+    rows["X_hat"] = np.column_stack([data["x"], data["y"], data["phi"]])
+    rows["X_ref"] = np.column_stack([data["x_ref"], data["y_ref"], data["phi_ref"]])
+    rows["force"] = data["F_filt"]
+    if "q_ref1" in names:
+        rows["q_ref"] = vec("q_ref")
+        rows["fx_ref"] = np.nan_to_num(data["fx_ref"])
+    else:
+        rows["q_ref"] = np.nan
+    return rows
+
+
+def read_rows(path: Path, sample_time: float) -> np.ndarray:
+    if path.suffix == ".csv":
+        return rows_from_csv(path, sample_time)
+    if path.suffix == ".bin":
+        return decode_many(path.read_bytes())
+    raise ValueError(f"{path}: accepted: a reproduction .csv or a raw telemetry .bin")
+
+
+def to_rrd(
+    src: Path,
+    dst: Path,
+    robot: RobotConfig,
+    window: float = 10.0,
+    mount_x: float | None = 0.48,
+    batch: int = 10_000,
+) -> int:
+    """Write ``src`` to ``dst`` (.rrd); returns the rows written."""
+    rows = read_rows(src, robot.sample_time)
+    sink = open_sink(blueprint(window), save=dst, recording_name=src.stem)
+    try:
+        logger = TelemetryLogger(sink.rec, robot)
+        logger.static(mount_x)
+        for i in range(0, rows.size, batch):
+            logger.send(rows[i : i + batch])
+    finally:
+        sink.close()
+    return int(rows.size)

@@ -1,0 +1,137 @@
+"""Where the dashboard's recording goes, with the blueprint as its default layout.
+
+* ``spawn`` — start the native viewer, its gRPC server on 127.0.0.1 (needs a display);
+* ``connect`` — a viewer or proxy that is already running (``rerun+http://…/proxy``);
+* ``serve_web`` — the ``rerun`` command serves the web viewer and its gRPC proxy bound to
+  127.0.0.1 only (``rerun --serve-web --bind 127.0.0.1``; Rerun's Python
+  ``serve_grpc``/``serve_web_viewer`` would bind every interface), and the recording
+  connects to it; open the printed URL in a browser on this machine, or through an SSH
+  tunnel;
+* ``save`` — a ``.rrd`` file (may be combined with any of the above).
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import quote
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+log = logging.getLogger(__name__)
+
+APP_ID = "hpfc-hil"
+
+
+@dataclass
+class Sink:
+    rec: rr.RecordingStream
+    web_url: str | None = None
+    grpc_url: str | None = None
+    _server: subprocess.Popen | None = field(default=None, repr=False)
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()
+        if self._server is not None:
+            self._server.terminate()
+            try:
+                self._server.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self._server.kill()
+
+
+def rerun_command() -> str:
+    """The ``rerun`` executable that came with the installed rerun-sdk."""
+    here = Path(sys.executable).with_name("rerun")
+    found = str(here) if here.exists() else shutil.which("rerun")
+    if not found:
+        raise FileNotFoundError("the `rerun` command of rerun-sdk is not installed (pip install rerun-sdk)")
+    return found
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_for_port(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"`rerun --serve-web` exited with {proc.returncode}")
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.1)
+    raise TimeoutError(f"`rerun --serve-web` did not listen on 127.0.0.1:{port} within {timeout:g} s")
+
+
+def start_web_server(grpc_port: int, web_port: int, memory_limit: str = "1GiB") -> subprocess.Popen:
+    cmd = [
+        rerun_command(),
+        "--serve-web",
+        "--bind",
+        "127.0.0.1",
+        "--port",
+        str(grpc_port),
+        "--web-viewer-port",
+        str(web_port),
+        "--server-memory-limit",
+        memory_limit,
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _wait_for_port(grpc_port, proc)
+    _wait_for_port(web_port, proc)
+    return proc
+
+
+def open_sink(
+    blueprint: rrb.Blueprint,
+    *,
+    spawn: bool = False,
+    connect: str | None = None,
+    serve_web: tuple[int, int] | None = None,
+    save: Path | None = None,
+    recording_name: str = "hpfc",
+) -> Sink:
+    """A recording stream with the sinks asked for (at least one)."""
+    if not (spawn or connect or serve_web or save):
+        raise ValueError("dashboard: choose at least one of spawn, connect, serve_web, save")
+    if spawn and serve_web:
+        raise ValueError("dashboard: spawn and serve_web start a viewer each; choose one")
+    rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())
+    rec.send_recording_name(recording_name)
+    sinks: list = []  # one process may be started below (viewer or web server): only one of the two
+    sink = Sink(rec)
+    if spawn:
+        port = free_port()
+        sink._server = subprocess.Popen(
+            [rerun_command(), "--bind", "127.0.0.1", "--port", str(port)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        _wait_for_port(port, sink._server)
+        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
+    if serve_web is not None:
+        grpc_port, web_port = serve_web
+        sink._server = start_web_server(grpc_port, web_port)
+        sink.grpc_url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+        sink.web_url = f"http://127.0.0.1:{web_port}/?url={quote(sink.grpc_url, safe='')}"
+        sinks.append(rr.GrpcSink(sink.grpc_url))
+    if connect:
+        sinks.append(rr.GrpcSink(connect))
+    if save is not None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+        sinks.append(rr.FileSink(str(save)))
+    rec.set_sinks(*sinks, default_blueprint=blueprint)
+    return sink
