@@ -6,7 +6,9 @@ import argparse
 import json
 import logging
 import math
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -187,6 +189,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--mount-x", type=_number("--mount-x", -5.0, 5.0), default=0.48, help="face of the mount drawn [m]"
     )
     db.add_argument("--no-mount", action="store_true", help="draw no mount")
+    db.add_argument(
+        "--live-rate",
+        type=_positive("--live-rate", 1000.0),
+        default=200.0,
+        help="samples per second sent to viewers (default 200; 1000 = every cycle); --save keeps every cycle",
+    )
     c = sub.add_parser("watch", help="print the daemon's status twice a second")
     c.add_argument("--seconds", type=float, default=None, help="stop after this long (default: until Ctrl-C)")
     _client_args(c)
@@ -430,9 +438,12 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
         window=args.window,
         seconds=args.seconds,
         mount_x=mount,
+        live_rate=args.live_rate,
     )
     try:
-        counters = run_live(robot, opts, announce=lambda line: print(line, flush=True))
+        stop = threading.Event()
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())  # SIGTERM as Ctrl-C: send what is queued
+        counters = run_live(robot, opts, stop=stop, announce=lambda line: print(line, flush=True))
     except Exception as e:  # zenoh.ZError when nothing listens, or the viewer failing to start
         print(f"hpfc dashboard: {e} (is `hpfc daemon` listening on {args.connect}?)", file=sys.stderr)
         return EXIT_NO_DAEMON

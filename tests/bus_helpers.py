@@ -8,10 +8,16 @@ from contextlib import contextmanager
 import can
 import numpy as np
 
-from hpfc_hil.control import RefMode
-from hpfc_hil.demo import X0_REF
+from drivers.arm_io import ArmIO
+from drivers.bus_config import load_bus
+from hpfc_hil.control import RefMode, make_controller
+from hpfc_hil.demo import X0_REF, q0_reference
+from hpfc_hil.rt_loop import ControlLoop, LockstepClock
+from hpfc_hil.supervisor import Request, Supervisor, SupervisorLimits
+from hpfc_hil.telemetry import TelemetryQueue
 from sim_bus.emulator import ArmEmulator
 from sim_bus.in_process import bring_up_in_process
+from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 _ids = itertools.count()
 
@@ -46,3 +52,36 @@ def assert_reached_x0_then_held(trace, fx: float, force_tol: float, x0_tol: floa
     last = slice(len(trace.t) - 1000, None)
     assert abs(float(trace.force_filtered[last].mean()) - fx) < force_tol
     assert np.max(np.abs(trace.X[last, 1])) < 1e-3
+
+
+def lockstep_telemetry(robot, ctrl_cfg, cycles: int, force_at: int | None = None) -> bytes:
+    """A supervised lockstep run through the CAN stack — idle for 200 cycles, then
+    position, and from cycle ``force_at`` force control on 2 N against the nominal plant's
+    wall — and its telemetry, one sample per cycle."""
+    cfg = load_bus()
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    wall = PlantOptions(reference_pose=q0, wall_from=force_at * 1e-3) if force_at else None
+    with buses(2) as (mbus, ebus):
+        plant = RigidArmPlant(robot, wall or PlantOptions(reference_pose=q0, wall_x=None))
+        emu = emulator(ebus, cfg, plant)
+        bring_up(mbus, emu, cfg)
+        sup = Supervisor(robot, q0, SupervisorLimits(settle_cycles=100))
+        loop = ControlLoop(
+            ArmIO(mbus, cfg),
+            make_controller("proposed", robot, ctrl_cfg),
+            sup,
+            LockstepClock(pump=emu.service),
+        )
+        loop.telemetry = TelemetryQueue(capacity=cycles + 1)
+        loop.start(q0)
+        loop.run(200)
+        sup.submit(Request("position"))
+        if force_at:
+            loop.run(force_at - 200)
+            assert sup.submit(Request("force_on", (2.0,))).ok
+            loop.run(cycles - force_at)
+        else:
+            loop.run(cycles - 200)
+    chunks: list[bytes] = []
+    loop.telemetry.drain(chunks.append, limit=10**9)
+    return b"".join(chunks)

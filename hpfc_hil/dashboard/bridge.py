@@ -47,12 +47,13 @@ class Bridge:
     def __init__(
         self,
         session: zenoh.Session,
-        logger: TelemetryLogger,
+        loggers: TelemetryLogger | list[TelemetryLogger],
         batch_period: float = 0.05,
         raw_out: BinaryIO | None = None,
         keep_times: bool = False,
     ):
-        self.logger, self.batch_period, self.raw_out = logger, batch_period, raw_out
+        self.loggers = loggers if isinstance(loggers, list) else [loggers]
+        self.batch_period, self.raw_out = batch_period, raw_out
         self.keep_times = keep_times
         self.counters = BridgeCounters()
         self._q: deque[tuple[bytes, int]] = deque()
@@ -76,10 +77,11 @@ class Bridge:
             return
         fault = st.get("fault", "") if isinstance(st, dict) else ""
         if fault and fault != self._last_fault:
-            t = st.get("cycles", 0) * self.logger.robot.sample_time
+            t = st.get("cycles", 0) * self.loggers[0].robot.sample_time
             reaction = st.get("reaction", "")
             text = f"fault: {fault}" + (f" (reaction: {reaction})" if reaction else "")
-            self.logger.event(t, text, "ERROR")
+            for lg in self.loggers:
+                lg.event(t, text, "ERROR")
         self._last_fault = fault
 
     def start(self) -> Bridge:
@@ -118,7 +120,8 @@ class Bridge:
         steps = np.diff(np.concatenate([[first - 1], cyc]))
         self.counters.gaps += int(np.clip(steps - 1, 0, None).sum())
         self._last_cycle = int(cyc[-1])
-        self.logger.send(rows)
+        for lg in self.loggers:
+            lg.send(rows)
         if self.raw_out is not None:
             self.raw_out.write(rows.tobytes())
         done = time.monotonic_ns()

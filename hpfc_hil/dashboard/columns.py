@@ -2,9 +2,10 @@
 
 :class:`TelemetryLogger` takes record arrays of :data:`hpfc_hil.telemetry.DTYPE` (one
 row per cycle) and sends them on two timelines, ``loop_time`` (the loop's time, a
-duration) and ``cycle``. Every plotted value goes at full rate; the arm drawing goes at
-``arm_rate`` Hz (a picture per cycle would be 1000 line strips a second for the eye to
-see 60 of) and the limit lines at 10 Hz. Mode changes, seen in the rows, become lines of
+duration) and ``cycle``. Each plot is one entity with several series (fewer, larger
+chunks for the viewer). Every plotted value goes at ``rate`` (default: every cycle); the
+arm drawing at ``arm_rate`` Hz (a picture per cycle would be 1000 line strips a second
+for the eye to see 60 of). Mode changes, seen in the rows, become lines of
 the text log; so do fault reasons, given by :meth:`TelemetryLogger.event`.
 """
 
@@ -20,7 +21,7 @@ from hpfc_hil.telemetry import MODES
 #: joint colours (1, 2, 3), reference in a lighter shade of the same
 RGB = ((31, 119, 180), (214, 39, 40), (44, 160, 44))
 REF = ((140, 190, 230), (240, 150, 150), (150, 215, 150))
-GREY, ORANGE = (150, 150, 150), (255, 127, 14)
+GREY, ORANGE, ARM_BLUE = (150, 150, 150), (255, 127, 14), (70, 90, 200)
 
 FORCE_ARROW_M_PER_N = 0.01  #: arrow length per newton on the load cell [m/N]
 #: Rerun's 2D views have y pointing down (image coordinates); the arm is drawn with y up
@@ -32,40 +33,41 @@ def _level(mode: str) -> str:
 
 
 class TelemetryLogger:
-    def __init__(self, rec: rr.RecordingStream, robot: RobotConfig, arm_rate: float = 50.0):
+    def __init__(
+        self, rec: rr.RecordingStream, robot: RobotConfig, arm_rate: float = 50.0, rate: float | None = None
+    ):
+        """``rate``: plotted samples per second (None: every cycle); a live web viewer with
+        software rendering keeps up with fewer than 1000 a second, a file wants them all."""
         self.rec, self.robot = rec, robot
+        self.every = 1 if rate is None else max(1, round(1.0 / (rate * robot.sample_time)))
         self.lengths = np.asarray(robot.links.lengths, dtype=float)
         self.limits = np.asarray(robot.torque_limits, dtype=float)
         self.arm_every = max(1, round(1.0 / (arm_rate * robot.sample_time)))
-        self.limit_every = max(1, round(0.1 / robot.sample_time))
         self.last_mode: int | None = None
-        self.rows_sent = 0
+        self.rows_in = 0  #: rows given to :meth:`send`
+        self.rows_sent = 0  #: rows sent (after the rate's decimation)
 
     # --- static parts: series names and colours, the mount, the base --------------------
     def static(self, mount_x: float | None = 0.48, mount_size: tuple[float, float] = (0.10, 0.30)) -> None:
-        log = self.rec.log
-        log(lay.FORCE[0], rr.SeriesLines(names="F_x (low-passed)", colors=ORANGE, widths=1.5), static=True)
-        log(lay.FORCE[1], rr.SeriesLines(names="F_x^ref", colors=GREY, widths=1.0), static=True)
-        for name, (meas, ref) in lay.POSE.items():
-            log(meas, rr.SeriesLines(names=name, colors=RGB[0], widths=1.5), static=True)
-            log(ref, rr.SeriesLines(names=f"{name}^ref", colors=GREY, widths=1.0), static=True)
-        for i, (tau, lim) in enumerate(lay.TORQUE):
-            log(tau, rr.SeriesLines(names=f"τ{i + 1}", colors=RGB[i], widths=1.5), static=True)
-            log(lim, rr.SeriesLines(names=["+limit", "−limit"], colors=[GREY, GREY], widths=1.0), static=True)
-        q_lines = rr.SeriesLines(names=["q1", "q2", "q3"], colors=list(RGB), widths=1.5)
-        log(lay.JOINTS[0], q_lines, static=True)
-        log(
-            lay.JOINTS[1],
-            rr.SeriesLines(names=["q1^ref", "q2^ref", "q3^ref"], colors=list(REF), widths=1.0),
-            static=True,
+        def lines(path: str, names: list[str], colors: list, widths: list[float]) -> None:
+            self.rec.log(path, rr.SeriesLines(names=names, colors=colors, widths=widths), static=True)
+
+        lines(lay.FORCE, ["F_x (low-passed)", "F_x^ref"], [ORANGE, GREY], [1.5, 1.0])
+        for name, path in lay.POSE.items():
+            lines(path, [name, f"{name}^ref"], [RGB[0], GREY], [1.5, 1.0])
+        for i, path in enumerate(lay.TORQUE):
+            lines(path, [f"τ{i + 1}", "+limit", "−limit"], [RGB[i], GREY, GREY], [1.5, 1.0, 1.0])
+        lines(
+            lay.JOINTS, ["q1", "q2", "q3", "q1^ref", "q2^ref", "q3^ref"], [*RGB, *REF], [1.5] * 3 + [1.0] * 3
         )
-        log(lay.OBSERVER, rr.SeriesLines(names=["τ̂_d1", "τ̂_d2", "τ̂_d3"], colors=list(RGB)), static=True)
-        log(lay.TIMING[0], rr.SeriesLines(names="wake-up latency", colors=RGB[0]), static=True)
-        log(lay.TIMING[1], rr.SeriesLines(names="compute", colors=RGB[1]), static=True)
-        log(lay.ARM_BASE, rr.Points2D([[0.0, 0.0]], radii=0.015, colors=GREY, labels="base"), static=True)
+        lines(lay.OBSERVER, ["τ̂_d1", "τ̂_d2", "τ̂_d3"], list(RGB), [1.5] * 3)
+        lines(lay.TIMING, ["wake-up latency", "compute"], [RGB[0], RGB[1]], [1.0, 1.0])
+        self.rec.log(
+            lay.ARM_BASE, rr.Points2D([[0.0, 0.0]], radii=0.015, colors=GREY, labels="base"), static=True
+        )
         if mount_x is not None:
             depth, width = mount_size
-            log(
+            self.rec.log(
                 lay.ARM_MOUNT,
                 rr.Boxes2D(
                     centers=[[mount_x + depth / 2, 0.0]],
@@ -109,39 +111,31 @@ class TelemetryLogger:
         """Send one batch of telemetry rows (cycle order)."""
         if rows.size == 0:
             return
-        send = self.rec.send_columns
+        self._mode_changes(rows)  # from every row, whatever the rate
+        n_in = rows.size
+        if self.every > 1:
+            rows = rows[rows["cycle"] % self.every == 0]
+            if rows.size == 0:
+                return
         t = rows["t"].astype(float)
         idx = [rr.TimeColumn(lay.TIMELINE, duration=t), rr.TimeColumn(lay.CYCLE, sequence=rows["cycle"])]
 
-        def series(path: str, values: np.ndarray) -> None:
-            send(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=float)))
+        def series(path: str, *cols: np.ndarray) -> None:
+            values = np.column_stack([np.asarray(c, dtype=float) for c in cols])
+            self.rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values))
 
-        series(lay.FORCE[0], rows["force"])
-        series(lay.FORCE[1], rows["fx_ref"])
-        for k, (meas, ref) in enumerate(lay.POSE.values()):
-            series(meas, rows["X_hat"][:, k])
-            series(ref, rows["X_ref"][:, k])
-        for i, (tau, _) in enumerate(lay.TORQUE):
-            series(tau, rows["tau"][:, i])
-        series(lay.JOINTS[0], rows["q_hat"])
-        series(lay.JOINTS[1], rows["q_ref"])
+        series(lay.FORCE, rows["force"], rows["fx_ref"])
+        for k, path in enumerate(lay.POSE.values()):
+            series(path, rows["X_hat"][:, k], rows["X_ref"][:, k])
+        ones = np.ones(rows.size)
+        for i, path in enumerate(lay.TORQUE):
+            series(path, rows["tau"][:, i], ones * self.limits[i], ones * -self.limits[i])
+        series(lay.JOINTS, rows["q_hat"], rows["q_ref"])
         series(lay.OBSERVER, rows["tau_d_hat"])
-        series(lay.TIMING[0], rows["latency"] * 1e6)
-        series(lay.TIMING[1], rows["compute"] * 1e6)
-        self._limits(rows)
+        series(lay.TIMING, rows["latency"] * 1e6, rows["compute"] * 1e6)
         self._arm(rows)
-        self._mode_changes(rows)
         self.rows_sent += rows.size
-
-    def _limits(self, rows: np.ndarray) -> None:
-        pick = rows["cycle"] % self.limit_every == 0
-        if not pick.any():
-            return
-        t = rows["t"][pick].astype(float)
-        idx = [rr.TimeColumn(lay.TIMELINE, duration=t)]
-        for i, (_, lim) in enumerate(lay.TORQUE):
-            vals = np.tile([self.limits[i], -self.limits[i]], (t.size, 1))
-            self.rec.send_columns(lim, indexes=idx, columns=rr.Scalars.columns(scalars=vals))
+        self.rows_in += n_in
 
     def joint_points(self, q: np.ndarray) -> np.ndarray:
         """Base, elbow 1, elbow 2 and tip for each row of ``q`` (n × 3) → n × 4 × 2 [m],
@@ -160,33 +154,15 @@ class TelemetryLogger:
         n = sub.size
         idx = [rr.TimeColumn(lay.TIMELINE, duration=sub["t"].astype(float))]
         pts = self.joint_points(sub["q_hat"].astype(float)) * FLIP  # drawn with y up
-        send = self.rec.send_columns
-        send(
-            lay.ARM_LINKS,
-            indexes=idx,
-            columns=rr.LineStrips2D.columns(strips=list(pts), radii=[0.008] * n).partition([1] * n),
+        strips = rr.LineStrips2D.columns(strips=list(pts), radii=[0.008] * n, colors=[ARM_BLUE] * n)
+        joints = rr.Points2D.columns(positions=pts[:, :3].reshape(-1, 2), radii=[0.012] * (3 * n))
+        self.rec.send_columns(
+            lay.ARM_POSE, indexes=idx, columns=[*strips.partition([1] * n), *joints.partition([3] * n)]
         )
-        send(
-            lay.ARM_JOINTS,
-            indexes=idx,
-            columns=rr.Points2D.columns(
-                positions=pts[:, :3].reshape(-1, 2), radii=[0.012] * (3 * n)
-            ).partition([3] * n),
+        arrow = rr.Arrows2D.columns(
+            origins=pts[:, 3],
+            vectors=np.column_stack([sub["force"] * FORCE_ARROW_M_PER_N, np.zeros(n)]),
+            colors=[ORANGE] * n,
         )
-        tip = pts[:, 3]
-        send(
-            lay.ARM_FORCE,
-            indexes=idx,
-            columns=rr.Arrows2D.columns(
-                origins=tip,
-                vectors=np.column_stack([sub["force"] * FORCE_ARROW_M_PER_N, np.zeros(n)]),
-                colors=[ORANGE] * n,
-            ),
-        )
-        send(
-            lay.ARM_TIP_REF,
-            indexes=idx,
-            columns=rr.Points2D.columns(
-                positions=sub["X_ref"][:, :2].astype(float) * FLIP, radii=[0.006] * n
-            ),
-        )
+        tip_ref = rr.Points2D.columns(positions=sub["X_ref"][:, :2].astype(float) * FLIP, radii=[0.006] * n)
+        self.rec.send_columns(lay.ARM_FORCE, indexes=idx, columns=[*arrow, *tip_ref])

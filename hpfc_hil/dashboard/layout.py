@@ -16,30 +16,28 @@ TIMELINE = "loop_time"  #: duration timeline: the loop's time [s]
 CYCLE = "cycle"  #: sequence timeline: the loop's cycle number
 
 ARM = "arm"
-ARM_LINKS, ARM_JOINTS, ARM_TIP_REF = "arm/links", "arm/joints", "arm/tip_ref"
-ARM_FORCE, ARM_MOUNT, ARM_BASE = "arm/force", "arm/mount", "arm/base"
+ARM_POSE = "arm/pose"  #: links (a line strip) and joints (points)
+ARM_FORCE = "arm/force"  #: the force on the load cell (an arrow at the tip) and the tip reference
+ARM_MOUNT, ARM_BASE = "arm/mount", "arm/base"
 EVENTS = "events"
 
-FORCE = ("plots/force/F_x", "plots/force/F_x_ref")
-POSE = {
-    "x": ("plots/x/x", "plots/x/x_ref"),
-    "y": ("plots/y/y", "plots/y/y_ref"),
-    "phi": ("plots/phi/phi", "plots/phi/phi_ref"),
-}
-TORQUE = tuple((f"plots/torque{i}/tau", f"plots/torque{i}/limit") for i in (1, 2, 3))
-JOINTS = ("plots/joints/q", "plots/joints/q_ref")
-OBSERVER = "plots/observer/tau_d"
-TIMING = ("plots/timing/latency_us", "plots/timing/compute_us")
+#: one entity per plot, several series each (fewer chunks for the viewer to take in)
+FORCE = "plots/force"  #: F_x, F_x^ref
+POSE = {"x": "plots/x", "y": "plots/y", "phi": "plots/phi"}  #: measured, reference
+TORQUE = ("plots/torque1", "plots/torque2", "plots/torque3")  #: τ_i, +limit, −limit
+JOINTS = "plots/joints"  #: q1, q2, q3, q1^ref, q2^ref, q3^ref
+OBSERVER = "plots/observer"  #: τ̂_d1, τ̂_d2, τ̂_d3
+TIMING = "plots/timing"  #: wake-up latency, compute [µs]
 
-#: every time-series entity, for counting and tests
-SERIES = (
-    *FORCE,
-    *(p for pair in POSE.values() for p in pair),
-    *(p for pair in TORQUE for p in pair),
-    *JOINTS,
-    OBSERVER,
-    *TIMING,
-)
+#: every time-series entity and its number of series
+SERIES = {
+    FORCE: 2,
+    **{p: 2 for p in POSE.values()},
+    **{p: 3 for p in TORQUE},
+    JOINTS: 6,
+    OBSERVER: 3,
+    TIMING: 2,
+}
 
 
 def _window(seconds: float) -> rrb.VisibleTimeRange:
@@ -68,16 +66,16 @@ def blueprint(window: float = 10.0) -> rrb.Blueprint:
     )
     right = rrb.Vertical(
         rrb.Horizontal(
-            plot("plots/force", "F_x vs F_x^ref [N]"),
-            plot("plots/x", "x vs x^ref [m]"),
-            plot("plots/y", "y vs y^ref [m]"),
-            plot("plots/phi", "φ vs φ^ref [rad]"),
+            plot(FORCE, "F_x vs F_x^ref [N]"),
+            plot(POSE["x"], "x vs x^ref [m]"),
+            plot(POSE["y"], "y vs y^ref [m]"),
+            plot(POSE["phi"], "φ vs φ^ref [rad]"),
         ),
-        rrb.Horizontal(*(plot(f"plots/torque{i}", f"τ{i} and its limits [N m]") for i in (1, 2, 3))),
+        rrb.Horizontal(*(plot(p, f"τ{i + 1} and its limits [N m]") for i, p in enumerate(TORQUE))),
         rrb.Horizontal(
-            plot("plots/joints", "q vs q^ref [rad]"),
-            plot("plots/observer", "τ̂_d (IDOB) [N m]"),
-            plot("plots/timing", "loop timing [µs]"),
+            plot(JOINTS, "q vs q^ref [rad]"),
+            plot(OBSERVER, "τ̂_d (IDOB) [N m]"),
+            plot(TIMING, "loop timing [µs]"),
         ),
     )
     return rrb.Blueprint(

@@ -32,7 +32,8 @@ class LiveOptions:
     window: float = 10.0
     seconds: float | None = None
     mount_x: float | None = 0.48
-    batch_period: float = 0.05
+    batch_period: float = 0.1
+    live_rate: float | None = 200.0  #: samples per second to viewers (None: all); the .rrd gets all
 
 
 def run_live(
@@ -51,9 +52,14 @@ def run_live(
     try:
         if sink.web_url:
             announce(f"web viewer: {sink.web_url}")
-        logger = TelemetryLogger(sink.rec, robot)
-        logger.static(opts.mount_x)
-        bridge = Bridge(session, logger, batch_period=opts.batch_period, raw_out=raw).start()
+        loggers = []
+        if sink.live is not None:
+            loggers.append(TelemetryLogger(sink.live, robot, rate=opts.live_rate))
+        if sink.file is not None:
+            loggers.append(TelemetryLogger(sink.file, robot))
+        for lg in loggers:
+            lg.static(opts.mount_x)
+        bridge = Bridge(session, loggers, batch_period=opts.batch_period, raw_out=raw).start()
         with contextlib.suppress(KeyboardInterrupt):
             stop.wait(opts.seconds)
         counters = bridge.stop()

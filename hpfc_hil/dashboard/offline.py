@@ -83,7 +83,7 @@ def to_rrd(
     rows = read_rows(src, robot.sample_time)
     sink = open_sink(blueprint(window), save=dst, recording_name=src.stem)
     try:
-        logger = TelemetryLogger(sink.rec, robot)
+        logger = TelemetryLogger(sink.file, robot)  # type: ignore[arg-type]
         logger.static(mount_x)
         for i in range(0, rows.size, batch):
             logger.send(rows[i : i + batch])

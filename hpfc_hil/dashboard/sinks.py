@@ -33,14 +33,23 @@ APP_ID = "hpfc-hil"
 
 @dataclass
 class Sink:
-    rec: rr.RecordingStream
+    """Up to two recording streams: ``live`` (viewers) and ``file`` (the .rrd), so that a
+    viewer can be sent fewer samples per second than the file keeps."""
+
+    live: rr.RecordingStream | None = None
+    file: rr.RecordingStream | None = None
     web_url: str | None = None
     grpc_url: str | None = None
     _server: subprocess.Popen | None = field(default=None, repr=False)
 
+    @property
+    def streams(self) -> list[rr.RecordingStream]:
+        return [r for r in (self.live, self.file) if r is not None]
+
     def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
+        for rec in self.streams:
+            rec.flush()
+            rec.disconnect()
         if self._server is not None:
             self._server.terminate()
             try:
@@ -88,6 +97,7 @@ def start_web_server(grpc_port: int, web_port: int, memory_limit: str = "1GiB") 
         str(web_port),
         "--server-memory-limit",
         memory_limit,
+        "--newest-first",  # a browser that joins late sees now first, then the history
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     _wait_for_port(grpc_port, proc)
@@ -109,10 +119,8 @@ def open_sink(
         raise ValueError("dashboard: choose at least one of spawn, connect, serve_web, save")
     if spawn and serve_web:
         raise ValueError("dashboard: spawn and serve_web start a viewer each; choose one")
-    rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())
-    rec.send_recording_name(recording_name)
-    sinks: list = []  # one process may be started below (viewer or web server): only one of the two
-    sink = Sink(rec)
+    sink = Sink()
+    live: list = []
     if spawn:
         port = free_port()
         sink._server = subprocess.Popen(
@@ -121,17 +129,22 @@ def open_sink(
             stderr=subprocess.DEVNULL,
         )
         _wait_for_port(port, sink._server)
-        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
+        live.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
     if serve_web is not None:
         grpc_port, web_port = serve_web
         sink._server = start_web_server(grpc_port, web_port)
         sink.grpc_url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
         sink.web_url = f"http://127.0.0.1:{web_port}/?url={quote(sink.grpc_url, safe='')}"
-        sinks.append(rr.GrpcSink(sink.grpc_url))
+        live.append(rr.GrpcSink(sink.grpc_url))
     if connect:
-        sinks.append(rr.GrpcSink(connect))
+        live.append(rr.GrpcSink(connect))
+    if live:
+        sink.live = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())
+        sink.live.send_recording_name(f"{recording_name} (live)")
+        sink.live.set_sinks(*live, default_blueprint=blueprint)
     if save is not None:
         save.parent.mkdir(parents=True, exist_ok=True)
-        sinks.append(rr.FileSink(str(save)))
-    rec.set_sinks(*sinks, default_blueprint=blueprint)
+        sink.file = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())
+        sink.file.send_recording_name(recording_name)
+        sink.file.set_sinks(rr.FileSink(str(save)), default_blueprint=blueprint)
     return sink

@@ -1,0 +1,261 @@
+"""The dashboard: telemetry → Rerun. Recordings are read back with Rerun's own reader
+(``rerun.chunk.RrdReader``); the bridge runs on real Zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+import zenoh
+from bus_helpers import lockstep_telemetry
+from rerun.chunk import RrdReader
+
+from hpfc_hil.control import make_controller
+from hpfc_hil.dashboard import layout as lay
+from hpfc_hil.dashboard.bridge import Bridge
+from hpfc_hil.dashboard.columns import TelemetryLogger
+from hpfc_hil.dashboard.layout import blueprint
+from hpfc_hil.dashboard.offline import rows_from_csv, to_rrd
+from hpfc_hil.dashboard.sinks import free_port, open_sink
+from hpfc_hil.demo import q0_reference
+from hpfc_hil.experiments.reproduce import write_csv
+from hpfc_hil.telemetry import DTYPE, MODES, SAMPLE, VERSION, decode_many
+from hpfc_hil.zenoh_io import TELEMETRY_KEY, session_config
+from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
+
+HPFC = [sys.executable, "-m", "hpfc_hil.cli"]
+
+
+def read_back(path: Path) -> dict[str, dict]:
+    """Per entity: rows (non-static), the loop_time range [s], the text of text logs."""
+    out: dict[str, dict] = defaultdict(lambda: {"rows": 0, "t": [], "text": [], "width": None})
+    for ch in RrdReader(str(path)).store().stream():
+        if ch.is_static:
+            continue
+        rb = ch.to_record_batch()
+        e = out[ch.entity_path]
+        e["rows"] += rb.num_rows
+        names = rb.schema.names
+        if "loop_time" in names:
+            ns = rb.column(names.index("loop_time")).cast(pa.int64()).to_numpy()
+            e["t"] += list(ns * 1e-9)
+        if "TextLog:text" in names:
+            e["text"] += [v[0] for v in rb.column(names.index("TextLog:text")).to_pylist()]
+        if "Scalars:scalars" in names:
+            e["width"] = len(rb.column(names.index("Scalars:scalars")).to_pylist()[0])
+    return out
+
+
+def test_a_lockstep_run_reads_back_from_the_rrd_with_every_cycle(robot, ctrl_cfg, tmp_path):
+    raw = tmp_path / "run.bin"
+    raw.write_bytes(lockstep_telemetry(robot, ctrl_cfg, 1500))
+    n = to_rrd(raw, tmp_path / "run.rrd", robot)
+    assert n == 1500
+    got = read_back(tmp_path / "run.rrd")
+    for path, width in lay.SERIES.items():
+        e = got["/" + path]
+        assert e["rows"] == 1500, path
+        assert min(e["t"]) == pytest.approx(0.001) and max(e["t"]) == pytest.approx(1.5), path
+        assert e["width"] == width, path
+    assert got["/arm/pose"]["rows"] == 75 and got["/arm/force"]["rows"] == 75  # 50 Hz of 1.5 s
+    assert got["/events"]["text"] == ["cycle 1: mode idle", "cycle 201: mode idle → position"]
+
+
+def test_the_cli_converts_a_reproduction_csv(robot, ctrl_cfg, tmp_path):
+    from hpfc_hil.control import References, RefMode  # noqa: PLC0415
+    from hpfc_hil.demo import run_closed_loop  # noqa: PLC0415
+    from hpfc_hil.trace import Phase  # noqa: PLC0415
+
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_from=0.5))
+    phases = [
+        Phase(0.5, References(RefMode.JOINT, q=q0)),
+        Phase(0.5, References(RefMode.FORCE, X=(0.45, 0.0, 0.0), fx=2.0)),
+    ]
+    tr = run_closed_loop(make_controller("proposed", robot, ctrl_cfg), plant, phases, q0, q0)
+    csv = tmp_path / "iv_b-2N-proposed.csv"
+    write_csv(csv, tr)
+    rows = rows_from_csv(csv, robot.sample_time)
+    assert rows.size == 1000 and set(rows["mode"]) == {MODES.index("position"), MODES.index("force")}
+    assert np.allclose(rows["fx_ref"][-1], 2.0) and np.allclose(rows["q_ref"][0], tr.q_ref[0], atol=1e-6)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hpfc_hil.cli",
+            "dashboard",
+            "--from",
+            str(csv),
+            "--save",
+            str(tmp_path / "o.rrd"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "1000 cycles" in r.stdout
+    got = read_back(tmp_path / "o.rrd")
+    assert got["/plots/force"]["rows"] == 1000
+    assert got["/events"]["text"] == ["cycle 1: mode position", "cycle 501: mode position → force"]
+
+
+def test_bad_offline_input_is_refused_with_the_reason(tmp_path):
+    bad = tmp_path / "x.bin"
+    bad.write_bytes(b"\x00" * (SAMPLE.size + 3))
+    cmd = [
+        sys.executable,
+        "-m",
+        "hpfc_hil.cli",
+        "dashboard",
+        "--from",
+        str(bad),
+        "--save",
+        str(tmp_path / "o.rrd"),
+    ]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    assert r.returncode == 2 and "is not a whole number of 116-byte samples" in r.stderr
+    r = subprocess.run(cmd[:-2], capture_output=True, text=True, timeout=120, check=False)
+    assert r.returncode == 2 and "give --save OUT.rrd" in r.stderr
+
+
+def _synthetic(n: int, start: int = 1) -> np.ndarray:
+    rows = np.zeros(n, dtype=DTYPE)
+    rows["version"] = VERSION
+    rows["cycle"] = np.arange(start, start + n)
+    rows["t"] = rows["cycle"] * 1e-3
+    rows["force"] = np.sin(rows["t"])
+    rows["mode"] = MODES.index("force")
+    return rows
+
+
+def test_the_bridge_keeps_up_with_1khz_and_loses_nothing(robot, tmp_path):
+    """3 s of telemetry at 1 kHz on a real Zenoh session; counted at the publisher, in the
+    bridge and in the .rrd written through Rerun."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    pub_session = zenoh.open(session_config(listen=[endpoint]))
+    sub_session = zenoh.open(session_config(connect=[endpoint]))
+    sink = open_sink(blueprint(), save=tmp_path / "live.rrd")
+    n = 3000
+    try:
+        bridge = Bridge(sub_session, TelemetryLogger(sink.file, robot), batch_period=0.05).start()
+        time.sleep(0.5)  # the subscriber is declared on the publisher's side
+        pub = pub_session.declare_publisher(TELEMETRY_KEY)
+        rows = _synthetic(n)
+        published = 0
+        t0 = time.monotonic()
+        for k in range(n):  # paced on absolute deadlines, 1 ms apart
+            delay = t0 + k * 1e-3 - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            pub.put(rows[k : k + 1].tobytes())
+            published += 1
+        time.sleep(0.5)
+        c = bridge.stop()
+    finally:
+        sink.close()
+        sub_session.close()
+        pub_session.close()
+    assert published == n
+    assert (c.received, c.sent, c.gaps, c.rejected) == (n, n, 0, 0)
+    assert c.batches > 10  # batches, not one call per sample
+    got = read_back(tmp_path / "live.rrd")
+    assert got["/plots/force"]["rows"] == n and got["/plots/torque1"]["rows"] == n
+    assert max(got["/plots/force"]["t"]) == pytest.approx(3.0)
+
+
+def test_the_bridge_rejects_bad_samples_and_counts_gaps(robot, tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    pub_session = zenoh.open(session_config(listen=[endpoint]))
+    sub_session = zenoh.open(session_config(connect=[endpoint]))
+    sink = open_sink(blueprint(), save=tmp_path / "b.rrd")
+    try:
+        bridge = Bridge(sub_session, TelemetryLogger(sink.file, robot), batch_period=10.0).start()
+        time.sleep(0.5)
+        pub = pub_session.declare_publisher(TELEMETRY_KEY)
+        good = _synthetic(10)
+        wrong_version = _synthetic(1, start=11)
+        wrong_version["version"] = 7
+        for data in (good[:5].tobytes(), b"short", good[5:].tobytes(), wrong_version.tobytes()):
+            for k in range(0, len(data), SAMPLE.size) if len(data) >= SAMPLE.size else [0]:
+                pub.put(data[k : k + SAMPLE.size] if len(data) >= SAMPLE.size else data)
+        pub.put(_synthetic(1, start=20).tobytes())  # cycles 11-19 never arrive
+        time.sleep(0.5)
+        c = bridge.stop()
+    finally:
+        sink.close()
+        sub_session.close()
+        pub_session.close()
+    assert c.received == 13 and c.rejected == 2 and c.sent == 11 and c.gaps == 9
+    assert read_back(tmp_path / "b.rrd")["/plots/force"]["rows"] == 11
+
+
+def test_a_live_rate_thins_the_viewer_stream_not_the_file(robot, tmp_path):
+    sink = open_sink(blueprint(), save=tmp_path / "full.rrd")
+    sink2 = open_sink(blueprint(), save=tmp_path / "thin.rrd")
+    try:
+        full, thin = TelemetryLogger(sink.file, robot), TelemetryLogger(sink2.file, robot, rate=200.0)
+        rows = _synthetic(1000)
+        rows["mode"][:3] = MODES.index("hold")  # a mode change on a cycle the thin stream skips
+        for lg in (full, thin):
+            lg.send(rows)
+    finally:
+        sink.close()
+        sink2.close()
+    a, b = read_back(tmp_path / "full.rrd"), read_back(tmp_path / "thin.rrd")
+    assert a["/plots/force"]["rows"] == 1000 and b["/plots/force"]["rows"] == 200
+    assert (
+        a["/events"]["text"] == b["/events"]["text"] == ["cycle 1: mode hold", "cycle 4: mode hold → force"]
+    )
+
+
+def test_status_faults_become_text_log_lines(robot, tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    pub_session = zenoh.open(session_config(listen=[endpoint]))
+    sub_session = zenoh.open(session_config(connect=[endpoint]))
+    sink = open_sink(blueprint(), save=tmp_path / "f.rrd")
+    try:
+        bridge = Bridge(sub_session, TelemetryLogger(sink.file, robot)).start()
+        time.sleep(0.5)
+        status = pub_session.declare_publisher("hpfc/status")
+        for _ in range(3):  # repeated at 10 Hz: one line, not three
+            status.put(
+                '{"mode": "fault", "fault": "drive 2 in fault", "reaction": "zero torque", "cycles": 1500}'
+            )
+        status.put("not json")
+        time.sleep(0.5)
+        bridge.stop()
+    finally:
+        sink.close()
+        sub_session.close()
+        pub_session.close()
+    ev = read_back(tmp_path / "f.rrd")["/events"]
+    assert ev["text"] == ["fault: drive 2 in fault (reaction: zero torque)"]
+    assert ev["t"] == [pytest.approx(1.5)]
+
+
+def test_decode_many_matches_the_single_sample_decoder():
+    from hpfc_hil.telemetry import TelemetrySample, decode, encode  # noqa: PLC0415
+
+    s = TelemetrySample(
+        7, 0.007, "hold", (False, True, False), (1, 2, 3), (4, 5, 6), (7, 8, 9), (0.1, 0.2, 0.3),
+        (0.45, 0.01, 0.02), (0.46, 0.0, 0.0), 1.5, 2.0, (3.0, -4.0, 5.0), 2e-5, 3e-4,
+    )  # fmt: skip
+    rows = decode_many(encode(s) * 2)
+    one = decode(encode(s))
+    assert rows.size == 2 and int(rows["cycle"][1]) == one.cycle and MODES[rows["mode"][0]] == one.mode
+    assert np.allclose(rows["tau"][0], one.tau) and np.allclose(rows["X_hat"][0], one.X_hat)
+    assert int(rows["saturated"][0]) == 0b010
+
+
+def test_rerun_is_never_imported_by_the_control_process():
+    code = "import sys; import hpfc_hil.daemon, hpfc_hil.rt_loop, hpfc_hil.cli; print('rerun' in sys.modules)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert r.stdout.strip() == "False"
