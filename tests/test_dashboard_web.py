@@ -48,7 +48,9 @@ def test_the_served_web_viewer_shows_the_dashboard(robot, ctrl_cfg, tmp_path):
         assert sink.web_url and sink.web_url.startswith("http://127.0.0.1:")
         shot = screenshot(sink.web_url, tmp_path / "dashboard.png", wait=15.0)
     finally:
+        server = sink.server
         sink.close()
+    assert server is not None and server.poll() is not None  # the rerun server is gone with the sink
     img = image.imread(shot)
     assert img.shape[:2] == (1000, 1600)
     arm, force = _pixels_near(img, ARM_BLUE), _pixels_near(img, ORANGE)

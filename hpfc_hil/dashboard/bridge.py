@@ -141,7 +141,13 @@ class Bridge:
         return True
 
     def _run(self) -> None:
-        while not self._stop.wait(self.batch_period):
+        """Flush every ``batch_period`` on absolute deadlines (the flush's own time does
+        not add to the wait)."""
+        next_t = time.monotonic()
+        while True:
+            next_t += self.batch_period
+            if self._stop.wait(max(0.0, next_t - time.monotonic())):
+                return
             try:
                 self.flush()
             except Exception:  # a bad batch must not end the bridge

@@ -74,25 +74,27 @@ class _Pipe:
         raise TimeoutError(f"DevTools {method}: no reply in {timeout:g} s")
 
 
-def screenshot(url: str, out: Path, wait: float = 15.0, size: tuple[int, int] = (1600, 1000)) -> Path:
-    """Open ``url`` in headless Chromium, wait ``wait`` s, write a PNG to ``out``."""
-    exe = find_chromium()
-    if exe is None:
-        raise FileNotFoundError("no Chromium found (Debian: apt-get install chromium)")
-    to_r, to_w = os.pipe()  # we write commands, Chromium reads them on its fd 3
-    from_r, from_w = os.pipe()  # Chromium writes replies on its fd 4
+class HeadlessChromium:
+    """A page open in headless Chromium until :meth:`close`; :meth:`capture` any time."""
 
-    def child_fds() -> None:  # fds 3 and 4 in the child, inheritable; the rest close on exec
-        a, b = os.dup(to_r), os.dup(from_w)
-        os.dup2(a, 3)
-        os.dup2(b, 4)
+    def __init__(self, url: str, size: tuple[int, int] = (1600, 1000)):
+        exe = find_chromium()
+        if exe is None:
+            raise FileNotFoundError("no Chromium found (Debian: apt-get install chromium)")
+        to_r, to_w = os.pipe()  # we write commands, Chromium reads them on its fd 3
+        from_r, from_w = os.pipe()  # Chromium writes replies on its fd 4
 
-    with tempfile.TemporaryDirectory() as profile:
-        args = [exe, *FLAGS, f"--window-size={size[0]},{size[1]}", f"--user-data-dir={profile}"]
+        def child_fds() -> None:  # fds 3 and 4 in the child, inheritable; the rest close on exec
+            a, b = os.dup(to_r), os.dup(from_w)
+            os.dup2(a, 3)
+            os.dup2(b, 4)
+
+        self._profile = tempfile.TemporaryDirectory()
+        args = [exe, *FLAGS, f"--window-size={size[0]},{size[1]}", f"--user-data-dir={self._profile.name}"]
         if os.geteuid() == 0:
             args.append("--no-sandbox")  # Chromium refuses to run as root with its sandbox
         args.append("--remote-debugging-pipe")
-        proc = subprocess.Popen(
+        self._proc = subprocess.Popen(
             args,
             preexec_fn=child_fds,  # noqa: PLW1509 - only dup/dup2 before exec
             close_fds=False,
@@ -101,27 +103,46 @@ def screenshot(url: str, out: Path, wait: float = 15.0, size: tuple[int, int] = 
         )
         os.close(to_r)
         os.close(from_w)
-        pipe = _Pipe(to_w, from_r)
+        self._fds = (to_w, from_r)
+        self._pipe = _Pipe(to_w, from_r)
         try:
-            target = pipe.call("Target.createTarget", {"url": url})["targetId"]
-            session = pipe.call("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
-            pipe.call(
-                "Emulation.setDeviceMetricsOverride",
-                {"width": size[0], "height": size[1], "deviceScaleFactor": 1, "mobile": False},
-                session,
-            )
-            time.sleep(wait)
-            shot = pipe.call("Page.captureScreenshot", {"format": "png"}, session, timeout=60)
-            out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_bytes(base64.b64decode(shot["data"]))
-            with contextlib.suppress(RuntimeError, TimeoutError, OSError):
-                pipe.call("Browser.close", timeout=5)
-        finally:
-            os.close(to_w)
-            os.close(from_r)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-    return out
+            target = self._pipe.call("Target.createTarget", {"url": url})["targetId"]
+            flat = {"targetId": target, "flatten": True}
+            self._session = self._pipe.call("Target.attachToTarget", flat)["sessionId"]
+            metrics = {"width": size[0], "height": size[1], "deviceScaleFactor": 1, "mobile": False}
+            self._pipe.call("Emulation.setDeviceMetricsOverride", metrics, self._session)
+        except BaseException:
+            self.close()
+            raise
+
+    def capture(self, out: Path) -> Path:
+        shot = self._pipe.call("Page.captureScreenshot", {"format": "png"}, self._session, timeout=60)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_bytes(base64.b64decode(shot["data"]))
+        return out
+
+    def close(self) -> None:
+        with contextlib.suppress(RuntimeError, TimeoutError, OSError):
+            self._pipe.call("Browser.close", timeout=5)
+        for fd in self._fds:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        try:
+            self._proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        self._profile.cleanup()
+
+    def __enter__(self) -> HeadlessChromium:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def screenshot(url: str, out: Path, wait: float = 15.0, size: tuple[int, int] = (1600, 1000)) -> Path:
+    """Open ``url`` in headless Chromium, let it render ``wait`` s, write a PNG to ``out``."""
+    with HeadlessChromium(url, size) as browser:
+        time.sleep(wait)
+        return browser.capture(out)

@@ -32,7 +32,7 @@ class LiveOptions:
     window: float = 10.0
     seconds: float | None = None
     mount_x: float | None = 0.48
-    batch_period: float = 0.1
+    batch_period: float = 0.05
     live_rate: float | None = 200.0  #: samples per second to viewers (None: all); the .rrd gets all
 
 

@@ -12,11 +12,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import shutil
+import signal
 import socket
 import subprocess
-import sys
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -43,6 +45,11 @@ class Sink:
     _server: subprocess.Popen | None = field(default=None, repr=False)
 
     @property
+    def server(self) -> subprocess.Popen | None:
+        """The viewer or web server this sink started, if any (stopped by :meth:`close`)."""
+        return self._server
+
+    @property
     def streams(self) -> list[rr.RecordingStream]:
         return [r for r in (self.live, self.file) if r is not None]
 
@@ -51,20 +58,51 @@ class Sink:
             rec.flush()
             rec.disconnect()
         if self._server is not None:
-            self._server.terminate()
-            try:
-                self._server.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self._server.kill()
+            stop_process(self._server)
 
 
 def rerun_command() -> str:
-    """The ``rerun`` executable that came with the installed rerun-sdk."""
-    here = Path(sys.executable).with_name("rerun")
-    found = str(here) if here.exists() else shutil.which("rerun")
+    """The ``rerun`` binary that came with rerun-sdk. Not the ``rerun`` script in the venv's
+    ``bin/``: that is a Python wrapper which runs the binary as its child, so stopping the
+    wrapper would leave the server running."""
+    try:
+        import rerun_cli  # noqa: PLC0415 - shipped with rerun-sdk
+
+        binary = Path(rerun_cli.__file__).with_name("rerun")
+        if binary.exists():
+            return str(binary)
+    except ImportError:
+        pass
+    found = shutil.which("rerun")
     if not found:
         raise FileNotFoundError("the `rerun` command of rerun-sdk is not installed (pip install rerun-sdk)")
     return found
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> None:
+    """SIGTERM to the process group it leads (see :func:`start_server`), then SIGKILL."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+def start_server(args: list[str], ports: tuple[int, ...]) -> subprocess.Popen:
+    """``rerun`` with ``args``, in a process group of its own; returns once it listens."""
+    proc = subprocess.Popen(
+        [rerun_command(), *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    try:
+        for port in ports:
+            _wait_for_port(port, proc)
+    except BaseException:
+        stop_process(proc)
+        raise
+    return proc
 
 
 def free_port() -> int:
@@ -86,8 +124,7 @@ def _wait_for_port(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> 
 
 
 def start_web_server(grpc_port: int, web_port: int, memory_limit: str = "1GiB") -> subprocess.Popen:
-    cmd = [
-        rerun_command(),
+    args = [
         "--serve-web",
         "--bind",
         "127.0.0.1",
@@ -95,14 +132,10 @@ def start_web_server(grpc_port: int, web_port: int, memory_limit: str = "1GiB") 
         str(grpc_port),
         "--web-viewer-port",
         str(web_port),
-        "--server-memory-limit",
-        memory_limit,
-        "--newest-first",  # a browser that joins late sees now first, then the history
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _wait_for_port(grpc_port, proc)
-    _wait_for_port(web_port, proc)
-    return proc
+    args += ["--server-memory-limit", memory_limit]
+    args += ["--newest-first"]  # a browser that joins late sees now first, then the history
+    return start_server(args, (grpc_port, web_port))
 
 
 def open_sink(
@@ -123,12 +156,7 @@ def open_sink(
     live: list = []
     if spawn:
         port = free_port()
-        sink._server = subprocess.Popen(
-            [rerun_command(), "--bind", "127.0.0.1", "--port", str(port)],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        _wait_for_port(port, sink._server)
+        sink._server = start_server(["--bind", "127.0.0.1", "--port", str(port)], (port,))
         live.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
     if serve_web is not None:
         grpc_port, web_port = serve_web
