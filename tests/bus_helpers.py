@@ -54,26 +54,36 @@ def assert_reached_x0_then_held(trace, fx: float, force_tol: float, x0_tol: floa
     assert np.max(np.abs(trace.X[last, 1])) < 1e-3
 
 
+def supervised_lockstep(
+    robot, ctrl_cfg, mbus, ebus, plant=None, limits=None, plan=None, fault_dir=None
+) -> tuple[ControlLoop, Supervisor, ArmEmulator]:
+    """The daemon's loop in lockstep against the emulated arm on an in-process bus,
+    brought up and started: the proposed controller, a supervisor with ``limits``, the
+    emulator pumped after each SYNC. ``plant`` defaults to the nominal plant at q0_ref
+    without a wall; ``plan`` is the emulator's fault plan."""
+    cfg = load_bus()
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    plant = plant or RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_x=None))
+    emu = emulator(ebus, cfg, plant, plan)
+    bring_up(mbus, emu, cfg)
+    sup = Supervisor(robot, q0, limits or SupervisorLimits(settle_cycles=100))
+    ctrl = make_controller("proposed", robot, ctrl_cfg)
+    loop = ControlLoop(ArmIO(mbus, cfg), ctrl, sup, LockstepClock(pump=emu.service), fault_dir=fault_dir)
+    loop.start(q0)
+    return loop, sup, emu
+
+
 def lockstep_telemetry(robot, ctrl_cfg, cycles: int, force_at: int | None = None) -> bytes:
     """A supervised lockstep run through the CAN stack — idle for 200 cycles, then
     position, and from cycle ``force_at`` force control on 2 N against the nominal plant's
     wall — and its telemetry, one sample per cycle."""
-    cfg = load_bus()
     q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
-    wall = PlantOptions(reference_pose=q0, wall_from=force_at * 1e-3) if force_at else None
+    plant = (
+        RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_from=force_at * 1e-3)) if force_at else None
+    )
     with buses(2) as (mbus, ebus):
-        plant = RigidArmPlant(robot, wall or PlantOptions(reference_pose=q0, wall_x=None))
-        emu = emulator(ebus, cfg, plant)
-        bring_up(mbus, emu, cfg)
-        sup = Supervisor(robot, q0, SupervisorLimits(settle_cycles=100))
-        loop = ControlLoop(
-            ArmIO(mbus, cfg),
-            make_controller("proposed", robot, ctrl_cfg),
-            sup,
-            LockstepClock(pump=emu.service),
-        )
+        loop, sup, _ = supervised_lockstep(robot, ctrl_cfg, mbus, ebus, plant)
         loop.telemetry = TelemetryQueue(capacity=cycles + 1)
-        loop.start(q0)
         loop.run(200)
         sup.submit(Request("position"))
         if force_at:

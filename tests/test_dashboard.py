@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 from collections import defaultdict
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -126,6 +127,24 @@ def test_bad_offline_input_is_refused_with_the_reason(tmp_path):
     assert r.returncode == 2 and "give --save OUT.rrd" in r.stderr
 
 
+@contextmanager
+def bridged(robot, rrd: Path, batch_period: float = 0.05):
+    """A publishing session, a subscribing one connected to it, and a bridge from the
+    second into ``rrd``; yields (publisher session, bridge); closes all."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    pub_session = zenoh.open(session_config(listen=[endpoint]))
+    sub_session = zenoh.open(session_config(connect=[endpoint]))
+    sink = open_sink(blueprint(), save=rrd)
+    try:
+        bridge = Bridge(sub_session, TelemetryLogger(sink.file, robot), batch_period=batch_period).start()
+        time.sleep(0.5)  # the subscriber is declared on the publisher's side
+        yield pub_session, bridge
+    finally:
+        sink.close()
+        sub_session.close()
+        pub_session.close()
+
+
 def _synthetic(n: int, start: int = 1) -> np.ndarray:
     rows = np.zeros(n, dtype=DTYPE)
     rows["version"] = VERSION
@@ -139,14 +158,8 @@ def _synthetic(n: int, start: int = 1) -> np.ndarray:
 def test_the_bridge_keeps_up_with_1khz_and_loses_nothing(robot, tmp_path):
     """3 s of telemetry at 1 kHz on a real Zenoh session; counted at the publisher, in the
     bridge and in the .rrd written through Rerun."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    pub_session = zenoh.open(session_config(listen=[endpoint]))
-    sub_session = zenoh.open(session_config(connect=[endpoint]))
-    sink = open_sink(blueprint(), save=tmp_path / "live.rrd")
     n = 3000
-    try:
-        bridge = Bridge(sub_session, TelemetryLogger(sink.file, robot), batch_period=0.05).start()
-        time.sleep(0.5)  # the subscriber is declared on the publisher's side
+    with bridged(robot, tmp_path / "live.rrd") as (pub_session, bridge):
         pub = pub_session.declare_publisher(TELEMETRY_KEY)
         rows = _synthetic(n)
         published = 0
@@ -159,10 +172,6 @@ def test_the_bridge_keeps_up_with_1khz_and_loses_nothing(robot, tmp_path):
             published += 1
         time.sleep(0.5)
         c = bridge.stop()
-    finally:
-        sink.close()
-        sub_session.close()
-        pub_session.close()
     assert published == n
     assert (c.received, c.sent, c.gaps, c.rejected) == (n, n, 0, 0)
     assert c.batches > 10  # batches, not one call per sample
@@ -172,13 +181,7 @@ def test_the_bridge_keeps_up_with_1khz_and_loses_nothing(robot, tmp_path):
 
 
 def test_the_bridge_rejects_bad_samples_and_counts_gaps(robot, tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    pub_session = zenoh.open(session_config(listen=[endpoint]))
-    sub_session = zenoh.open(session_config(connect=[endpoint]))
-    sink = open_sink(blueprint(), save=tmp_path / "b.rrd")
-    try:
-        bridge = Bridge(sub_session, TelemetryLogger(sink.file, robot), batch_period=10.0).start()
-        time.sleep(0.5)
+    with bridged(robot, tmp_path / "b.rrd", batch_period=10.0) as (pub_session, bridge):
         pub = pub_session.declare_publisher(TELEMETRY_KEY)
         good = _synthetic(10)
         wrong_version = _synthetic(1, start=11)
@@ -189,10 +192,6 @@ def test_the_bridge_rejects_bad_samples_and_counts_gaps(robot, tmp_path):
         pub.put(_synthetic(1, start=20).tobytes())  # cycles 11-19 never arrive
         time.sleep(0.5)
         c = bridge.stop()
-    finally:
-        sink.close()
-        sub_session.close()
-        pub_session.close()
     assert c.received == 13 and c.rejected == 2 and c.sent == 11 and c.gaps == 9
     assert read_back(tmp_path / "b.rrd")["/plots/force"]["rows"] == 11
 
@@ -217,13 +216,7 @@ def test_a_live_rate_thins_the_viewer_stream_not_the_file(robot, tmp_path):
 
 
 def test_status_faults_become_text_log_lines(robot, tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    pub_session = zenoh.open(session_config(listen=[endpoint]))
-    sub_session = zenoh.open(session_config(connect=[endpoint]))
-    sink = open_sink(blueprint(), save=tmp_path / "f.rrd")
-    try:
-        bridge = Bridge(sub_session, TelemetryLogger(sink.file, robot)).start()
-        time.sleep(0.5)
+    with bridged(robot, tmp_path / "f.rrd") as (pub_session, bridge):
         status = pub_session.declare_publisher("hpfc/status")
         for _ in range(3):  # repeated at 10 Hz: one line, not three
             status.put(
@@ -232,10 +225,6 @@ def test_status_faults_become_text_log_lines(robot, tmp_path):
         status.put("not json")
         time.sleep(0.5)
         bridge.stop()
-    finally:
-        sink.close()
-        sub_session.close()
-        pub_session.close()
     ev = read_back(tmp_path / "f.rrd")["/events"]
     assert ev["text"] == ["fault: drive 2 in fault (reaction: zero torque)"]
     assert ev["t"] == [pytest.approx(1.5)]

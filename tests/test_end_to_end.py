@@ -88,29 +88,45 @@ def _start_daemon(cwd, endpoint: str) -> subprocess.Popen:
     return daemon
 
 
+def _force_on_once_settled(endpoint: str, fx: str = "2") -> None:
+    """`hpfc force on`, retried while the daemon says the joint move has not settled."""
+    for _ in range(40):
+        rc, r = _cli("force", "on", "--fx", fx, endpoint=endpoint)
+        if rc == 0:
+            return
+        assert "not settled" in r.get("error", ""), r
+        time.sleep(0.5)
+    raise AssertionError(f"force control not accepted in 20 s: {r}")
+
+
 def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     # the mount appears 2 s (of the emulator's SYNC time) in, once the joint move has taken
     # the tip back from the stretched start pose
     sim = _start_sim(tmp_path, "--mount-from", "2.0")
     daemon = _start_daemon(tmp_path, endpoint)
+    rrd = tmp_path / "dashboard.rrd"  # the dashboard, a process of its own, records the run
+    dashboard = subprocess.Popen(
+        [*PY, "dashboard", "--connect", endpoint, "--save", str(rrd)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     samples: list[bytes] = []
     session = zenoh.open(session_config(connect=[endpoint]))
     try:
         sub = session.declare_subscriber(TELEMETRY_KEY, lambda s: samples.append(bytes(s.payload.to_bytes())))
         assert _cli("position", endpoint=endpoint)[0] == 0
-        for _ in range(40):  # wait for the move to settle, then ask for force control
-            rc, r = _cli("force", "on", "--fx", "2", endpoint=endpoint)
-            if rc == 0:
-                break
-            assert "not settled" in r.get("error", ""), r
-            time.sleep(0.5)
-        assert rc == 0, r
+        _force_on_once_settled(endpoint)
         time.sleep(6.0)
-        rc, st = _cli("status", endpoint=endpoint)
+        _, st = _cli("status", endpoint=endpoint)
         sub.undeclare()
+        dashboard.send_signal(signal.SIGTERM)  # sends what it still holds, closes the .rrd
+        dash_out, dash_err = dashboard.communicate(timeout=30)
     finally:
         session.close()
+        if dashboard.poll() is None:
+            dashboard.kill()
         daemon.send_signal(signal.SIGTERM)  # in force mode
         d_rc = daemon.wait(timeout=30)
         sim.send_signal(signal.SIGTERM)
@@ -132,6 +148,27 @@ def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
     assert all(
         abs(t) <= lim + 1e-6 for d in dec for t, lim in zip(d.tau, (20.736, 20.736, 12.672), strict=True)
     )
+    # the dashboard got every cycle it saw, in order, and wrote them all to its .rrd
+    assert dashboard.returncode == 0, dash_err
+    got = [int(x) for x in dash_out.split(" samples received, ")[0].split()[-1:]]
+    force = _rrd_force(rrd)
+    assert got and force.size == got[0] > 3000 and " 0 missing in the stream" in dash_out, dash_out
+    assert force[-1000:].mean() == pytest.approx(2.0, abs=0.05)
+
+
+def _rrd_force(path) -> np.ndarray:
+    """F_x of every row of the dashboard's .rrd, read back with Rerun's reader."""
+    from rerun.chunk import RrdReader  # noqa: PLC0415
+
+    rows = []
+    for ch in RrdReader(str(path)).store().stream():
+        if ch.entity_path == "/plots/force" and not ch.is_static:
+            rb = ch.to_record_batch()
+            cyc = rb.column(rb.schema.names.index("cycle")).to_numpy()
+            f = [v[0] for v in rb.column(rb.schema.names.index("Scalars:scalars")).to_pylist()]
+            rows += list(zip(cyc, f, strict=True))
+    rows.sort()
+    return np.array([f for _, f in rows])
 
 
 def test_emulator_killed_mid_run_the_daemon_faults_stays_up_and_recovers_once_it_is_back(tmp_path):
@@ -162,13 +199,7 @@ def test_emulator_killed_mid_run_the_daemon_faults_stays_up_and_recovers_once_it
         rc, st = _cli("status", endpoint=endpoint)
         assert st["mode"] == "idle" and st["fault"] == "", st
         assert _cli("position", endpoint=endpoint)[0] == 0
-        for _ in range(40):  # the joint move settles at q0_ref: force control is accepted again
-            rc, r = _cli("force", "on", "--fx", "2", endpoint=endpoint)
-            if rc == 0:
-                break
-            assert "not settled" in r.get("error", ""), r
-            time.sleep(0.5)
-        assert rc == 0, r
+        _force_on_once_settled(endpoint)  # the joint move settled at q0_ref again
         assert _cli("status", endpoint=endpoint)[1]["mode"] == "force"
     finally:
         if sim.poll() is None:

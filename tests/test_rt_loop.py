@@ -8,35 +8,24 @@ import sys
 
 import numpy as np
 import pytest
-from bus_helpers import bring_up, buses, emulator
+from bus_helpers import bring_up, buses, emulator, supervised_lockstep
 
 from drivers.arm_io import ArmIO
 from drivers.bus_config import load_bus
 from hpfc_hil import rt_loop
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference
-from hpfc_hil.rt_loop import ControlLoop, LockstepClock, RealTimeClock, RealtimeSettings, apply_realtime
+from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, RealtimeSettings, apply_realtime
 from hpfc_hil.supervisor import Mode, Request, Supervisor, SupervisorLimits
 from sim_bus.faults import DriveFault, FaultPlan
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 
 def _loop(robot, ctrl_cfg, mbus, ebus, plan=None, fault_dir=None, wall_from=3.0):
-    cfg = load_bus()
     q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
     plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_from=wall_from))
-    emu = emulator(ebus, cfg, plant, plan)
-    bring_up(mbus, emu, cfg)
-    sup = Supervisor(robot, q0, SupervisorLimits(settle_cycles=200))
-    loop = ControlLoop(
-        ArmIO(mbus, cfg),
-        make_controller("proposed", robot, ctrl_cfg),
-        sup,
-        LockstepClock(pump=emu.service),
-        fault_dir=fault_dir,
-    )
-    loop.start(q0)
-    return loop, sup, emu
+    limits = SupervisorLimits(settle_cycles=200)
+    return supervised_lockstep(robot, ctrl_cfg, mbus, ebus, plant, limits, plan, fault_dir)
 
 
 def test_supervised_sequence_position_then_force(robot, ctrl_cfg):
@@ -51,9 +40,7 @@ def test_supervised_sequence_position_then_force(robot, ctrl_cfg):
         forces = []
         loop.run(
             3000,
-            on_cycle=lambda lp: forces.append(
-                lp.io.read.__self__ and lp.ring.scalar["force"][(lp.ring.k - 1) % lp.ring.n]
-            ),
+            on_cycle=lambda lp: forces.append(lp.ring.last("force")),
         )
     assert sup.mode == Mode.FORCE
     assert np.mean(forces[-1000:]) == pytest.approx(2.0, abs=0.05)

@@ -8,17 +8,11 @@ import time
 
 import pytest
 import zenoh
-from bus_helpers import bring_up, buses, emulator
+from bus_helpers import buses, supervised_lockstep
 
-from drivers.arm_io import ArmIO
-from drivers.bus_config import load_bus
-from hpfc_hil.control import make_controller
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.rt_loop import ControlLoop, LockstepClock
-from hpfc_hil.supervisor import Mode, Supervisor, SupervisorLimits
+from hpfc_hil.supervisor import Mode
 from hpfc_hil.telemetry import SAMPLE, PublisherThread, TelemetryQueue, decode
 from hpfc_hil.zenoh_io import TELEMETRY_KEY, CommandServer, NoDaemonError, command, session_config
-from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 
 def free_port() -> int:
@@ -29,22 +23,10 @@ def free_port() -> int:
 
 @pytest.fixture
 def daemon(robot, ctrl_cfg):
-    cfg = load_bus()
-    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     with buses(2) as (mbus, ebus):
-        plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_x=None))
-        emu = emulator(ebus, cfg, plant)
-        bring_up(mbus, emu, cfg)
-        sup = Supervisor(robot, q0, SupervisorLimits(settle_cycles=100))
-        loop = ControlLoop(
-            ArmIO(mbus, cfg),
-            make_controller("proposed", robot, ctrl_cfg),
-            sup,
-            LockstepClock(pump=emu.service),
-        )
-        loop.start(q0)
+        loop, _, _ = supervised_lockstep(robot, ctrl_cfg, mbus, ebus)
         server_session = zenoh.open(session_config(listen=[endpoint]))
         server = CommandServer(server_session, loop).start()
         client = zenoh.open(session_config(connect=[endpoint]))
