@@ -190,6 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     db.add_argument("--no-mount", action="store_true", help="draw no mount")
     db.add_argument(
+        "--wait", action="store_true", help="start even if no daemon answers yet (default: exit 4 then)"
+    )
+    db.add_argument(
         "--live-rate",
         type=_positive("--live-rate", 1000.0),
         default=200.0,
@@ -397,6 +400,21 @@ def _daemon(args: argparse.Namespace, robot, cfg) -> int:
     return run_daemon(robot, cfg, bus, opts)
 
 
+def _daemon_answers(endpoint: str, timeout: float = 2.0) -> bool:
+    import zenoh  # noqa: PLC0415
+
+    from hpfc_hil.zenoh_io import NoDaemonError, command, session_config  # noqa: PLC0415
+
+    session = zenoh.open(session_config(connect=[endpoint]))
+    try:
+        command(session, "status", timeout=timeout)
+        return True
+    except NoDaemonError:
+        return False
+    finally:
+        session.close()
+
+
 def _dashboard(args: argparse.Namespace, robot) -> int:
     mount = None if args.no_mount else args.mount_x
     for flag, port in (("--web-port", args.web_port), ("--grpc-port", args.grpc_port)):
@@ -426,6 +444,13 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
     if args.spawn and args.serve_web:
         print("hpfc dashboard: --spawn and --serve-web each start a viewer; choose one", file=sys.stderr)
         return EXIT_USAGE
+    if not args.wait and not _daemon_answers(args.connect):
+        print(
+            f"hpfc dashboard: no daemon answered on {args.connect} (start `hpfc daemon`, "
+            "or pass --wait to wait for it)",
+            file=sys.stderr,
+        )
+        return EXIT_NO_DAEMON
     from hpfc_hil.dashboard.live import LiveOptions, run_live  # noqa: PLC0415 - Rerun loads only here
 
     opts = LiveOptions(

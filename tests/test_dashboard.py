@@ -127,6 +127,16 @@ def test_bad_offline_input_is_refused_with_the_reason(tmp_path):
     assert r.returncode == 2 and "give --save OUT.rrd" in r.stderr
 
 
+def test_a_live_dashboard_without_a_daemon_says_so(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens here
+    cmd = [*HPFC, "dashboard", "--connect", endpoint, "--save", str(tmp_path / "o.rrd"), "--seconds", "1"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    assert r.returncode == 4 and f"no daemon answered on {endpoint}" in r.stderr
+    assert not (tmp_path / "o.rrd").exists()
+    r = subprocess.run([*cmd, "--wait"], capture_output=True, text=True, timeout=120, check=False)
+    assert r.returncode == 0 and "0 samples received" in r.stdout
+
+
 @contextmanager
 def bridged(robot, rrd: Path, batch_period: float = 0.05):
     """A publishing session, a subscribing one connected to it, and a bridge from the
