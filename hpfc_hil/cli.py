@@ -452,6 +452,7 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
         )
         return EXIT_NO_DAEMON
     from hpfc_hil.dashboard.live import LiveOptions, run_live  # noqa: PLC0415 - Rerun loads only here
+    from hpfc_hil.dashboard.sinks import ViewerError  # noqa: PLC0415
 
     opts = LiveOptions(
         connect=args.connect,
@@ -469,9 +470,9 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
         stop = threading.Event()
         signal.signal(signal.SIGTERM, lambda *_: stop.set())  # SIGTERM as Ctrl-C: send what is queued
         counters = run_live(robot, opts, stop=stop, announce=lambda line: print(line, flush=True))
-    except Exception as e:  # zenoh.ZError when nothing listens, or the viewer failing to start
-        print(f"hpfc dashboard: {e} (is `hpfc daemon` listening on {args.connect}?)", file=sys.stderr)
-        return EXIT_NO_DAEMON
+    except (ViewerError, FileNotFoundError) as e:
+        print(f"hpfc dashboard: the Rerun viewer could not be started: {e}", file=sys.stderr)
+        return EXIT_REFUSED
     print(
         f"{counters.received} samples received, {counters.sent} sent to Rerun, "
         f"{counters.gaps} missing in the stream, {counters.rejected} rejected"

@@ -46,6 +46,7 @@ def main() -> int:
     ap.add_argument("--rrd", type=Path, default=ROOT / "runs" / "dashboard.rrd")
     ap.add_argument("--force-seconds", type=float, default=6.0, help="force control before the screenshot")
     ap.add_argument("--wait", type=float, default=15.0, help="seconds the viewer renders before the shot")
+    ap.add_argument("--live-rate", default="200", help="hpfc dashboard --live-rate (samples/s to the viewer)")
     args = ap.parse_args()
     if find_chromium() is None:
         print("dashboard_screenshot: no Chromium (apt-get install chromium)", file=sys.stderr)
@@ -75,7 +76,7 @@ def main() -> int:
                     break
                 time.sleep(0.5)
             dash = [*PY, "dashboard", "--connect", endpoint, "--serve-web", "--grpc-port", str(grpc)]
-            dash += ["--web-port", str(web), "--save", str(args.rrd.resolve())]
+            dash += ["--web-port", str(web), "--save", str(args.rrd.resolve()), "--live-rate", args.live_rate]
             d = subprocess.Popen(dash, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
             procs.append(d)
             url = ""

@@ -111,16 +111,24 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+class ViewerError(RuntimeError):
+    """The Rerun viewer or web server could not be started."""
+
+
 def _wait_for_port(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> None:
     deadline = time.monotonic() + timeout
+    what = " ".join(str(a) for a in proc.args[1:3]) if isinstance(proc.args, list) else "rerun"
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise RuntimeError(f"`rerun --serve-web` exited with {proc.returncode}")
+            hint = (
+                " (the native viewer needs a display: try --serve-web)" if "--serve-web" not in what else ""
+            )
+            raise ViewerError(f"`rerun {what} …` exited with {proc.returncode}{hint}")
         with socket.socket() as s:
             if s.connect_ex(("127.0.0.1", port)) == 0:
                 return
         time.sleep(0.1)
-    raise TimeoutError(f"`rerun --serve-web` did not listen on 127.0.0.1:{port} within {timeout:g} s")
+    raise ViewerError(f"`rerun {what} …` did not listen on 127.0.0.1:{port} within {timeout:g} s")
 
 
 def start_web_server(grpc_port: int, web_port: int, memory_limit: str = "1GiB") -> subprocess.Popen:
