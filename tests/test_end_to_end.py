@@ -17,7 +17,7 @@ import pytest
 import zenoh
 
 from drivers.bus_open import only_loopback
-from hpfc_hil.telemetry import decode
+from hpfc_hil.telemetry import decode, decode_many
 from hpfc_hil.zenoh_io import TELEMETRY_KEY, session_config
 
 pytestmark = pytest.mark.skipif(
@@ -107,7 +107,16 @@ def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
     daemon = _start_daemon(tmp_path, endpoint)
     rrd = tmp_path / "dashboard.rrd"  # the dashboard, a process of its own, records the run
     dashboard = subprocess.Popen(
-        [*PY, "dashboard", "--connect", endpoint, "--save", str(rrd)],
+        [
+            *PY,
+            "dashboard",
+            "--connect",
+            endpoint,
+            "--save",
+            str(rrd),
+            "--record-raw",
+            str(tmp_path / "raw.bin"),
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -154,6 +163,8 @@ def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
     force = _rrd_force(rrd)
     assert got and force.size == got[0] > 3000 and " 0 missing in the stream" in dash_out, dash_out
     assert force[-1000:].mean() == pytest.approx(2.0, abs=0.05)
+    raw = decode_many((tmp_path / "r.bin").read_bytes())  # the recorded stream, for --from later
+    assert raw.size == force.size and np.all(np.diff(raw["cycle"].astype(int)) == 1)
 
 
 def _rrd_force(path) -> np.ndarray:
