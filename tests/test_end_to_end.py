@@ -163,7 +163,7 @@ def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
     force = _rrd_force(rrd)
     assert got and force.size == got[0] > 3000 and " 0 missing in the stream" in dash_out, dash_out
     assert force[-1000:].mean() == pytest.approx(2.0, abs=0.05)
-    raw = decode_many((tmp_path / "r.bin").read_bytes())  # the recorded stream, for --from later
+    raw = decode_many((tmp_path / "raw.bin").read_bytes())  # the recorded stream, for --from later
     assert raw.size == force.size and np.all(np.diff(raw["cycle"].astype(int)) == 1)
 
 
