@@ -3,7 +3,7 @@
 controller: proposed          # proposed | hpfc | drac
 gain_set: 2N                  # gains of the baselines: 2N | 5N (the paper's Table II)
 zenoh_listen: ["tcp/127.0.0.1:7447"]   # commands, telemetry, status; loopback by default
-zenoh_config: zenoh.json5     # relative to the config dir; zenoh-lab.json5 for a lab network
+zenoh_config: zenoh.json5     # relative to this file's directory; zenoh-lab.json5 for a lab network
 fault_dir: runs/faults        # ring of the last 500 cycles, one .npz per fault
 
 realtime:

@@ -380,11 +380,21 @@ def service_config(args: argparse.Namespace):
 
 def _daemon(args: argparse.Namespace, robot, cfg) -> int:
     from drivers.bus_config import load_bus  # noqa: PLC0415
+    from hpfc_hil.config import default_config_dir  # noqa: PLC0415
     from hpfc_hil.daemon import DaemonOptions, run_daemon  # noqa: PLC0415
 
+    service_dir = args.config.resolve().parent if args.config else (args.config_dir or default_config_dir())
     try:
         bus = load_bus(args.config_dir / "bus.yaml" if args.config_dir else None)
         service = service_config(args)
+        zenoh_file = service_dir / service.zenoh_config
+        if not zenoh_file.is_file():
+            raise ConfigError(
+                "service.yaml: zenoh_config",
+                service.zenoh_config,
+                f"a Zenoh config file in {service_dir}",
+                "is not there",
+            )
     except ConfigError as e:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
@@ -395,7 +405,7 @@ def _daemon(args: argparse.Namespace, robot, cfg) -> int:
         channel=args.channel,
         seconds=args.seconds,
         sim_mount_from=args.sim_mount_from,
-        config_dir=args.config_dir,
+        config_dir=service_dir,
     )
     return run_daemon(robot, cfg, bus, opts)
 

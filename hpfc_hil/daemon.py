@@ -56,7 +56,9 @@ class DaemonOptions:
     #: --sim: the earliest time the emulated mount is put in place [s of loop time]; it waits
     #: anyway until the arm is out of its way (the stretched start pose lies through it)
     sim_mount_from: float = 0.0
-    config_dir: Path | None = None  #: where zenoh_config is looked up (default: config/)
+    #: where a relative ``zenoh_config`` is looked up: the service file's directory
+    #: (default: the config dir)
+    config_dir: Path | None = None
 
 
 def _disable_drives(master: Master, cfg: BusConfig) -> None:

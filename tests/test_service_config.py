@@ -79,3 +79,20 @@ def test_the_daemon_refuses_a_bad_file_with_exit_code_3(tmp_path):
     assert r.returncode == 3
     want = "supervisor.collision_force = -1 is out of range; accepted: a finite number > 0 and <= 1000"
     assert want in r.stderr
+
+
+def test_the_daemon_refuses_a_missing_zenoh_config_before_touching_the_bus(tmp_path):
+    p = tmp_path / "service.yaml"
+    p.write_text("zenoh_config: nowhere.json5\n")
+    r = subprocess.run(
+        [sys.executable, "-m", "hpfc_hil.cli", "daemon", "--config", str(p)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert r.returncode == 3
+    assert (
+        f"zenoh_config = 'nowhere.json5' is not there; accepted: a Zenoh config file in {tmp_path}"
+        in r.stderr
+    )

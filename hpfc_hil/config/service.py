@@ -70,7 +70,9 @@ class ServiceConfig:
     controller: str = choice(*CONTROLLERS, default="proposed")
     gain_set: str = choice("2N", "5N", default="2N", doc="gains of the baselines (hpfc, drac)")
     zenoh_listen: tuple[str, ...] = vector(None, default=("tcp/127.0.0.1:7447",), doc="Zenoh endpoints")
-    zenoh_config: str = text(default="zenoh.json5", doc="Zenoh config file, relative to the config dir")
+    zenoh_config: str = text(
+        default="zenoh.json5", doc="Zenoh config file; relative: from the service file's directory"
+    )
     fault_dir: str = text(default="runs/faults", doc="where the ring of the last cycles goes on a fault")
     realtime: RealtimeSettings = field(default_factory=RealtimeSettings)
     supervisor: SupervisorLimits = field(default_factory=SupervisorLimits)
