@@ -66,16 +66,20 @@ def test_flags_override_the_file_and_are_checked_the_same_way(tmp_path):
         service_config(args)
 
 
-def test_the_daemon_refuses_a_bad_file_with_exit_code_3(tmp_path):
-    p = tmp_path / "service.yaml"
-    p.write_text("supervisor: {collision_force: -1}\n")
-    r = subprocess.run(
-        [sys.executable, "-m", "hpfc_hil.cli", "daemon", "--config", str(p)],
+def _daemon_with(service_file) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "hpfc_hil.cli", "daemon", "--config", str(service_file)],
         capture_output=True,
         text=True,
         timeout=60,
         check=False,
     )
+
+
+def test_the_daemon_refuses_a_bad_file_with_exit_code_3(tmp_path):
+    p = tmp_path / "service.yaml"
+    p.write_text("supervisor: {collision_force: -1}\n")
+    r = _daemon_with(p)
     assert r.returncode == 3
     want = "supervisor.collision_force = -1 is out of range; accepted: a finite number > 0 and <= 1000"
     assert want in r.stderr
@@ -84,13 +88,7 @@ def test_the_daemon_refuses_a_bad_file_with_exit_code_3(tmp_path):
 def test_the_daemon_refuses_a_missing_zenoh_config_before_touching_the_bus(tmp_path):
     p = tmp_path / "service.yaml"
     p.write_text("zenoh_config: nowhere.json5\n")
-    r = subprocess.run(
-        [sys.executable, "-m", "hpfc_hil.cli", "daemon", "--config", str(p)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    r = _daemon_with(p)
     assert r.returncode == 3
     assert (
         f"zenoh_config = 'nowhere.json5' is not there; accepted: a Zenoh config file in {tmp_path}"
