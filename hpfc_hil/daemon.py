@@ -115,7 +115,13 @@ def run_daemon(
         session = zenoh.open(session_config(listen=list(svc.zenoh_listen), path=zenoh_file))
         server = CommandServer(session, loop).start()
         loop.telemetry = TelemetryQueue()
-        publisher = None  # started with the loop, half a cycle out of phase with its deadlines
+        # half a cycle out of phase with the loop's deadlines; started before apply_realtime,
+        # since a thread inherits the scheduling policy and affinity of the one starting it
+        half = round(robot.sample_time * 0.5e9)
+        clock = loop.clock
+        publisher = PublisherThread(
+            loop.telemetry, server.publish_telemetry, period=0.002, phase=lambda: clock.t0_ns + half
+        ).start()
         apply_realtime(svc.realtime)
         notifier.notify(READY=1, STATUS="drives enabled; mode idle")
         log.info(
@@ -128,11 +134,6 @@ def run_daemon(
         wd_every = max(1, int(wd_usec / 2 / 1000)) if wd_usec else 0  # cycles of 1 ms
         t_end = time.monotonic() + opts.seconds if opts.seconds else None
         loop.start(q0)
-        half = round(robot.sample_time * 0.5e9)
-        clock = loop.clock
-        publisher = PublisherThread(
-            loop.telemetry, server.publish_telemetry, period=0.002, phase=lambda: clock.t0_ns + half
-        ).start()
         last_mode = None
         while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
             loop.step()
