@@ -115,13 +115,9 @@ def run_daemon(
         session = zenoh.open(session_config(listen=list(svc.zenoh_listen), path=zenoh_file))
         server = CommandServer(session, loop).start()
         loop.telemetry = TelemetryQueue()
-        # half a cycle out of phase with the loop's deadlines; started before apply_realtime,
-        # since a thread inherits the scheduling policy and affinity of the one starting it
-        half = round(robot.sample_time * 0.5e9)
-        clock = loop.clock
-        publisher = PublisherThread(
-            loop.telemetry, server.publish_telemetry, period=0.002, phase=lambda: clock.t0_ns + half
-        ).start()
+        # started before apply_realtime: a thread inherits the scheduling policy and the
+        # affinity of the thread that starts it, and only the loop is to run at SCHED_FIFO
+        publisher = PublisherThread(loop.telemetry, server.publish_telemetry).start()
         apply_realtime(svc.realtime)
         notifier.notify(READY=1, STATUS="drives enabled; mode idle")
         log.info(

@@ -121,11 +121,6 @@ class RealTimeClock:
         self._woke = time.monotonic_ns()
         return (self._woke - deadline) / 1e9, late
 
-    @property
-    def t0_ns(self) -> int:
-        """CLOCK_MONOTONIC time of deadline 0 [ns]; deadline k is t0 + k · T_s."""
-        return self._t0
-
     def done(self) -> float:
         """Compute time of this cycle [s] (from wake-up to now)."""
         return (time.monotonic_ns() - self._woke) / 1e9

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import struct
 import threading
-import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -183,23 +182,10 @@ class TelemetryQueue:
 
 
 class PublisherThread:
-    """Drains a :class:`TelemetryQueue` into ``publish`` until stopped.
+    """Drains a :class:`TelemetryQueue` into ``publish`` until stopped."""
 
-    It wakes on absolute CLOCK_MONOTONIC times ``phase() + k · period``. The daemon's
-    ``phase`` is half a cycle after the loop's deadline 0 (asked anew at every wake-up, as
-    a restarted loop moves it), so that the publisher's Python work, which holds the GIL,
-    falls while the loop waits for its TPDOs rather than when it wakes."""
-
-    def __init__(
-        self,
-        queue: TelemetryQueue,
-        publish: Callable[[bytes], None],
-        period: float = 0.002,
-        phase: Callable[[], int] | None = None,
-    ):
+    def __init__(self, queue: TelemetryQueue, publish: Callable[[bytes], None], period: float = 0.002):
         self.queue, self.publish, self.period = queue, publish, period
-        start = time.monotonic_ns()
-        self.phase = phase or (lambda: start)
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._run, name="telemetry", daemon=True)
 
@@ -208,13 +194,9 @@ class PublisherThread:
         return self
 
     def _run(self) -> None:
-        period_ns = round(self.period * 1e9)
-        while True:
-            now, base = time.monotonic_ns(), self.phase()
-            k = max(0, (now - base) // period_ns + 1)
-            if self._stop.wait((base + k * period_ns - now) / 1e9):
-                break
-            self.queue.drain(self.publish)
+        while not self._stop.is_set():
+            if not self.queue.drain(self.publish):
+                self._stop.wait(self.period)
         self.queue.drain(self.publish, limit=10**9)
 
     def stop(self) -> None:
