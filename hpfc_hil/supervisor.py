@@ -104,6 +104,7 @@ class Supervisor:
         self.fault_kinds: frozenset[str] = frozenset()  #: the kinds that caused the present fault
         self.reaction = ""  #: "zero torque" or "quick stop": how the present fault was met
         self._brake_cycles = 0
+        self.braked = False  #: this cycle's torque came from the quick stop
         self._queue: deque[Request] = deque()
         self._watch = _Watch()
         self._last_tau: Vec3 = (0.0, 0.0, 0.0)
@@ -144,6 +145,9 @@ class Supervisor:
             for i, x in enumerate(v):
                 if not jl.lower[i] <= x <= jl.upper[i]:
                     return f"joint: q{i + 1} = {x:g}; accepted: [{jl.lower[i]:g}, {jl.upper[i]:g}] rad"
+            outside = self._outside_limits(self.arm.fk((v[0], v[1], v[2])))
+            if outside:  # the arm would fault on its own at the end of the move
+                return f"joint: the tip would leave the workspace limits there ({outside})"
             return "" if mode in (Mode.POSITION, Mode.HOLD, Mode.IDLE) else f"joint: not in {mode.value} mode"
         if req.kind == "workspace":
             if len(v) != 3:
@@ -280,7 +284,8 @@ class Supervisor:
             near = all(abs(inp.q[i] - self.refs.q[i]) < lim.settle_tolerance for i in range(3))
             slow = all(abs(x) < lim.settle_velocity for x in inp.dq)
             w.settled = w.settled + 1 if near and slow else 0
-        if self.mode == Mode.FAULT and self._brake_cycles > 0:
+        self.braked = self.mode == Mode.FAULT and self._brake_cycles > 0
+        if self.braked:
             out = self._quick_stop(inp.dq)
         elif self.mode in (Mode.IDLE, Mode.FAULT, Mode.STOPPED):
             out = (0.0, 0.0, 0.0)
@@ -298,6 +303,7 @@ class Supervisor:
         """One cycle of the quick stop: τ = −D q̂̇ inside the limits, until at rest."""
         if all(abs(x) < self.limits.settle_velocity for x in dq):
             self._brake_cycles = 0
+            self.braked = False
             return (0.0, 0.0, 0.0)
         self._brake_cycles -= 1
         d = self.limits.quick_stop_damping
@@ -306,5 +312,5 @@ class Supervisor:
 
     @property
     def braking(self) -> bool:
-        """A quick stop is in progress."""
+        """A quick stop is in progress: the next cycle brakes too (``braked``: this one did)."""
         return self.mode == Mode.FAULT and self._brake_cycles > 0

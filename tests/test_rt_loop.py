@@ -121,3 +121,49 @@ def test_realtime_requests_are_refused_cleanly(monkeypatch):
     assert lines[3] == "GIL switch interval: 100 µs" and interval == pytest.approx(
         1e-4, rel=0.02
     )  # microsecond resolution
+
+
+def test_quick_stop_brakes_the_arm_on_the_bus_then_cuts_the_torque(robot, ctrl_cfg):
+    """A collision (load cell above 1 N while pressing for 0.5 N) with fault_reaction
+    quick_stop: from the fault cycle the RPDO carries τ = −D q̂̇ until the arm is at
+    rest, then zero torque; the arm ends at rest."""
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_from=3.0))
+    d = (25.0, 15.0, 8.0)
+    limits = SupervisorLimits(
+        settle_cycles=200,
+        collision_force=1.0,
+        max_force_reference=0.5,
+        fault_reaction="quick_stop",
+        quick_stop_damping=d,
+        quick_stop_time=1.0,
+    )
+    with buses(2) as (mbus, ebus):
+        loop, sup, _ = supervised_lockstep(robot, ctrl_cfg, mbus, ebus, plant, limits)
+        sup.submit(Request("position"))
+        loop.run(3000)
+        assert sup.submit(Request("force_on", (0.5,))).ok
+        rec: list = []
+        loop.run(
+            3000,
+            on_cycle=lambda lp: rec.append(
+                (
+                    lp.supervisor.mode,
+                    lp.supervisor.braked,
+                    lp.ring.last("tau").copy(),
+                    lp.ring.last("dq").copy(),
+                )
+            ),
+        )
+    assert sup.mode == Mode.FAULT and "above the collision threshold 1 N" in sup.fault_reason
+    assert sup.reaction == "quick stop"
+    k0 = next(i for i, r in enumerate(rec) if r[0] == Mode.FAULT)
+    braking = [r for r in rec[k0:] if r[1]]
+    assert 5 <= len(braking) <= 1000  # at most quick_stop_time
+    assert all(r[1] for r in rec[k0 : k0 + len(braking)])  # from the fault cycle on, without a break
+    lim = np.array(robot.torque_limits)
+    for _, _, tau, dq in braking:
+        assert np.allclose(tau, np.clip(-np.array(d) * dq, -lim, lim))
+    k_end = k0 + next(i for i, r in enumerate(rec[k0:]) if not r[1])
+    assert all(np.all(r[2] == 0.0) for r in rec[k_end:])  # then zero torque, to the end
+    assert np.max(np.abs(rec[-1][3])) < 0.05  # and the arm is at rest

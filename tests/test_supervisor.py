@@ -210,3 +210,9 @@ def test_a_bus_cause_during_a_quick_stop_ends_the_braking(robot, ctrl_cfg):
     for _ in range(3):  # drive 1's TPDOs stop coming: the velocity cannot be trusted
         out = run(s, 1, force=45.0, dq=(0.0, 0.0, 1.0), fresh=(False, True, True, True))
     assert out == (0.0, 0.0, 0.0) and not s.braking
+
+
+def test_a_joint_reference_whose_tip_leaves_the_workspace_is_refused(sup):
+    v = sup.submit(Request("joint", (0.0, 0.0, 2.0)))  # joint limits fine, φ = 2 rad is not
+    assert not v.ok and "the tip would leave the workspace limits there (phi = 2; accepted:" in v.error
+    assert sup.submit(Request("joint", (0.5, -1.5, 1.0))).ok
