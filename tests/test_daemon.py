@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from hpfc_hil.loopback import free_port
 from hpfc_hil.sd_notify import Notifier
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,7 +45,7 @@ def test_daemon_notifies_and_stops_cleanly_on_sigterm(tmp_path):
         srv.bind(path)
         srv.settimeout(60)
         env = {**os.environ, "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000", "WATCHDOG_PID": ""}
-        port = _free_port()
+        port = free_port()
         proc = subprocess.Popen(
             [sys.executable, "-m", "hpfc_hil.cli", "daemon", "--sim", "--listen", f"tcp/127.0.0.1:{port}"],
             env=env,
@@ -77,12 +78,6 @@ def test_daemon_notifies_and_stops_cleanly_on_sigterm(tmp_path):
     assert any(m.startswith("STOPPING=1") for m in msgs)
     assert "daemon stopped after" in err
     print(f"SIGTERM to exit: {stop_s:.3f} s")  # reported; no wall-clock assertion
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")

@@ -23,9 +23,10 @@ from hpfc_hil.dashboard.bridge import Bridge
 from hpfc_hil.dashboard.columns import TelemetryLogger
 from hpfc_hil.dashboard.layout import blueprint
 from hpfc_hil.dashboard.offline import rows_from_csv, to_rrd
-from hpfc_hil.dashboard.sinks import free_port, open_sink
+from hpfc_hil.dashboard.sinks import open_sink
 from hpfc_hil.demo import q0_reference
 from hpfc_hil.experiments.reproduce import write_csv
+from hpfc_hil.loopback import free_port
 from hpfc_hil.telemetry import DTYPE, MODES, SAMPLE, VERSION, decode_many
 from hpfc_hil.zenoh_io import TELEMETRY_KEY, session_config
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant

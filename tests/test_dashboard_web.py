@@ -16,7 +16,8 @@ from drivers.bus_open import only_loopback
 from hpfc_hil.dashboard.browser import find_chromium, screenshot
 from hpfc_hil.dashboard.columns import ARM_BLUE, ORANGE, TelemetryLogger
 from hpfc_hil.dashboard.layout import blueprint
-from hpfc_hil.dashboard.sinks import free_port, open_sink
+from hpfc_hil.dashboard.sinks import open_sink
+from hpfc_hil.loopback import free_port
 from hpfc_hil.telemetry import decode_many
 
 pytestmark = [

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -17,6 +16,7 @@ import pytest
 import zenoh
 
 from drivers.bus_open import only_loopback
+from hpfc_hil.loopback import free_port
 from hpfc_hil.telemetry import decode, decode_many
 from hpfc_hil.zenoh_io import TELEMETRY_KEY, session_config
 
@@ -24,12 +24,6 @@ pytestmark = pytest.mark.skipif(
     not only_loopback()[0],
     reason="needs a private network namespace with lo alone; `.ci/run` runs the suite inside `unshare -n`",
 )
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _cli(*args: str, endpoint: str) -> tuple[int, dict]:
@@ -100,7 +94,7 @@ def _force_on_once_settled(endpoint: str, fx: str = "2") -> None:
 
 
 def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     # the mount appears 2 s (of the emulator's SYNC time) in, once the joint move has taken
     # the tip back from the stretched start pose
     sim = _start_sim(tmp_path, "--mount-from", "2.0")
@@ -183,7 +177,7 @@ def _rrd_force(path) -> np.ndarray:
 
 
 def test_emulator_killed_mid_run_the_daemon_faults_stays_up_and_recovers_once_it_is_back(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     sim = _start_sim(tmp_path)
     daemon = _start_daemon(tmp_path, endpoint)
     try:

@@ -3,22 +3,16 @@ explicit tcp/127.0.0.1 endpoints)."""
 
 from __future__ import annotations
 
-import socket
 import time
 
 import pytest
 import zenoh
 from bus_helpers import buses, supervised_lockstep
 
+from hpfc_hil.loopback import free_port
 from hpfc_hil.supervisor import Mode
 from hpfc_hil.telemetry import SAMPLE, PublisherThread, TelemetryQueue, decode
 from hpfc_hil.zenoh_io import TELEMETRY_KEY, CommandServer, NoDaemonError, command, session_config
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

@@ -31,7 +31,6 @@ import argparse
 import json
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -43,27 +42,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from netns import reexec_in_netns  # noqa: E402 - tools/netns.py
+from harness import PY, cli, reexec_in_netns  # noqa: E402 - tools/harness.py
 
 from drivers.bus_open import only_loopback  # noqa: E402
+from hpfc_hil.loopback import free_port  # noqa: E402
 from hpfc_hil.telemetry import decode  # noqa: E402
 
-PY = [sys.executable, "-m", "hpfc_hil.cli"]
 PCT = (50.0, 99.0, 99.9)
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _cli(endpoint: str, *args: str) -> tuple[int, dict]:
-    r = subprocess.run(
-        [*PY, *args, "--connect", endpoint, "--json"], capture_output=True, text=True, timeout=30, check=False
-    )
-    out = r.stdout.strip().splitlines()
-    return r.returncode, json.loads(out[-1]) if out else {}
 
 
 def _cyclictest(cycles: int, priority: int) -> subprocess.Popen:
@@ -111,7 +96,7 @@ def run_one(policy: str, seconds: float, workdir: Path) -> dict:
     from hpfc_hil.zenoh_io import TELEMETRY_KEY, session_config  # noqa: PLC0415
 
     prio = 80 if policy == "fifo" else 0
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     # the emulator stands in for the drives, which are hardware of their own: under the
     # fifo policy it gets SCHED_FIFO too (below the loop), so that it answers promptly
     chrt = ["chrt", "-f", "70"] if prio and shutil.which("chrt") else []
@@ -132,23 +117,23 @@ def run_one(policy: str, seconds: float, workdir: Path) -> dict:
     samples: list[bytes] = []
     try:
         for _ in range(60):
-            if _cli(endpoint, "status")[0] == 0:
+            if cli(endpoint, "status")[0] == 0:
                 break
             time.sleep(0.5)
         session = zenoh.open(session_config(connect=[endpoint]))
         sub = session.declare_subscriber(TELEMETRY_KEY, lambda s: samples.append(s.payload.to_bytes()))
         ct = _cyclictest(round(seconds * 1000), prio)
         t0 = time.monotonic()
-        _cli(endpoint, "position")
+        cli(endpoint, "position")
         forced = False
         while time.monotonic() - t0 < seconds:
             time.sleep(0.5)
             if not forced:
-                forced = _cli(endpoint, "force", "on", "--fx", "2")[0] == 0
+                forced = cli(endpoint, "force", "on", "--fx", "2")[0] == 0
         ct_out, _ = ct.communicate(timeout=seconds + 60)
         if ct.returncode != 0:
             raise RuntimeError(f"cyclictest failed ({ct.returncode}): {ct_out[-500:]}")
-        _, status = _cli(endpoint, "status")
+        _, status = cli(endpoint, "status")
         sub.undeclare()
         session.close()
     finally:

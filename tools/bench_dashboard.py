@@ -77,7 +77,8 @@ def main() -> int:
     from hpfc_hil.dashboard.bridge import Bridge  # noqa: PLC0415
     from hpfc_hil.dashboard.columns import TelemetryLogger  # noqa: PLC0415
     from hpfc_hil.dashboard.layout import FORCE, blueprint  # noqa: PLC0415
-    from hpfc_hil.dashboard.sinks import free_port, open_sink  # noqa: PLC0415
+    from hpfc_hil.dashboard.sinks import open_sink  # noqa: PLC0415
+    from hpfc_hil.loopback import free_port  # noqa: PLC0415
     from hpfc_hil.zenoh_io import session_config  # noqa: PLC0415
 
     robot = load_robot()

@@ -12,7 +12,6 @@ rendered for ``--wait`` seconds, while force control runs.
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import subprocess
 import sys
@@ -23,21 +22,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from netns import reexec_in_netns  # noqa: E402 - tools/netns.py
+from harness import PY, cli, reexec_in_netns  # noqa: E402 - tools/harness.py
 
 from drivers.bus_open import only_loopback  # noqa: E402
 from hpfc_hil.dashboard.browser import find_chromium, screenshot  # noqa: E402
-from hpfc_hil.dashboard.sinks import free_port  # noqa: E402
-
-PY = [sys.executable, "-m", "hpfc_hil.cli"]
-
-
-def _cli(endpoint: str, *args: str) -> tuple[int, dict]:
-    r = subprocess.run(
-        [*PY, *args, "--connect", endpoint, "--json"], capture_output=True, text=True, timeout=30, check=False
-    )
-    out = r.stdout.strip().splitlines()
-    return r.returncode, json.loads(out[-1]) if out else {}
+from hpfc_hil.loopback import free_port  # noqa: E402
 
 
 def main() -> int:
@@ -72,7 +61,7 @@ def main() -> int:
             daemon += ["--missing-cycles", "50", "--overrun-limit", "1000", "--fifo-priority", "80"]
             procs.append(subprocess.Popen(daemon, stderr=subprocess.DEVNULL, cwd=wd))
             for _ in range(60):
-                if _cli(endpoint, "status")[0] == 0:
+                if cli(endpoint, "status")[0] == 0:
                     break
                 time.sleep(0.5)
             dash = [*PY, "dashboard", "--connect", endpoint, "--serve-web", "--grpc-port", str(grpc)]
@@ -88,14 +77,14 @@ def main() -> int:
                 if line.startswith("web viewer: "):
                     url = line.split(": ", 1)[1].strip()
             print(f"dashboard at {url}")
-            _cli(endpoint, "position")
+            cli(endpoint, "position")
             for _ in range(40):
-                if _cli(endpoint, "force", "on", "--fx", "2")[0] == 0:
+                if cli(endpoint, "force", "on", "--fx", "2")[0] == 0:
                     break
                 time.sleep(0.5)
             time.sleep(args.force_seconds)
             shot = screenshot(url, args.out, wait=args.wait)
-            _, st = _cli(endpoint, "status")
+            _, st = cli(endpoint, "status")
             print(f"screenshot: {shot} (daemon mode {st.get('mode')}, cycle {st.get('cycles')})")
         finally:
             for p in reversed(procs):

@@ -13,7 +13,6 @@
 from __future__ import annotations
 
 import contextlib
-import logging
 import os
 import shutil
 import signal
@@ -28,7 +27,7 @@ from urllib.parse import quote
 import rerun as rr
 import rerun.blueprint as rrb
 
-log = logging.getLogger(__name__)
+from hpfc_hil.loopback import free_port
 
 APP_ID = "hpfc-hil"
 
@@ -103,12 +102,6 @@ def start_server(args: list[str], ports: tuple[int, ...]) -> subprocess.Popen:
         stop_process(proc)
         raise
     return proc
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class ViewerError(RuntimeError):
