@@ -15,17 +15,30 @@ changes. Served over Zenoh as ``hpfc/cmd/<name>`` (see :mod:`hpfc_hil.zenoh_io`)
 
 A command that is refused changes nothing, and its ``error`` says what was wrong and what
 is accepted. Accepted requests take effect at the next cycle boundary.
+
+Every payload gets a reply, whatever it holds: a payload over :data:`MAX_PAYLOAD` bytes,
+one that is not UTF-8 or nests too deep, a number too large for a float, and any
+exception of a handler become an error reply (the last also logged with its traceback).
+No handler does work that grows with its input: ``tref`` accepts exactly the config's
+range and designs the PFCs in O(n) (:func:`hpfc_hil.control.pfc.forced_response`), off
+the loop, which only swaps the designs in at a cycle boundary.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 from typing import Any
 
-from hpfc_hil.control.pfc import design_pfc
+from hpfc_hil.config.controller import T_REF_MAX, T_REF_MIN
 from hpfc_hil.recovery import needs_bus_recovery
 from hpfc_hil.supervisor import Request
+
+log = logging.getLogger(__name__)
+
+#: the largest payload a command is read from [bytes]; the longest valid one is ~100
+MAX_PAYLOAD = 4096
 
 FIELDS: dict[str, tuple[str, ...]] = {
     "status": (),
@@ -45,14 +58,29 @@ def _err(msg: str) -> dict[str, Any]:
 
 
 def _number(name: str, v: Any) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ValueError(f"{name} = {v!r}; accepted: a finite number")
-    return float(v)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"{name} = {_show(v)}; accepted: a finite number")
+    try:
+        x = float(v)
+    except OverflowError:  # an integer too large for a float
+        raise ValueError(f"{name} = {_show(v)}; accepted: a finite number") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{name} = {_show(v)}; accepted: a finite number")
+    return x
+
+
+def _show(v: Any, limit: int = 40) -> str:
+    """A value for an error message, cut short (a 400-digit integer is not repeated)."""
+    try:
+        text = repr(v)
+    except ValueError:  # int too large to print (sys.set_int_max_str_digits)
+        return f"an integer of more than {limit} digits"
+    return text if len(text) <= limit else f"{text[:limit]}… ({len(text)} characters)"
 
 
 def _vector(name: str, v: Any) -> tuple[float, float, float]:
     if not isinstance(v, list) or len(v) != 3:
-        raise ValueError(f"{name} = {v!r}; accepted: a list of 3 finite numbers")
+        raise ValueError(f"{name} = {_show(v)}; accepted: a list of 3 finite numbers")
     a, b, c = (_number(f"{name}[{i}]", x) for i, x in enumerate(v))
     return (a, b, c)
 
@@ -61,11 +89,19 @@ def parse(name: str, payload: bytes | str | None) -> dict[str, Any]:
     """The payload as a dict with exactly the command's fields; ValueError says why not."""
     if name not in FIELDS:
         raise ValueError(f"unknown command {name!r}; accepted: {', '.join(FIELDS)}")
-    text = payload.decode() if isinstance(payload, bytes) else (payload or "")
+    size = len(payload) if payload is not None else 0
+    if size > MAX_PAYLOAD:
+        raise ValueError(f"{name}: the payload is {size} bytes; accepted: at most {MAX_PAYLOAD}")
+    try:
+        text = payload.decode() if isinstance(payload, bytes) else (payload or "")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{name}: the payload is not UTF-8 (byte {e.start})") from None
     try:
         data = json.loads(text) if text.strip() else {}
     except json.JSONDecodeError as e:
         raise ValueError(f"{name}: the payload is not JSON ({e.msg} at character {e.pos})") from None
+    except RecursionError:
+        raise ValueError(f"{name}: the payload nests too deep; accepted: a flat JSON object") from None
     if not isinstance(data, dict):
         raise ValueError(f"{name}: the payload is {type(data).__name__}; accepted: a JSON object")
     want = FIELDS[name]
@@ -79,7 +115,18 @@ def parse(name: str, payload: bytes | str | None) -> dict[str, Any]:
 
 
 def handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
-    """Validate and hand one command to the loop's supervisor (or controller)."""
+    """Validate and hand one command to the loop's supervisor (or controller); always a
+    reply, never an exception."""
+    try:
+        return _handle(loop, name, payload)
+    except Exception as e:  # a bug of ours: the client still gets an answer
+        log.exception("command %r: internal error", name)
+        return _err(
+            f"{name}: internal error ({type(e).__name__}: {str(e)[:200]}); see the daemon's log"
+        )
+
+
+def _handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
     try:
         d = parse(name, payload)
         sup = loop.supervisor
@@ -87,17 +134,18 @@ def handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
             return {"ok": True, **status(loop)}
         if name == "tref":
             t = _vector("t_ref", d["t_ref"])
-            if not hasattr(loop.controller, "set_t_ref"):
+            if not hasattr(loop.controller, "design_t_ref"):
                 return _err(
                     f"tref: the {loop.controller.name} controller has no PFC; accepted only for proposed"
                 )
-            n = loop.controller.pfc[0].design.n
             for i, ti in enumerate(t):
-                try:
-                    design_pfc(ti, sup.robot.sample_time, n)
-                except ValueError as e:
-                    return _err(f"tref: t_ref[{i}]: {e}")
-            loop.pending_t_ref = t
+                if not T_REF_MIN <= ti <= T_REF_MAX:
+                    return _err(f"tref: t_ref[{i}] = {ti:g} s; accepted: [{T_REF_MIN:g}, {T_REF_MAX:g}] s")
+            try:
+                designs = loop.controller.design_t_ref(t)
+            except ValueError as e:
+                return _err(f"tref: {e}")
+            loop.pending_pfc = designs  # swapped in by the loop at the next cycle boundary
             return {"ok": True}
         req = {
             "position": lambda: Request("position"),
@@ -131,8 +179,16 @@ def status(loop) -> dict[str, Any]:
         "deadline_met_last_100": s.last100_met,
         "deadline_met_share": 1.0 - s.overruns / s.cycles if s.cycles else 1.0,
         "incomplete_reads": s.incomplete_reads,
+        "missed": s.missed,
+        "stalls": s.stalls,
+        "longest_stall_cycles": s.max_missed,
+        "requests_queued": sup.queued,
+        "requests_dropped": sup.dropped,
         "fault_files": [str(p) for p in loop.fault_files],
     }
+    dumps = getattr(loop, "dumps", None)
+    if dumps is not None:
+        out["fault_dumps_failed"] = dumps.failed
     tq = getattr(loop, "telemetry", None)
     if tq is not None:
         out["telemetry"] = {"queued": tq.queued, "published": tq.published, "dropped": tq.dropped}

@@ -3,13 +3,34 @@
 Pure logic — no I/O, no clock, no threads — so that the daemon's real-time loop, the
 lockstep runner and the tests drive the same object:
 
-* :meth:`Supervisor.submit` validates an operator request against the ranges and the
-  current mode and queues it; a refused request changes nothing and says why;
-* :meth:`Supervisor.begin_cycle` applies the queued request (at most one per cycle, in
-  arrival order) and returns the references for this cycle, an immutable snapshot;
+* :meth:`Supervisor.submit` (command threads) validates an operator request against the
+  ranges and the current mode and queues it; a refused request changes nothing and says why;
+* :meth:`Supervisor.begin_cycle` (the loop) applies what is queued and returns the
+  references for this cycle, an immutable snapshot;
 * :meth:`Supervisor.end_cycle` checks the cycle's measurement and the controller's torque
   for faults and returns the torque to send: inside the limits, rate-limited if asked,
   finite, and zero in idle, fault and stopped.
+
+The request queue (what a stop must never wait behind):
+
+* ``stop`` is not queued: it raises a flag that the next cycle boundary reads first, and
+  it empties the queue — STOPPED one cycle after it was accepted, whatever was waiting. A
+  fault empties the queue too.
+* The queue is bounded (``request_queue``); a full queue refuses with "busy".
+* A newer reference replaces a queued one of its kind (``position``/``joint`` are one kind,
+  joint references; ``workspace`` the other), and so do ``force_on`` and ``force_off``;
+  ``force_off`` cancels a queued ``force_on``, so a stale ``force_on`` can never put the
+  arm back into force mode. ``force_on`` is refused while a reference is still queued.
+* One request is applied per cycle, in order; one that is no longer valid when its
+  boundary comes (the mode changed) is dropped, logged and counted (``dropped``).
+* The loop side never blocks: it takes the queue's lock with a try (a command thread
+  holds it for microseconds); if that fails the queue waits one cycle — the stop flag and
+  the fault do not need the lock.
+
+"Settled" (the gate of ``force_on``) restarts from zero on every new reference: joint
+references settle in joint space (|q − q_ref| < ``settle_tolerance`` rad), workspace
+references in the workspace (|x − x_ref|, |y − y_ref| < ``settle_tolerance`` m, |φ − φ_ref|
+< ``settle_tolerance`` rad), and in both the joints slower than ``settle_velocity``.
 
 Modes: ``idle`` (torque off) → ``position`` (joint move to q0_ref) → ``force`` (only from
 a settled position) ⇄ ``hold`` (workspace hold of the current reference); any → ``fault``
@@ -28,7 +49,9 @@ Fault reaction (``fault_reaction`` in the service config):
 
 from __future__ import annotations
 
+import logging
 import math
+import threading
 from collections import deque
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -38,6 +61,18 @@ from hpfc_hil.config.service import SupervisorLimits
 from hpfc_hil.control import References, RefMode
 from hpfc_hil.control.saturation import saturate
 from hpfc_hil.kinematics import PlanarArm3, UnreachableError, Vec3
+
+log = logging.getLogger(__name__)
+
+
+#: request kinds that set a reference, and the kinds a newer one replaces in the queue
+REFERENCES = frozenset({"position", "joint", "workspace"})
+_FAMILY: dict[str, set[str]] = {
+    "position": {"position", "joint"},
+    "joint": {"position", "joint"},
+    "workspace": {"workspace"},
+    "force_on": {"force_on"},
+}
 
 
 class Mode(StrEnum):
@@ -79,13 +114,16 @@ class CycleInput:
     force: float
     fresh: tuple[bool, bool, bool, bool]
     drive_fault: tuple[bool, bool, bool] = (False, False, False)  #: statusword fault or EMCY
-    overrun: bool = False
+    overrun: bool = False  #: this cycle started late or its work ran past the period
+    missed: int = 0  #: deadlines the clock skipped before this cycle (a stall)
 
 
 @dataclass
 class _Watch:
     missing: list[int] = field(default_factory=lambda: [0, 0, 0, 0])
     overruns: int = 0
+    on_time: int = 0  #: cycles in a row with no overrun and no missed deadline
+    overrun_tripped: bool = False  #: an overrun cause is present until on_time reaches the clear count
     settled: int = 0
 
 
@@ -106,18 +144,53 @@ class Supervisor:
         self._brake_cycles = 0
         self.braked = False  #: this cycle's torque came from the quick stop
         self._queue: deque[Request] = deque()
+        self._lock = threading.Lock()  #: guards _queue; the loop only ever tries it
+        self._stop_flag = False  #: a stop accepted, for the next cycle boundary (no lock)
+        self._flush = False  #: the loop wants the queue emptied (a fault) when it gets the lock
+        self.dropped = 0  #: accepted requests dropped at their boundary (no longer valid)
         self._watch = _Watch()
         self._last_tau: Vec3 = (0.0, 0.0, 0.0)
         self.cycle = 0
 
     # --- requests -------------------------------------------------------------------------
     def submit(self, req: Request) -> Verdict:
-        """Validate ``req`` now; if accepted, it takes effect at the next cycle boundary."""
-        err = self._validate(req)
-        if err:
-            return Verdict(False, err)
-        self._queue.append(req)
-        return Verdict(True)
+        """Validate ``req`` now; if accepted, it takes effect at the next cycle boundary.
+
+        Called from command threads (any number); never from the loop."""
+        if req.kind == "stop":
+            self._stop_flag = True  # read first at the next boundary, lock or no lock
+            with self._lock:
+                self._queue.clear()
+            return Verdict(True)
+        with self._lock:
+            err = self._validate(req)
+            if not err and req.kind == "force_on" and any(r.kind in REFERENCES for r in self._queue):
+                err = (
+                    "force_on: a new reference is still queued; force control starts from a settled position"
+                )
+            if err:
+                return Verdict(False, err)
+            family = _FAMILY.get(req.kind)
+            q = self._queue
+            if family is not None or req.kind == "force_off":
+                cancel = {req.kind} | (family or set())
+                if req.kind == "force_off":
+                    cancel.add("force_on")
+                kept = [r for r in q if r.kind not in cancel]
+                if len(kept) != len(q):
+                    q.clear()
+                    q.extend(kept)
+            if len(q) >= self.limits.request_queue:
+                n = self.limits.request_queue
+                return Verdict(
+                    False, f"{req.kind}: busy: {n} requests are waiting for a cycle boundary; try again"
+                )
+            q.append(req)
+            return Verdict(True)
+
+    @property
+    def queued(self) -> int:
+        return len(self._queue)
 
     def _validate(self, req: Request) -> str:
         v = req.values
@@ -161,7 +234,8 @@ class Supervisor:
         if req.kind == "force_on":
             if len(v) != 1 or not 0.0 < v[0] <= self.limits.max_force_reference:
                 hi = self.limits.max_force_reference
-                return f"force_on: fx = {list(v)}; accepted: one value in (0, {hi:g}] N"
+                got = ", ".join(f"{x:g}" for x in v) or "nothing"
+                return f"force_on: fx = {got}; accepted: one value in (0, {hi:g}] N"
             if mode == Mode.FORCE:
                 return ""
             if mode not in (Mode.POSITION, Mode.HOLD):
@@ -196,13 +270,27 @@ class Supervisor:
 
     # --- the cycle ------------------------------------------------------------------------
     def begin_cycle(self) -> References:
-        """Apply at most one queued request (re-validated against the state now) and
-        return this cycle's references."""
+        """A stop first (the queue emptied); else at most one queued request, re-validated
+        against the state now. Returns this cycle's references. Never blocks."""
         self.cycle += 1
-        if self._queue:
-            req = self._queue.popleft()
-            if not self._validate(req):
-                self._apply(req)
+        if self._stop_flag:
+            self._stop_flag = False
+            self._apply(Request("stop"))  # the queue was emptied when the stop was accepted
+        if (self._queue or self._flush) and self._lock.acquire(blocking=False):
+            try:
+                if self._flush:
+                    self._queue.clear()
+                    self._flush = False
+                elif self._queue:
+                    req = self._queue.popleft()
+                    err = self._validate(req)
+                    if err:
+                        self.dropped += 1
+                        log.warning("request %s dropped at cycle %d: %s", req.kind, self.cycle, err)
+                    else:
+                        self._apply(req)
+            finally:
+                self._lock.release()
         return self.refs
 
     def _apply(self, req: Request) -> None:
@@ -219,11 +307,13 @@ class Supervisor:
                 self.refs = References(RefMode.FORCE, X=X, fx=self.refs.fx)
             else:
                 self.mode, self.refs = Mode.HOLD, References(RefMode.WORKSPACE, X=X)
+            self._watch.settled = 0
         elif req.kind == "force_on":
             X = self.refs.X if self.refs.mode != RefMode.JOINT else self.arm.fk(self.refs.q)
             self.mode, self.refs = Mode.FORCE, References(RefMode.FORCE, X=X, fx=v[0])
         elif req.kind == "force_off":
             self.mode, self.refs = Mode.HOLD, References(RefMode.WORKSPACE, X=self.refs.X)
+            self._watch.settled = 0
         elif req.kind == "stop" and self.mode != Mode.FAULT:  # a fault stays until reset
             self.mode = Mode.STOPPED
         elif req.kind == "fault_reset":  # validated: the cause is gone
@@ -233,7 +323,7 @@ class Supervisor:
     def _fault(self, reason: str, kinds: frozenset[str]) -> None:
         if self.mode != Mode.FAULT:
             self.mode, self.fault_reason, self.fault_kinds = Mode.FAULT, reason, kinds
-            self._queue.clear()
+            self._flush = True  # emptied at the next boundary (the loop never waits for the lock)
             brake = self.limits.fault_reaction == "quick_stop" and not kinds & UNTRUSTED_STATE
             self.reaction = "quick stop" if brake else "zero torque"
             self._brake_cycles = round(self.limits.quick_stop_time / self.robot.sample_time) if brake else 0
@@ -263,6 +353,7 @@ class Supervisor:
                 "collision",
                 f"load-cell force {inp.force:.1f} N above the collision threshold {lim.collision_force:g} N",
             )
+        X = None
         if not all(math.isfinite(x) for x in (*inp.q, *inp.dq, *tau)):
             cause("non_finite", "a non-finite value in the state or the torque")
         else:
@@ -271,8 +362,19 @@ class Supervisor:
                 where = f"({X[0]:.3f}, {X[1]:.3f}, {X[2]:.3f})"
                 cause("workspace", f"tip at {where} outside the workspace limits")
         w.overruns = w.overruns + 1 if inp.overrun else 0
-        if w.overruns >= lim.overrun_limit:
-            cause("overruns", f"{w.overruns} deadline overruns in a row")
+        w.on_time = 0 if inp.overrun or inp.missed else w.on_time + 1
+        if w.overruns >= lim.overrun_limit or inp.missed >= lim.missed_limit:
+            w.overrun_tripped = True
+        elif w.on_time >= lim.overrun_clear_cycles:
+            w.overrun_tripped = False
+        if w.overrun_tripped:
+            if inp.missed >= lim.missed_limit:
+                cause("overruns", f"{inp.missed} deadlines missed in one stall")
+            elif w.overruns >= lim.overrun_limit:
+                cause("overruns", f"{w.overruns} deadline overruns in a row")
+            else:
+                left = lim.overrun_clear_cycles - w.on_time
+                cause("overruns", f"loop not yet on time again ({left} more on-time cycles needed)")
         self.causes = causes
         self.cause_kinds = frozenset(kinds)
         self._cause_present = bool(causes)
@@ -284,6 +386,13 @@ class Supervisor:
             near = all(abs(inp.q[i] - self.refs.q[i]) < lim.settle_tolerance for i in range(3))
             slow = all(abs(x) < lim.settle_velocity for x in inp.dq)
             w.settled = w.settled + 1 if near and slow else 0
+        elif self.mode == Mode.HOLD and X is not None:
+            ref = self.refs.X
+            near = all(abs(X[i] - ref[i]) < lim.settle_tolerance for i in range(3))
+            slow = all(abs(x) < lim.settle_velocity for x in inp.dq)
+            w.settled = w.settled + 1 if near and slow else 0
+        else:
+            w.settled = 0
         self.braked = self.mode == Mode.FAULT and self._brake_cycles > 0
         if self.braked:
             out = self._quick_stop(inp.dq)

@@ -1,10 +1,10 @@
 """Telemetry: one binary sample per cycle, published off the control loop's critical path.
 
-Layout (little-endian, version 1; ``SAMPLE.size`` = 116 bytes):
+Layout (little-endian, version 2; ``SAMPLE.size`` = 120 bytes):
 
 | field | type | |
 |---|---|---|
-| version | u16 | 1 |
+| version | u16 | 2 |
 | mode | u8 | index in :data:`MODES` |
 | saturated | u8 | bit i: joint i+1 at its limit |
 | cycle | u32 | |
@@ -15,6 +15,7 @@ Layout (little-endian, version 1; ``SAMPLE.size`` = 116 bytes):
 | force, fx_ref | 2 × f32 | low-passed load cell and F_x^ref [N] |
 | tau | 3 × f32 | torque sent [N m] |
 | latency, compute | 2 × f32 | wake-up latency and compute time [s] |
+| missed | u32 | deadlines skipped by the clock since the start (stalls), cumulative |
 
 :class:`TelemetryQueue` is what the loop sees: a non-blocking append to a bounded deque;
 a sample that does not fit is counted in ``dropped``, never lost silently. A publisher
@@ -32,9 +33,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-VERSION = 1
+VERSION = 2
 MODES = ("idle", "position", "force", "hold", "fault", "stopped")
-SAMPLE = struct.Struct("<HBBId" + "f" * 25)
+SAMPLE = struct.Struct("<HBBId" + "f" * 25 + "I")
 
 #: the same layout as a numpy record, for decoding many samples at once
 DTYPE = np.dtype(
@@ -55,6 +56,7 @@ DTYPE = np.dtype(
         ("tau", "<f4", 3),
         ("latency", "<f4"),
         ("compute", "<f4"),
+        ("missed", "<u4"),
     ]
 )
 assert DTYPE.itemsize == SAMPLE.size
@@ -77,6 +79,7 @@ class TelemetrySample:
     tau: tuple[float, float, float]
     latency: float
     compute: float
+    missed: int = 0  #: deadlines skipped since the start (cumulative)
 
 
 def encode(s: TelemetrySample) -> bytes:
@@ -98,6 +101,7 @@ def encode(s: TelemetrySample) -> bytes:
         *s.tau,
         s.latency,
         s.compute,
+        s.missed,
     )
 
 
@@ -109,7 +113,7 @@ def decode(data: bytes) -> TelemetrySample:
     v = SAMPLE.unpack(data)
     if v[0] != VERSION:
         raise ValueError(f"telemetry version {v[0]}; accepted: {VERSION}")
-    f = v[5:]
+    f = v[5:30]
 
     def t3(i: int) -> tuple[float, float, float]:
         return (f[i], f[i + 1], f[i + 2])
@@ -130,6 +134,7 @@ def decode(data: bytes) -> TelemetrySample:
         tau=t3(20),
         latency=f[23],
         compute=f[24],
+        missed=v[30],
     )
 
 

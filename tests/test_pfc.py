@@ -48,6 +48,24 @@ def test_forced_response_equals_simulated_base_function_response(h):
         assert yb[b] == pytest.approx(simulate_model(np.zeros(2), i**b), rel=1e-12, abs=1e-18)
 
 
+@pytest.mark.parametrize("h", [1, 2, 3, 1000, 20_000, 60_000])
+def test_forced_response_closed_form_equals_the_exact_integer_sum(h):
+    """The closed form against the defining sum Σ (h-1-i) i^b in exact integers."""
+    yb = forced_response(h, TS, 3)
+    for b in range(3):
+        exact = sum((h - 1 - i) * i**b for i in range(h))
+        assert yb[b] == pytest.approx(exact * TS ** (b + 2), rel=1e-12, abs=0.0)
+
+
+def test_design_at_the_longest_t_ref_is_exact_and_stable():
+    """T_ref = 60 s (the config's upper bound): h = 20 000, 30 000, 60 000 samples; the
+    design is made from the same sums as at 1 s, and the closed loop (40) is stable."""
+    d = design_pfc(60.0, TS, 3)
+    assert d.h == (20_000, 30_000, 60_000)
+    assert np.all(np.abs(d.closed_loop_poles()) < 1.0)
+    assert d.kp > 0 and d.kd > 0 and d.kp < design_pfc(1.0, TS, 3).kp
+
+
 def mu_by_least_squares(T_ref: float, q: float, dq: float, s: float) -> np.ndarray:
     """Minimise V(k) of (30) directly: predictions from simulation, then lstsq."""
     h = coincidence_points(T_ref, TS, 3)

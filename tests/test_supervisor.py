@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 
 import pytest
 
@@ -73,11 +74,150 @@ def test_position_then_force_only_once_settled(sup):
 
 def test_requests_apply_one_per_cycle_in_order(sup):
     assert sup.submit(Request("position")).ok
+    run(sup, 1)
     assert sup.submit(Request("joint", (0.5, -1.5, 1.0))).ok
+    assert sup.submit(Request("workspace", (0.4, 0.05, 0.0))).ok
     sup.begin_cycle()
-    assert sup.refs.q == sup.q0_ref
+    assert sup.mode == Mode.POSITION and sup.refs.q == (0.5, -1.5, 1.0)
     sup.begin_cycle()
-    assert sup.refs.q == (0.5, -1.5, 1.0)
+    assert sup.mode == Mode.HOLD and sup.refs.X == (0.4, 0.05, 0.0)
+
+
+def _settle_in_position(s: Supervisor) -> None:
+    assert s.submit(Request("position")).ok
+    run(s, s.limits.settle_cycles + 1)
+    assert s.mode == Mode.POSITION
+
+
+def test_stop_wins_over_10000_queued_requests_at_the_next_boundary(sup):
+    """10 000 accepted requests (joint and workspace references in turn), then stop:
+    STOPPED at the next boundary, the queue empty, nothing stale applied after it. Each
+    newer reference replaced the queued one of its kind, so at most two ever waited."""
+    _settle_in_position(sup)
+    verdicts = [
+        sup.submit(Request("joint", (0.5, -1.5, 1.0)) if k % 2 else Request("workspace", (0.4, 0.0, 0.0)))
+        for k in range(10_000)
+    ]
+    assert all(v.ok for v in verdicts) and sup.queued == 2
+    assert sup.submit(Request("stop")).ok
+    assert sup.queued == 0
+    out = run(sup, 1)
+    assert sup.mode == Mode.STOPPED and out == (0.0, 0.0, 0.0)
+    run(sup, 50)
+    assert sup.mode == Mode.STOPPED
+
+
+def test_a_full_queue_answers_busy_and_changes_nothing(robot, ctrl_cfg):
+    s = Supervisor(robot, q0_reference(robot, ctrl_cfg.ik.elbow), SupervisorLimits(request_queue=1))
+    assert s.submit(Request("position")).ok
+    run(s, 1)
+    assert s.submit(Request("joint", (0.5, -1.5, 1.0))).ok
+    v = s.submit(Request("workspace", (0.4, 0.0, 0.0)))
+    assert not v.ok and v.error == ("workspace: busy: 1 requests are waiting for a cycle boundary; try again")
+    run(s, 3)
+    assert s.mode == Mode.POSITION and s.refs.q == (0.5, -1.5, 1.0)
+
+
+def test_stop_does_not_wait_for_the_queue_lock(sup):
+    """A command thread holds the queue's lock: the loop's boundary still applies the stop
+    (the loop only tries the lock), and the command thread finishes once it is free."""
+    _settle_in_position(sup)
+    with sup._lock:
+        t = threading.Thread(target=sup.submit, args=(Request("stop"),))
+        t.start()
+        for _ in range(1000):  # the flag is set before the submitting thread waits for the lock
+            if sup._stop_flag:
+                break
+            t.join(0.001)
+        sup.begin_cycle()
+        assert sup.mode == Mode.STOPPED
+    t.join(5)
+    assert not t.is_alive()
+
+
+def test_a_newer_reference_replaces_the_queued_one(sup):
+    assert sup.submit(Request("position")).ok
+    for q2 in (-1.0, -1.2, -1.4):
+        assert sup.submit(Request("joint", (0.5, q2, 1.0))).ok
+    assert sup.queued == 1
+    run(sup, 3)
+    assert sup.mode == Mode.POSITION and sup.refs.q == (0.5, -1.4, 1.0)
+
+
+def test_force_off_cancels_a_queued_force_on(sup):
+    """In force mode: force_on (accepted: already in force), then force_off — the stale
+    force_on must not put the arm back into force mode."""
+    _settle_in_position(sup)
+    assert sup.submit(Request("force_on", (2.0,))).ok
+    run(sup, 1)
+    assert sup.mode == Mode.FORCE
+    assert sup.submit(Request("force_on", (3.0,))).ok
+    assert sup.submit(Request("force_off")).ok
+    assert sup.queued == 1
+    run(sup, 20)
+    assert sup.mode == Mode.HOLD and sup.refs.fx == 0.0
+
+
+def test_force_on_behind_force_off_is_dropped_once_the_hold_has_not_settled(sup):
+    _settle_in_position(sup)
+    assert sup.submit(Request("force_on", (2.0,))).ok
+    run(sup, 1)
+    assert sup.submit(Request("force_off")).ok
+    assert sup.submit(Request("force_on", (2.0,))).ok  # still in force mode when it is checked
+    run(sup, 5)
+    assert sup.mode == Mode.HOLD and sup.dropped == 1
+
+
+def test_settling_restarts_on_every_new_reference(sup):
+    """Settled at q0_ref, a workspace reference, then force_on at once: refused until the
+    hold has settled on the new reference for settle_cycles."""
+    _settle_in_position(sup)
+    X = sup.arm.fk(sup.q0_ref)
+    assert sup.submit(Request("workspace", X)).ok
+    assert "a new reference is still queued" in sup.submit(Request("force_on", (2.0,))).error
+    run(sup, 1)
+    assert sup.mode == Mode.HOLD
+    n = sup.limits.settle_cycles
+    for k in range(n - 1):  # the boundary cycle that applied the reference counts as one
+        assert "not settled" in sup.submit(Request("force_on", (2.0,))).error, k
+        run(sup, 1)
+    assert sup.submit(Request("force_on", (2.0,))).ok
+    run(sup, 1)
+    assert sup.mode == Mode.FORCE
+    # a hold that does not meet its reference never settles
+    assert sup.submit(Request("force_off")).ok
+    run(sup, 1)
+    assert sup.submit(Request("workspace", (X[0] - 0.01, X[1], X[2]))).ok
+    run(sup, n + 5)
+    assert "not settled" in sup.submit(Request("force_on", (2.0,))).error
+
+
+def test_settle_count_exact_boundary(sup):
+    """force_on is refused with settle_cycles - 1 settled cycles and accepted at settle_cycles."""
+    assert sup.submit(Request("position")).ok
+    sup.begin_cycle()  # the position request applies here; this cycle's end is the first settled one
+    sup.end_cycle(at_rest(sup), (0.0, 0.0, 0.0))
+    for _ in range(sup.limits.settle_cycles - 2):
+        run(sup, 1)
+    assert "not settled" in sup.submit(Request("force_on", (2.0,))).error
+    run(sup, 1)
+    assert sup.submit(Request("force_on", (2.0,))).ok
+
+
+def test_a_stall_faults_and_the_cause_clears_after_the_on_time_run(robot, ctrl_cfg):
+    lim = SupervisorLimits(settle_cycles=5, missed_limit=5, overrun_clear_cycles=30)
+    s = Supervisor(robot, q0_reference(robot, ctrl_cfg.ik.elbow), lim)
+    run(s, 1, missed=4)  # below the limit: no fault
+    assert s.mode == Mode.IDLE
+    run(s, 1, missed=5, overrun=True)
+    assert s.mode == Mode.FAULT and "5 deadlines missed in one stall" in s.fault_reason
+    run(s, 29)
+    v = s.submit(Request("fault_reset"))
+    assert not v.ok and "1 more on-time cycles needed" in v.error, v.error
+    run(s, 1)
+    assert s.submit(Request("fault_reset")).ok
+    run(s, 1)
+    assert s.mode == Mode.IDLE
 
 
 @pytest.mark.parametrize(

@@ -33,10 +33,14 @@ class IdobConfig:
                 )
 
 
+#: the accepted T_ref per joint [s], in controller.yaml and for ``hpfc tref`` alike
+T_REF_MIN, T_REF_MAX = 0.01, 60.0
+
+
 @dataclass(frozen=True)
 class PfcConfig:
     coincidence_points: int = number(ge=1, le=3, doc="n in eq. (29); one base function each")
-    t_ref: tuple[float, ...] = vector(3, ge=0.01, le=60.0, doc="target response time [s] (28)")
+    t_ref: tuple[float, ...] = vector(3, ge=T_REF_MIN, le=T_REF_MAX, doc="target response time [s] (28)")
 
 
 @dataclass(frozen=True)

@@ -71,10 +71,19 @@ def coincidence_points(T_ref: float, Ts: float, n: int) -> tuple[int, ...]:
 
 
 def forced_response(h: int, Ts: float, n: int) -> np.ndarray:
-    """y_b(h): output at sample h of the internal model from rest, per base function."""
-    i = np.arange(h, dtype=float)
-    weights = (h - 1 - i) * Ts * Ts  # C_q A_q^{h-1-i} B_q
-    return np.array([np.sum(weights * (i * Ts) ** b) for b in range(n)])
+    """y_b(h): output at sample h of the internal model from rest, per base function.
+
+    y_b(h)_b = Σ_{i=0}^{h-1} (h-1-i) T_s² (i T_s)^b = T_s^{b+2} (m S_b(m) - S_{b+1}(m)), m = h-1,
+    with the power sums S_p(m) = Σ_{i=0}^{m} i^p in closed form (Faulhaber), so the cost is
+    O(n) whatever h is: m(m+1)/2, (m-1)m(m+1)/6 and (m-1)m²(m+1)/12 for b = 0, 1, 2.
+    Computed in exact integers, then scaled."""
+    if not 1 <= n <= 3:
+        raise ValueError(f"coincidence_points = {n!r}; accepted: 1, 2 or 3")
+    m = int(h) - 1
+    if m < 0:
+        raise ValueError(f"h = {h!r}; accepted: a whole number of samples >= 1")
+    sums = (m * (m + 1) // 2, (m - 1) * m * (m + 1) // 6, (m - 1) * m * m * (m + 1) // 12)
+    return np.array([float(sums[b]) * Ts ** (b + 2) for b in range(n)])
 
 
 def design_pfc(T_ref: float, Ts: float, n: int = 3) -> PfcDesign:

@@ -18,7 +18,7 @@ from __future__ import annotations
 from hpfc_hil.config import ControllerConfig, RobotConfig
 from hpfc_hil.control.base import IdobAccelerationController
 from hpfc_hil.control.inverse_kinematics import LevenbergMarquardtIK
-from hpfc_hil.control.pfc import JointPfc, design_pfc
+from hpfc_hil.control.pfc import JointPfc, PfcDesign, design_pfc
 from hpfc_hil.control.types import Command, Measurement, References, RefMode, Vec3
 
 
@@ -42,12 +42,27 @@ class ProposedController(IdobAccelerationController):
     def t_ref(self) -> Vec3:
         return (self.pfc[0].design.T_ref, self.pfc[1].design.T_ref, self.pfc[2].design.T_ref)
 
+    def design_t_ref(self, t_ref: Vec3) -> tuple[PfcDesign, PfcDesign, PfcDesign]:
+        """The three PFC designs for ``t_ref`` (O(n) each, eq. 33 in closed form); changes
+        nothing. ValueError (naming the joint) for a T_ref the PFC cannot be designed for."""
+        out = []
+        for i, t in enumerate(t_ref):
+            try:
+                out.append(design_pfc(float(t), self.Ts, self.pfc[i].design.n))
+            except ValueError as e:
+                raise ValueError(f"t_ref[{i}]: {e}") from None
+        return (out[0], out[1], out[2])
+
+    def use_designs(self, designs: tuple[PfcDesign, PfcDesign, PfcDesign]) -> None:
+        """Switch the three PFCs to designs made by :meth:`design_t_ref` (no computing: the
+        loop calls this at a cycle boundary)."""
+        for p, d in zip(self.pfc, designs, strict=True):
+            p.design, p.kp, p.kd = d, d.kp, d.kd
+
     def set_t_ref(self, t_ref: Vec3) -> None:
         """Retune the three PFCs (Section IV-D); all or nothing: a rejected T_ref raises
         ValueError and leaves every joint as it was."""
-        designs = [design_pfc(float(t), self.Ts, self.pfc[i].design.n) for i, t in enumerate(t_ref)]
-        for p, d in zip(self.pfc, designs, strict=True):
-            p.design, p.kp, p.kd = d, d.kp, d.kd
+        self.use_designs(self.design_t_ref(t_ref))
 
     def reset(self, q0: Vec3) -> None:
         super().reset(q0)
