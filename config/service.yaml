@@ -4,7 +4,8 @@ controller: proposed          # proposed | hpfc | drac
 gain_set: 2N                  # gains of the baselines: 2N | 5N (the paper's Table II)
 zenoh_listen: ["tcp/127.0.0.1:7447"]   # commands, telemetry, status; loopback by default
 zenoh_config: zenoh.json5     # relative to this file's directory; zenoh-lab.json5 for a lab network
-fault_dir: runs/faults        # ring of the last 500 cycles, one .npz per fault
+fault_dir: runs/faults        # ring of the last 500 cycles, one .npz per fault (checked writable at start)
+fault_dumps_keep: 20          # newest dumps kept there (fault-<UTC time>-cycle<N>.npz); older ones deleted
 
 realtime:
   fifo_priority: 0            # SCHED_FIFO 1-99 (the unit grants 80 via LimitRTPRIO); 0: leave it
@@ -22,6 +23,9 @@ supervisor:
   settle_cycles: 200          # settled this long before force mode is accepted [cycles]
   torque_rate_limit: 0.0      # max |d tau| per cycle [N m]; 0: off
   overrun_limit: 5            # consecutive deadline overruns -> fault
+  missed_limit: 5             # deadlines missed in one stall (the clock skips them) -> fault
+  overrun_clear_cycles: 100   # on-time cycles in a row after which an overrun fault may be reset
+  request_queue: 16           # requests waiting for a cycle boundary; a full queue answers "busy"
   fault_reaction: zero_torque # zero_torque | quick_stop (brake with -D dq, then zero torque;
                               #   bus faults and a non-finite state always get zero torque)
   quick_stop_damping: [25.0, 15.0, 8.0]   # D [N m s/rad], ~0.1 s time constant with J_n

@@ -11,9 +11,35 @@ object and the abort code or the timeout):
    0x1017, consumer heartbeat 0x1016 on the master.
 3. The load cell: device type (profile 404), identity, TPDO1 mapping, heartbeat.
 4. NMT *start* to all nodes.
-5. Each drive through the CiA 402 state machine to *operation enabled* with controlword
-   writes, each step checked in the statusword. A drive in *fault* is not reset here:
-   fault reset is an explicit operator action (:func:`fault_reset`).
+5. Each drive's statusword: a drive found in *fault* is reset here only if its fault is
+   one that the restart of a master explains (below); any other fault refuses the
+   bring-up. All drives pass this step before any drive is enabled, so a refusal leaves
+   none of them enabled (their brakes stay applied).
+6. Each drive through the CiA 402 state machine to *operation enabled* with controlword
+   writes, each step checked in the statusword. Enabling means no torque yet: torque is
+   only commanded later by the loop, whose supervisor starts in *idle* (zero torque).
+
+Drives in fault at bring-up (issue 10). When the master process dies (``kill -9``, a
+crash), the drives' watchdogs on the master fire: no more RPDOs (EMCY 0x8250, RPDO
+timeout) and no more master heartbeat (0x8130). A restarted master finds them in *fault*
+through no fault of theirs; refusing them would make ``Restart=on-failure`` loop. So for
+a drive in *fault* bring-up reads the error code (CiA 402 object 0x603F; if the drive does
+not serve it, the last EMCY this master received from the node — which only exists if the
+fault happened while this master was listening) and:
+
+* a code in :data:`RESTART_FAULT_CODES` (0x8130 heartbeat/life guard error, 0x8250 RPDO
+  timeout): a fault-reset edge (:func:`fault_reset`), logged as "node N: fault 0x8250
+  (RPDO timeout) from before this master started: reset", recorded in
+  :attr:`BringUpReport.fault_resets`, and the bring-up goes on; if the drive stays in
+  fault after the edge, the bring-up is refused (the cause is still there);
+* any other code, or no code at all: :class:`BringUpError` naming the node, the code in
+  hex and its meaning. Such a fault (hardware, temperature, voltage, a bus-off, ...) is
+  for a person to look at the drive; bring-up does not clear it.
+
+0x8100 (communication, generic) and 0x8140 (recovered from bus-off) are deliberately not
+in the set: neither is something a dying master process causes (a process that stops
+sending does not make other nodes' CAN controllers count errors), and a generic code says
+nothing about the cause; wiring, termination or a babbling node are to be checked first.
 
 During bring-up a ``can.Notifier`` is the bus's one reader (canopen's SDO client needs
 responses dispatched while it waits); :func:`bring_up` stops it before returning, so that
@@ -24,7 +50,7 @@ from __future__ import annotations
 
 import logging
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import can
 import canopen
@@ -38,6 +64,72 @@ log = logging.getLogger(__name__)
 
 DRIVE_PROFILE, LOAD_CELL_PROFILE = 402, 404
 COB_INVALID = 1 << 31
+
+#: Error codes (0x603F / EMCY) of faults that the restart of a master explains: the drive's
+#: own watchdogs on the master fired because the previous master process stopped. Bring-up
+#: resets a drive in fault with one of these and refuses every other fault.
+RESTART_FAULT_CODES: frozenset[int] = frozenset({0x8130, 0x8250})
+
+#: CiA 301 emergency error codes (the values of CiA 402's 0x603F), for messages; looked up
+#: exactly, then by sub-class (0xFF00), then by class (0xF000): see :func:`error_code_name`
+ERROR_CODE_NAMES: dict[int, str] = {
+    0x0000: "no error",
+    0x1000: "generic error",
+    0x2000: "current",
+    0x2100: "current, device input side",
+    0x2200: "current inside the device",
+    0x2300: "current, device output side",
+    0x2310: "continuous over-current",
+    0x2320: "short circuit / earth leakage",
+    0x3000: "voltage",
+    0x3100: "mains voltage",
+    0x3200: "voltage inside the device",
+    0x3210: "DC link over-voltage",
+    0x3220: "DC link under-voltage",
+    0x3300: "output voltage",
+    0x4000: "temperature",
+    0x4100: "ambient temperature",
+    0x4200: "device temperature",
+    0x4300: "drive temperature",
+    0x5000: "device hardware",
+    0x6000: "device software",
+    0x6100: "internal software",
+    0x6200: "user software",
+    0x6300: "data set",
+    0x7000: "additional modules",
+    0x7100: "power",
+    0x7121: "motor blocked",
+    0x7300: "sensor",
+    0x8000: "monitoring",
+    0x8100: "communication, generic",
+    0x8110: "CAN overrun (objects lost)",
+    0x8120: "CAN in error passive mode",
+    0x8130: "heartbeat / life guard error",
+    0x8140: "recovered from bus-off",
+    0x8150: "CAN-ID collision",
+    0x8200: "protocol error",
+    0x8210: "PDO not processed due to length error",
+    0x8220: "PDO length exceeded",
+    0x8240: "unexpected SYNC data length",
+    0x8250: "RPDO timeout",
+    0x8311: "excess torque",
+    0x8611: "following error",
+    0x9000: "external error",
+    0xF000: "additional functions",
+    0xFF00: "device specific",
+}
+
+
+def error_code_name(code: int) -> str:
+    """The meaning of a CiA 301/402 error code: its own name, else its (sub-)class's."""
+    for key in (code, code & 0xFF00, code & 0xF000):
+        if key in ERROR_CODE_NAMES:
+            return ERROR_CODE_NAMES[key]
+    return "unknown code"
+
+
+def _code_text(code: int) -> str:
+    return f"0x{code:04X} ({error_code_name(code)})"
 
 
 class BringUpError(RuntimeError):
@@ -60,6 +152,9 @@ class Identity:
 class BringUpReport:
     identities: dict[int, Identity]
     rated_torque_mnm: dict[int, int]
+    #: drives this bring-up found in fault and reset (node id -> error code); every other
+    #: drive was found out of fault
+    fault_resets: dict[int, int] = field(default_factory=dict)
 
 
 class SdoPort:
@@ -70,6 +165,8 @@ class SdoPort:
         self.node = canopen.RemoteNode(node_id, canopen.ObjectDictionary())
         network.add_node(self.node)
         self.node.sdo.RESPONSE_TIMEOUT = timeout
+        #: the state of the last statusword read through :meth:`read_state` (None: never)
+        self.last_state: ds.State | None = None
 
     def _fail(self, index: int, sub: int, e: Exception) -> BringUpError:
         what = f"object 0x{index:04X}:{sub:02X}"
@@ -90,11 +187,44 @@ class SdoPort:
             )
         return struct.unpack("<" + fmt, data)[0]
 
+    def read_optional(self, index: int, sub: int, fmt: str) -> tuple[int | None, str]:
+        """(value, "") or, if the node refuses the object with an SDO abort (an optional
+        object it does not have), (None, why); no response still raises."""
+        try:
+            return self.read(index, sub, fmt), ""
+        except BringUpError as e:
+            if isinstance(e.__context__, SdoAbortedError):  # raised in read's except clause
+                return None, e.cause
+            raise
+
     def write(self, index: int, sub: int, fmt: str, value: int) -> None:
         try:
             self.node.sdo.download(index, sub, struct.pack("<" + fmt, value))
         except (SdoAbortedError, SdoCommunicationError) as e:
             raise self._fail(index, sub, e) from None
+
+    def read_state(self) -> tuple[int, ds.State | None]:
+        """Statusword 0x6041 and its state, remembered in :attr:`last_state`. A drive seen
+        out of fault has no active EMCY any more: the EMCYs seen so far are forgotten,
+        so that a later fault is never explained by an earlier one's code."""
+        sw = self.read(ds.STATUSWORD, 0, "H")
+        state = self.last_state = ds.decode_statusword(sw)
+        if state not in (ds.State.FAULT, ds.State.FAULT_REACTION_ACTIVE):
+            self.node.emcy.reset()
+        return sw, state
+
+    def fault_code(self) -> tuple[int | None, str]:
+        """The error code of the drive's fault, and where it came from: 0x603F, else the
+        last EMCY received from the node while this master listened; (None, why) if
+        neither is known."""
+        code, why = self.read_optional(ds.ERROR_CODE, 0, "H")
+        if code:
+            return code, "0x603F"
+        why = f"0x603F: {why}" if code is None else "0x603F reads 0"
+        active = self.node.emcy.active
+        if active:
+            return active[-1].code, f"its EMCY ({why})"
+        return None, f"{why}; no EMCY received from it since this master started"
 
 
 def _program_pdo(port: SdoPort, comm: int, mapping: int, layout: PdoLayout) -> None:
@@ -117,8 +247,7 @@ def _check_profile(port: SdoPort, profile: int) -> Identity:
 def enable_drive(port: SdoPort, max_steps: int = 6) -> ds.State:
     """Walk the CiA 402 state machine to *operation enabled*; never resets a fault."""
     for _ in range(max_steps):
-        sw = port.read(ds.STATUSWORD, 0, "H")
-        state = ds.decode_statusword(sw)
+        sw, state = port.read_state()
         if state == ds.State.OPERATION_ENABLED:
             return state
         if state in (ds.State.FAULT, ds.State.FAULT_REACTION_ACTIVE, None):
@@ -138,7 +267,54 @@ def fault_reset(port: SdoPort) -> ds.State | None:
     """A rising edge on controlword bit 7 (0 then 0x80); returns the state after it."""
     port.write(ds.CONTROLWORD, 0, "H", 0x0000)
     port.write(ds.CONTROLWORD, 0, "H", ds.CW_FAULT_RESET)
-    return ds.decode_statusword(port.read(ds.STATUSWORD, 0, "H"))
+    return port.read_state()[1]
+
+
+def reset_restart_fault(port: SdoPort) -> int | None:
+    """Bring-up step 5 for one drive: None if it is not in fault; the error code if it
+    was in a fault of :data:`RESTART_FAULT_CODES` and the reset took it out; otherwise
+    :class:`BringUpError` (a fault of another kind, an unknown code, a fault reaction
+    still running, or a reset that did not clear the fault)."""
+    sw, state = port.read_state()
+    if state == ds.State.FAULT_REACTION_ACTIVE:
+        raise BringUpError(
+            port.node_id,
+            "statusword 0x6041",
+            f"0x{sw:04X} (fault reaction active): the drive is still reacting to a fault; "
+            "try again once it is in fault",
+        )
+    if state != ds.State.FAULT:
+        return None
+    accepted = ", ".join(_code_text(c) for c in sorted(RESTART_FAULT_CODES))
+    code, source = port.fault_code()
+    if code is None:
+        raise BringUpError(
+            port.node_id,
+            "statusword 0x6041",
+            f"0x{sw:04X}: in fault with an unknown error code ({source}); bring-up resets only "
+            f"communication faults that a master restart explains ({accepted}); "
+            "check the drive and reset it there",
+        )
+    if code not in RESTART_FAULT_CODES:
+        raise BringUpError(
+            port.node_id,
+            "statusword 0x6041",
+            f"in fault with error code {_code_text(code)}; not a communication fault that a "
+            f"master restart explains (bring-up resets only {accepted}); reset it at the drive "
+            "after checking it (hpfc fault-reset after bring-up is not offered)",
+        )
+    after = fault_reset(port)
+    if after in (ds.State.FAULT, ds.State.FAULT_REACTION_ACTIVE, None):
+        raise BringUpError(
+            port.node_id,
+            "statusword 0x6041",
+            f"fault {_code_text(code)} still there after a fault reset "
+            f"({after.value if after else 'undefined state'}): its cause persists",
+        )
+    log.warning("node %d: fault %s from before this master started: reset", port.node_id, _code_text(code))
+    if source != "0x603F":
+        log.info("node %d: error code from %s", port.node_id, source)
+    return code
 
 
 class Master:
@@ -153,6 +329,11 @@ class Master:
             for n in [d.node_id for d in cfg.drives] + [cfg.load_cell.node_id]
         }
         self._notifier: can.Notifier | None = None
+
+    @property
+    def listening(self) -> bool:
+        """Inside ``with master``: the notifier dispatches SDO responses (and EMCYs)."""
+        return self._notifier is not None
 
     def __enter__(self) -> Master:
         self._notifier = can.Notifier(self.bus, self.network.listeners, timeout=0.01)
@@ -197,7 +378,16 @@ class Master:
         _program_pdo(cell, 0x1800, 0x1A00, lay.load_cell_tpdo)
         cell.write(ds.PRODUCER_HEARTBEAT, 0, "H", hb)
         self.nmt(0x01)
+        resets: dict[int, int] = {}
+        for d in cfg.drives:  # all drives out of fault before any is enabled
+            code = reset_restart_fault(self.ports[d.node_id])
+            if code is not None:
+                resets[d.node_id] = code
         for d in cfg.drives:
             enable_drive(self.ports[d.node_id])
-        log.info("bring-up done: %d drives in operation enabled, load cell started", len(cfg.drives))
-        return BringUpReport(identities, rated)
+        log.info(
+            "bring-up done: %d drives in operation enabled%s, load cell started",
+            len(cfg.drives),
+            f" ({len(resets)} reset from a restart fault: {sorted(resets)})" if resets else "",
+        )
+        return BringUpReport(identities, rated, resets)

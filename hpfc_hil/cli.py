@@ -1,4 +1,10 @@
-"""The ``hpfc`` command line."""
+"""The ``hpfc`` command line.
+
+Bad input ends with one message naming the value and the accepted range, and a documented
+exit code (:data:`EXIT_CODES`, also in ``hpfc --help``), never a traceback: flags and
+arguments are checked by argparse ``type=`` validators (exit 2), config and scenario files
+by :mod:`hpfc_hil.config` (exit 3).
+"""
 
 from __future__ import annotations
 
@@ -6,43 +12,135 @@ import argparse
 import json
 import logging
 import math
+import re
 import signal
 import sys
+import textwrap
 import threading
 import time
 from pathlib import Path
 
-from hpfc_hil.config import ConfigError, load_controller, load_robot
+from hpfc_hil.config import ConfigError, default_config_dir, load_controller, load_robot
+from hpfc_hil.config.controller import PfcConfig
+from hpfc_hil.config.schema import ENDPOINT_FORMS, NO_VALUE, Bounds, endpoint_problem, field_bounds, read_text
 from hpfc_hil.control import CONTROLLER_NAMES
 from hpfc_hil.demo import demo, demo_over_bus
 
 log = logging.getLogger("hpfc")
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_CONFIG, EXIT_NO_DAEMON = 0, 1, 2, 3, 4
+#: returned by ``hpfc daemon`` (:func:`hpfc_hil.daemon.run_daemon`); 5 also by ``hpfc sim``
+EXIT_BUS, EXIT_ZENOH, EXIT_INTERNAL = 5, 6, 7
+
+#: every exit code of ``hpfc``, clients and daemon (the epilog of ``hpfc --help``)
+EXIT_CODES = (
+    (EXIT_OK, "ok; the daemon: a clean stop (SIGTERM, SIGINT, --seconds)"),
+    (EXIT_REFUSED, "refused: the daemon answered and refused the command; dashboard: no viewer"),
+    (EXIT_USAGE, "usage: a bad flag or argument (the message names it and the accepted range)"),
+    (
+        EXIT_CONFIG,
+        "config: a config or scenario file is missing, unreadable, not UTF-8, not YAML or has a bad "
+        "value; the daemon also: the Zenoh config file, a fault dir that is not writable",
+    ),
+    (EXIT_NO_DAEMON, "no daemon: none answered on --connect, or no Zenoh session could be opened"),
+    (EXIT_BUS, "daemon: bus or bring-up (no CAN interface, empty bus, a drive in fault); sim: no bus"),
+    (EXIT_ZENOH, "daemon: the Zenoh session cannot open (port taken, bad endpoint)"),
+    (EXIT_INTERNAL, "daemon: internal error, after a fail-safe shutdown (torque off)"),
+)
+
+#: accepted ``--timeout`` of the client commands [s]
+TIMEOUT_MAX = 3600.0
 
 
-def _number(name: str, lo: float, hi: float, lo_open: bool = True):
-    """argparse type: a finite number in (lo, hi] (or [lo, hi]); the error says the range."""
-    accepted = f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+class _ExitError(Exception):
+    """Ends the command with ``code`` after printing ``message`` to stderr."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+        self.message = message
+
+
+def _number(name: str, lo: float, hi: float, lo_open: bool = True, hi_open: bool = False, unit: str = ""):
+    """argparse type: a finite number in (lo, hi] (``lo_open``/``hi_open`` choose the
+    brackets); the error names the value, what is wrong with it and the range."""
+    accepted = f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+    accepted += f" {unit}" if unit else ""
 
     def parse(text: str) -> float:
         try:
             v = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} = {text!r}; accepted: {accepted}") from None
-        if not (math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi):
-            raise argparse.ArgumentTypeError(f"{name} = {text!r}; accepted: {accepted}")
+            raise argparse.ArgumentTypeError(
+                f"{name} = {text!r} is not a number; accepted: {accepted}"
+            ) from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} = {text!r} is not finite; accepted: {accepted}")
+        if not ((v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)):
+            raise argparse.ArgumentTypeError(f"{name} = {text!r} is out of range; accepted: {accepted}")
         return v
 
     return parse
 
 
-def _positive(name: str, hi: float):
-    return _number(name, 0.0, hi)
+def _bounded(name: str, b: Bounds, unit: str = ""):
+    """argparse type: a number within the config field bounds ``b`` (both ends bounded)."""
+    lo, hi = (b.gt if b.gt is not None else b.ge), (b.lt if b.lt is not None else b.le)
+    if lo is None or hi is None:
+        raise ValueError(f"{name}: bounds {b} are open-ended")  # programming error
+    return _number(name, lo, hi, lo_open=b.gt is not None, hi_open=b.lt is not None, unit=unit)
+
+
+def _finite(name: str):
+    """argparse type: any finite number (the daemon checks the range it accepts)."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} = {text!r} is not a number; accepted: a finite number"
+            ) from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} = {text!r} is not finite; accepted: a finite number")
+        return v
+
+    return parse
+
+
+def _endpoint(name: str):
+    """argparse type: a Zenoh endpoint (:func:`~hpfc_hil.config.schema.endpoint_problem`)."""
+
+    def parse(text: str) -> str:
+        problem = endpoint_problem(text)
+        if problem is not None:
+            raise argparse.ArgumentTypeError(f"{name} = {text!r} {problem}; accepted: {ENDPOINT_FORMS}")
+        return text
+
+    return parse
+
+
+def _positive(name: str, hi: float, unit: str = ""):
+    """argparse type: a finite number in (0, hi]."""
+    return _number(name, 0.0, hi, unit=unit)
+
+
+def _epilog() -> str:
+    """The table of exit codes for ``hpfc --help``."""
+    rows = "\n".join(
+        textwrap.fill(text, 96, initial_indent=f"  {code}  ", subsequent_indent="     ")
+        for code, text in EXIT_CODES
+    )
+    return f"exit codes (clients: status ... watch, dashboard; daemon: hpfc daemon):\n{rows}"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hpfc", description=__doc__)
+    p = argparse.ArgumentParser(
+        prog="hpfc",
+        description="The hpfc command line: demo, emulator, experiments, the control daemon and its clients.",
+        epilog=_epilog(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--config-dir", type=Path, default=None, help="directory with robot.yaml, controller.yaml")
     p.add_argument("-v", "--verbose", action="store_true")
     sub = p.add_subparsers(dest="command", required=True)
@@ -139,6 +237,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="consecutive overruns that fault the loop (service.yaml; at least 1000 with --sim)",
     )
     dm.add_argument(
+        "--missed-limit",
+        type=int,
+        default=None,
+        help="deadlines missed in one stall that fault the loop (service.yaml; at least 50 with --sim)",
+    )
+    dm.add_argument(
         "--missing-cycles",
         type=int,
         default=None,
@@ -154,15 +258,16 @@ def build_parser() -> argparse.ArgumentParser:
         c = sub.add_parser(name, help=help_)
         _client_args(c, timeout=10.0 if name == "fault-reset" else 2.0)
     c = sub.add_parser("ref", help="workspace reference X Y PHI, or --joint Q1 Q2 Q3")
-    c.add_argument("values", type=float, nargs=3, metavar="V")
+    c.add_argument("values", type=_finite("ref value"), nargs=3, metavar="V")
     c.add_argument("--joint", action="store_true", help="the three values are joint angles [rad]")
     _client_args(c)
     c = sub.add_parser("force", help="force control: `force on --fx N` or `force off`")
     c.add_argument("state", choices=("on", "off"))
-    c.add_argument("--fx", type=float, default=None, help="F_x^ref [N] (with on)")
+    c.add_argument("--fx", type=_finite("--fx"), default=None, help="F_x^ref [N] (with on)")
     _client_args(c)
-    c = sub.add_parser("tref", help="PFC target response times T1 T2 T3 [s]")
-    c.add_argument("values", type=float, nargs=3, metavar="T")
+    t_ref = field_bounds(PfcConfig, "t_ref")  # exactly controller.yaml's range for pfc.t_ref
+    c = sub.add_parser("tref", help=f"PFC target response times T1 T2 T3 [s], each {t_ref.describe()}")
+    c.add_argument("values", type=_bounded("T_ref", t_ref, unit="s"), nargs=3, metavar="T")
     _client_args(c)
     db = sub.add_parser(
         "dashboard",
@@ -172,7 +277,12 @@ def build_parser() -> argparse.ArgumentParser:
         "viewer served on 127.0.0.1 (--serve-web), and/or a .rrd file (--save). With --from, turn a "
         "reproduction CSV or a raw telemetry .bin into a .rrd instead.",
     )
-    db.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the daemon's Zenoh endpoint")
+    db.add_argument(
+        "--connect",
+        type=_endpoint("--connect"),
+        default="tcp/127.0.0.1:7447",
+        help="the daemon's Zenoh endpoint",
+    )
     db.add_argument("--spawn", action="store_true", help="start the native Rerun viewer")
     db.add_argument("--viewer", default=None, help="a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     db.add_argument("--serve-web", action="store_true", help="serve the web viewer on 127.0.0.1")
@@ -199,23 +309,82 @@ def build_parser() -> argparse.ArgumentParser:
         help="samples per second sent to viewers (default 200; 1000 = every cycle); --save keeps every cycle",
     )
     c = sub.add_parser("watch", help="print the daemon's status twice a second")
-    c.add_argument("--seconds", type=float, default=None, help="stop after this long (default: until Ctrl-C)")
+    c.add_argument(
+        "--seconds",
+        type=_positive("--seconds", 1e7, unit="s"),
+        default=None,
+        help="stop after this long (default: until Ctrl-C)",
+    )
     _client_args(c)
     return p
 
 
 def _client_args(c: argparse.ArgumentParser, timeout: float = 2.0) -> None:
-    c.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the daemon's Zenoh endpoint")
+    """--connect, --json and --timeout of the client commands, each checked on parsing."""
+    c.add_argument(
+        "--connect",
+        type=_endpoint("--connect"),
+        default="tcp/127.0.0.1:7447",
+        help="the daemon's Zenoh endpoint, e.g. tcp/127.0.0.1:7447 (default)",
+    )
     c.add_argument("--json", action="store_true", help="print the reply as JSON")
     c.add_argument(
-        "--timeout", type=float, default=timeout, help=f"seconds to wait for the daemon (default {timeout:g})"
+        "--timeout",
+        type=_positive("--timeout", TIMEOUT_MAX, unit="s"),
+        default=timeout,
+        help=f"seconds to wait for the daemon, (0, {TIMEOUT_MAX:g}] (default {timeout:g})",
     )
+
+
+def _zenoh_message(e: Exception) -> str:
+    """Zenoh's error text without the Rust source location it appends."""
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", " ".join(str(e).split())).strip()
+
+
+def _client_zenoh_file() -> Path:
+    """``zenoh.json5`` of the config dir, the base of every client session (what
+    :func:`hpfc_hil.zenoh_io.session_config` reads by default), once it is known to be
+    readable UTF-8; else :class:`_ExitError` with :data:`EXIT_CONFIG`."""
+    zfile = default_config_dir() / "zenoh.json5"
+    try:
+        read_text(zfile, "a Zenoh JSON5 config file")
+    except ConfigError as e:
+        raise _ExitError(EXIT_CONFIG, f"hpfc: config error: {e}") from None
+    return zfile
+
+
+def _open_session(verb: str, endpoint: str):
+    """A Zenoh client session to the daemon at ``endpoint`` (already checked by
+    :func:`_endpoint`), with ``config/zenoh.json5`` as its base.
+
+    Raises :class:`_ExitError`: :data:`EXIT_CONFIG` when that file cannot be read, is not
+    UTF-8 or is refused by Zenoh; :data:`EXIT_NO_DAEMON` when the session cannot open.
+    """
+    import zenoh  # noqa: PLC0415 - only the client commands need it
+
+    from hpfc_hil.zenoh_io import session_config  # noqa: PLC0415
+
+    zfile = _client_zenoh_file()
+    try:
+        cfg = session_config(connect=[endpoint], path=zfile)
+    except zenoh.ZError as e:
+        problem = f"is refused by Zenoh ({_zenoh_message(e)})"
+        err = ConfigError(str(zfile), NO_VALUE, "a Zenoh JSON5 config file", problem)
+        raise _ExitError(EXIT_CONFIG, f"hpfc: config error: {err}") from None
+    try:
+        return zenoh.open(cfg)
+    except zenoh.ZError as e:
+        raise _ExitError(
+            EXIT_NO_DAEMON,
+            f"hpfc {verb}: no Zenoh session to reach the daemon at {endpoint} could be opened: "
+            f"{_zenoh_message(e)}",
+        ) from None
 
 
 def _client(args: argparse.Namespace, robot) -> int:
     import zenoh  # noqa: PLC0415 - only the client commands need it
 
-    from hpfc_hil.zenoh_io import NoDaemonError, command, session_config  # noqa: PLC0415
+    from hpfc_hil.zenoh_io import NoDaemonError, command  # noqa: PLC0415
 
     name, payload = {
         "status": ("status", None),
@@ -235,7 +404,7 @@ def _client(args: argparse.Namespace, robot) -> int:
             print("hpfc force on: --fx is required (F_x^ref in N)", file=sys.stderr)
             return EXIT_USAGE
         name, payload = ("force_on", {"fx": args.fx}) if args.state == "on" else ("force_off", None)
-    session = zenoh.open(session_config(connect=[args.connect]))
+    session = _open_session(args.command, args.connect)
     latest: list[bytes] = []
     if args.command == "watch":
         from hpfc_hil.zenoh_io import TELEMETRY_KEY  # noqa: PLC0415
@@ -251,6 +420,9 @@ def _client(args: argparse.Namespace, robot) -> int:
         while True:
             try:
                 reply = command(session, name, payload, timeout=args.timeout)
+            except zenoh.ZError as e:
+                print(f"hpfc {args.command}: Zenoh failed: {_zenoh_message(e)}", file=sys.stderr)
+                return EXIT_NO_DAEMON
             except NoDaemonError as e:
                 print(
                     f"hpfc {args.command}: {e} (is `hpfc daemon` running and listening on {args.connect}?)",
@@ -306,6 +478,8 @@ def _nonnegative(name: str, hi: float):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run ``hpfc`` with ``argv``; return the exit code (:data:`EXIT_CODES`). A usage
+    error raises ``SystemExit(2)`` from argparse after printing its message."""
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
@@ -317,6 +491,15 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
+    try:
+        return _run(args, robot, cfg)
+    except _ExitError as e:
+        print(e.message, file=sys.stderr)
+        return e.code
+
+
+def _run(args: argparse.Namespace, robot, cfg) -> int:
+    """Dispatch the parsed command (config already loaded)."""
     if args.command in ("status", "position", "stop", "fault-reset", "ref", "force", "tref", "watch"):
         return _client(args, robot)
     if args.command == "daemon":
@@ -363,6 +546,7 @@ def service_config(args: argparse.Namespace):
     d["realtime"].update({k: v for k, v in rt.items() if v is not None})
     sv = {
         "overrun_limit": args.overrun_limit,
+        "missed_limit": args.missed_limit,
         "missing_cycles": args.missing_cycles,
         "fault_reaction": args.fault_reaction,
     }
@@ -372,6 +556,10 @@ def service_config(args: argparse.Namespace):
             d["supervisor"]["overrun_limit"] = max(1000, d["supervisor"]["overrun_limit"])
         if args.missing_cycles is None:
             d["supervisor"]["missing_cycles"] = max(50, d["supervisor"]["missing_cycles"])
+        if args.missed_limit is None:
+            d["supervisor"]["missed_limit"] = max(50, d["supervisor"]["missed_limit"])
+        # the in-process emulator's own stalls make long on-time runs rare on a busy machine
+        d["supervisor"]["overrun_clear_cycles"] = min(10, d["supervisor"]["overrun_clear_cycles"])
     try:
         return build(ServiceConfig, d)
     except ConfigError as e:  # an override out of range: name the flag's key
@@ -379,8 +567,9 @@ def service_config(args: argparse.Namespace):
 
 
 def _daemon(args: argparse.Namespace, robot, cfg) -> int:
+    """``hpfc daemon``: config errors here give :data:`EXIT_CONFIG`; after that the code
+    of :func:`hpfc_hil.daemon.run_daemon`, unchanged (0, 3, 5, 6 or 7)."""
     from drivers.bus_config import load_bus  # noqa: PLC0415
-    from hpfc_hil.config import default_config_dir  # noqa: PLC0415
     from hpfc_hil.daemon import DaemonOptions, run_daemon  # noqa: PLC0415
 
     service_dir = args.config.resolve().parent if args.config else (args.config_dir or default_config_dir())
@@ -395,6 +584,7 @@ def _daemon(args: argparse.Namespace, robot, cfg) -> int:
                 f"a Zenoh config file in {service_dir}",
                 "is not there",
             )
+        read_text(zenoh_file, "a readable UTF-8 Zenoh config file")
     except ConfigError as e:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
@@ -411,11 +601,11 @@ def _daemon(args: argparse.Namespace, robot, cfg) -> int:
 
 
 def _daemon_answers(endpoint: str, timeout: float = 2.0) -> bool:
-    import zenoh  # noqa: PLC0415
+    """Whether a daemon answers ``status`` at ``endpoint``; :class:`_ExitError` as
+    :func:`_open_session`."""
+    from hpfc_hil.zenoh_io import NoDaemonError, command  # noqa: PLC0415
 
-    from hpfc_hil.zenoh_io import NoDaemonError, command, session_config  # noqa: PLC0415
-
-    session = zenoh.open(session_config(connect=[endpoint]))
+    session = _open_session("dashboard", endpoint)
     try:
         command(session, "status", timeout=timeout)
         return True
@@ -454,6 +644,7 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
     if args.spawn and args.serve_web:
         print("hpfc dashboard: --spawn and --serve-web each start a viewer; choose one", file=sys.stderr)
         return EXIT_USAGE
+    _client_zenoh_file()  # run_live opens its own session on it
     if not args.wait and not _daemon_answers(args.connect):
         print(
             f"hpfc dashboard: no daemon answered on {args.connect} (start `hpfc daemon`, "
@@ -496,6 +687,9 @@ def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
     from hpfc_hil.experiments.reproduce import format_push_table, format_table, run_one  # noqa: PLC0415
     from hpfc_hil.experiments.scenario import load_experiment  # noqa: PLC0415
 
+    if args.out.exists() and not args.out.is_dir():
+        print(f"hpfc reproduce: --out {args.out} is not a directory; accepted: a directory", file=sys.stderr)
+        return EXIT_USAGE
     try:
         bus = load_bus(args.config_dir / "bus.yaml" if args.config_dir else None)
         experiments = [load_experiment(s) for s in args.scenarios]
@@ -540,7 +734,7 @@ def _sim(args: argparse.Namespace, robot) -> int:
 
     try:
         bus = load_bus(args.config_dir / "bus.yaml" if args.config_dir else None)
-        scenario = load_emulator_scenario(args.scenario) if args.scenario else EmulatorScenario()
+        scenario = load_emulator_scenario(args.scenario, bus) if args.scenario else EmulatorScenario()
     except ConfigError as e:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
@@ -560,7 +754,7 @@ def _sim(args: argparse.Namespace, robot) -> int:
         return EXIT_USAGE
     except OSError as e:
         print(f"hpfc sim: cannot open the bus: {e}", file=sys.stderr)
-        return EXIT_USAGE
+        return EXIT_BUS
     return EXIT_OK
 
 

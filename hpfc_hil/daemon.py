@@ -5,9 +5,31 @@ commands and publish telemetry over Zenoh, and talk to systemd.
   this process, on a python-can virtual bus, served by its own thread — the embedded
   default for trying the daemon without hardware. Otherwise the bus of ``bus.yaml``.
 * systemd: READY=1 once the drives are in *operation enabled*; STATUS= with the mode;
-  WATCHDOG=1 only while the loop is healthy (not in fault, and at least half of the last
-  100 cycles on time); STOPPING=1 on shutdown.
-* SIGTERM / SIGINT: zero torque, drives disabled (controlword 0, NMT stop), exit 0.
+  WATCHDOG=1 while the loop completes cycles — in fault too: the watchdog means "the loop
+  is alive", and a fault is the supervisor's to handle (zero torque, fault dump, explicit
+  reset), not a reason for systemd to kill and restart the daemon; it stops only when the
+  loop is stuck. STOPPING=1 on shutdown.
+* SIGTERM / SIGINT: zero torque, drives disabled (read back), NMT stop, exit 0.
+
+Fail early, fail safe. Everything that can fail without the bus is checked before a
+drive is touched: the config (the CLI), the fault directory (written to), the Zenoh
+session (opened, so its port is bound — a process that holds the port first makes the
+daemon exit here, before bring-up, instead of answering in its place). A failed bring-up
+disables whatever it had enabled. Once the drives are enabled, any exception ends in
+zero torque, the drives disabled and read back (bounded retries), NMT stop, and a log
+line with the state each drive was left in. A restarted daemon never moves the arm by
+itself: it comes up in ``idle`` (zero torque); drives found in fault from a previous run
+are handled by the bring-up (communication faults reset, others refused with the code).
+
+Exit codes (also in ``hpfc --help``):
+
+| code | meaning |
+|---|---|
+| 0 | stopped by SIGTERM/SIGINT or ``--seconds``; drives disabled |
+| 3 | configuration: a config value, the Zenoh config file, the fault directory not writable |
+| 5 | bus or bring-up: no such CAN interface, nobody on the bus, a drive refused (in fault) |
+| 6 | Zenoh: the session cannot open (port taken, endpoint refused) |
+| 7 | internal error after the drives were enabled: they were disabled before the exit |
 * ``fault_reset`` after a bus fault: the loop thread brings the bus up again between two
   cycles (:mod:`hpfc_hil.recovery`), so that a power-cycled drive or a restarted emulator
   can be used again without restarting the daemon.
@@ -18,6 +40,7 @@ Settings come from ``config/service.yaml`` (:class:`hpfc_hil.config.service.Serv
 from __future__ import annotations
 
 import logging
+import re
 import signal
 import threading
 import time
@@ -27,23 +50,26 @@ from pathlib import Path
 import can
 import zenoh
 
-from drivers import cia402 as ds
 from drivers.arm_io import ArmIO
-from drivers.bring_up import Master
+from drivers.bring_up import BringUpError, Master
 from drivers.bus_config import BusConfig
-from drivers.bus_open import open_bus
+from drivers.bus_open import UnsafeNetworkError, open_bus
+from drivers.shutdown import POWER_OFF_STATES, disable_drives
 from hpfc_hil.config import ControllerConfig, RobotConfig, default_config_dir
 from hpfc_hil.config.service import ServiceConfig
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference
+from hpfc_hil.fault_dumps import FaultDirError, check_writable
 from hpfc_hil.recovery import FaultResetSlot, recover
 from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, apply_realtime
 from hpfc_hil.sd_notify import Notifier
-from hpfc_hil.supervisor import Mode, Supervisor
+from hpfc_hil.supervisor import Supervisor
 from hpfc_hil.telemetry import PublisherThread, TelemetryQueue
 from hpfc_hil.zenoh_io import CommandServer, session_config
 
 log = logging.getLogger(__name__)
+
+EXIT_OK, EXIT_CONFIG, EXIT_BUS, EXIT_ZENOH, EXIT_INTERNAL = 0, 3, 5, 6, 7
 
 
 @dataclass(frozen=True)
@@ -61,58 +87,148 @@ class DaemonOptions:
     config_dir: Path | None = None
 
 
-def _disable_drives(master: Master, cfg: BusConfig) -> None:
-    for d in cfg.drives:
+def _zenoh_message(e: Exception) -> str:
+    """Zenoh's error text without the source locations it appends."""
+    return re.sub(r" at /\S+?\.rs:\d+\.?", "", str(e)).strip() or type(e).__name__
+
+
+def _safe_shutdown(master: Master, io: ArmIO | None, cfg: BusConfig, why: str) -> bool:
+    """Zero torque, drives disabled and read back, NMT stop; log what each drive was left
+    in. True if every drive answered in a state with its power stage off."""
+    if io is not None:
         try:
-            master.ports[d.node_id].write(ds.CONTROLWORD, 0, "H", ds.CW_DISABLE_VOLTAGE)
-        except Exception as e:
-            log.warning("node %d: disable failed: %s", d.node_id, e)
-    master.nmt(0x02)
+            io.write((0.0, 0.0, 0.0))
+        except Exception as e:  # the bus may be what failed
+            log.error("zero torque not sent (%s): %s", why, e)
+    try:
+        with master:
+            states = disable_drives(master, cfg)
+    except Exception as e:
+        log.error("drives not disabled (%s): %s", why, e)
+        return False
+    return all(st is not None and st in POWER_OFF_STATES for st in states.values())
 
 
-def run_daemon(
-    robot: RobotConfig, ctrl_cfg: ControllerConfig, bus_cfg: BusConfig, opts: DaemonOptions
-) -> int:
-    svc = opts.service
-    notifier = Notifier()
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
-    emu = emu_thread = plant = None
-    if opts.sim:
+class _Sim:
+    """--sim: the emulated arm in this process on a virtual bus, served by a thread."""
+
+    def __init__(
+        self, robot: RobotConfig, ctrl_cfg: ControllerConfig, bus_cfg: BusConfig, opts: DaemonOptions
+    ):
         from sim_bus.emulator import ArmEmulator  # noqa: PLC0415 - PyBullet only with --sim
         from sim_bus.pybullet_arm import PybulletArmPlant, PybulletOptions  # noqa: PLC0415
 
-        channel = f"hpfc-daemon-{id(stop)}"
-        bus: can.BusABC = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-        ebus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-        plant = PybulletArmPlant(
+        channel = f"hpfc-daemon-{id(self)}"
+        self.bus: can.BusABC = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        self.ebus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        self.plant = PybulletArmPlant(
             robot,
             PybulletOptions(
                 reference_pose=q0_reference(robot, ctrl_cfg.ik.elbow), mount_from=opts.sim_mount_from
             ),
         )
-        emu = ArmEmulator(ebus, bus_cfg, plant)
-        emu.power_on()
-        emu_thread = emu.start_thread()
-    else:
-        bus = open_bus(bus_cfg, "master", opts.interface, opts.channel)
+        self.emu = ArmEmulator(self.ebus, bus_cfg, self.plant)
+        self.emu.power_on()
+        self.thread = self.emu.start_thread()
+
+    def close(self) -> None:
+        self.emu.stop()
+        self.thread.join(timeout=5)
+        self.ebus.shutdown()
+        self.plant.close()
+
+
+def run_daemon(
+    robot: RobotConfig, ctrl_cfg: ControllerConfig, bus_cfg: BusConfig, opts: DaemonOptions
+) -> int:
+    """Run until SIGTERM/SIGINT (or ``opts.seconds``); return the exit code (table above).
+    Every expected failure is logged with its reason, without a traceback."""
+    svc = opts.service
+    fault_dir = Path(svc.fault_dir)
+    try:
+        check_writable(fault_dir)
+    except FaultDirError as e:
+        log.error("config: %s; nothing was started", e)
+        return EXIT_CONFIG
+    zenoh_file = (opts.config_dir or default_config_dir()) / svc.zenoh_config
+    try:
+        session = zenoh.open(session_config(listen=list(svc.zenoh_listen), path=zenoh_file))
+    except Exception as e:  # zenoh.ZError: port taken, endpoint refused, bad config file
+        log.error(
+            "zenoh: the session cannot open on %s: %s; no drive was touched",
+            ", ".join(svc.zenoh_listen),
+            _zenoh_message(e),
+        )
+        return EXIT_ZENOH
+    try:
+        return _run_with_session(robot, ctrl_cfg, bus_cfg, opts, session)
+    finally:
+        session.close()
+
+
+def _run_with_session(
+    robot: RobotConfig, ctrl_cfg: ControllerConfig, bus_cfg: BusConfig, opts: DaemonOptions, session
+) -> int:
+    sim: _Sim | None = None
+    try:
+        if opts.sim:
+            sim = _Sim(robot, ctrl_cfg, bus_cfg, opts)
+            bus = sim.bus
+        else:
+            bus = open_bus(bus_cfg, "master", opts.interface, opts.channel)
+    except (OSError, can.CanError, UnsafeNetworkError, ValueError) as e:
+        where = f"{opts.interface or bus_cfg.interface} {opts.channel or bus_cfg.channel}"
+        log.error("bus: cannot open %s: %s", where, e)
+        if sim is not None:
+            sim.close()
+        return EXIT_BUS
+    try:
+        return _run_on_bus(robot, ctrl_cfg, bus_cfg, opts, session, bus)
+    finally:
+        bus.shutdown()
+        if sim is not None:
+            sim.close()
+
+
+def _run_on_bus(
+    robot: RobotConfig,
+    ctrl_cfg: ControllerConfig,
+    bus_cfg: BusConfig,
+    opts: DaemonOptions,
+    session,
+    bus: can.BusABC,
+) -> int:
+    svc = opts.service
     master = Master(bus, bus_cfg)
-    session = server = publisher = None
     try:
         with master:
-            master.bring_up()
+            report = master.bring_up()
+    except BringUpError as e:
+        log.error("bring-up failed: %s", e)
+        _safe_shutdown(master, None, bus_cfg, "bring-up failed")  # some drives may be enabled
+        return EXIT_BUS
+    except (OSError, can.CanError) as e:
+        log.error("bring-up failed: the bus: %s", e)
+        _safe_shutdown(master, None, bus_cfg, "bring-up failed")
+        return EXIT_BUS
+    log.debug("bring-up: %s", report)
+    notifier = Notifier()
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
+    server = publisher = loop = None
+    io = ArmIO(bus, bus_cfg)
+    try:
         q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
         sup = Supervisor(robot, q0, svc.supervisor)
         loop = ControlLoop(
-            ArmIO(bus, bus_cfg),
+            io,
             make_controller(svc.controller, robot, ctrl_cfg, svc.gain_set),
             sup,
             RealTimeClock(read_timeout=svc.realtime.read_timeout_us * 1e-6),
             fault_dir=Path(svc.fault_dir),
+            fault_dumps_keep=svc.fault_dumps_keep,
         )
         loop.fault_reset_slot = slot = FaultResetSlot()
-        zenoh_file = (opts.config_dir or default_config_dir()) / svc.zenoh_config
-        session = zenoh.open(session_config(listen=list(svc.zenoh_listen), path=zenoh_file))
         server = CommandServer(session, loop).start()
         loop.telemetry = TelemetryQueue()
         # started before apply_realtime: a thread inherits the scheduling policy and the
@@ -133,38 +249,42 @@ def run_daemon(
         last_mode = None
         while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
             loop.step()
+            k = loop.stats.cycles
+            if wd_every and k % wd_every == 0:  # the loop completes cycles: alive, in fault too
+                notifier.notify(WATCHDOG=1)
             job = slot.take()
             if job is not None:  # between two cycles, on this thread
+                notifier.notify(WATCHDOG=1)
                 slot.finish(job, recover(loop, master))
-            k = loop.stats.cycles
+                notifier.notify(WATCHDOG=1)
             if sup.mode != last_mode or k % 1000 == 0:
                 last_mode = sup.mode
                 notifier.notify(
                     STATUS=f"mode {sup.mode.value}" + (f": {sup.fault_reason}" if sup.fault_reason else "")
                 )
-            healthy = sup.mode != Mode.FAULT and loop.stats.last100_met >= 50
-            if wd_every and k % wd_every == 0 and healthy:
-                notifier.notify(WATCHDOG=1)
         notifier.notify(STOPPING=1, STATUS="stopping: torque off, drives disabled")
-        loop.io.write((0.0, 0.0, 0.0))
-        with master:
-            _disable_drives(master, bus_cfg)
-        log.info("daemon stopped after %d cycles (%d overruns)", loop.stats.cycles, loop.stats.overruns)
-        return 0
+        ok = _safe_shutdown(master, io, bus_cfg, "stop")
+        log.info(
+            "daemon stopped after %d cycles (%d overruns, %d deadlines missed in %d stalls)%s",
+            loop.stats.cycles,
+            loop.stats.overruns,
+            loop.stats.missed,
+            loop.stats.stalls,
+            "" if ok else "; NOT every drive confirmed disabled (see above)",
+        )
+        return EXIT_OK
+    except Exception:
+        log.exception("internal error after the drives were enabled: zero torque, disabling the drives")
+        notifier.notify(STOPPING=1, STATUS="internal error: torque off, drives disabled")
+        _safe_shutdown(master, io, bus_cfg, "internal error")
+        return EXIT_INTERNAL
     finally:
         if publisher is not None:
             publisher.stop()
         if server is not None:
             server.close()
-        if session is not None:
-            session.close()
-        if emu is not None:
-            emu.stop()
-            emu_thread.join()  # type: ignore[union-attr]
-            emu.bus.shutdown()
-        if plant is not None:
-            plant.close()
-        bus.shutdown()
+        if loop is not None:
+            loop.close()
         notifier.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -12,6 +12,24 @@ Two clocks, nothing else changes:
   start, so sleeps never accumulate drift), with wake-up latency, compute time and
   overruns measured every cycle.
 
+A clock that skips: a wake-up more than one period past its deadline (the process was
+stalled: preempted, stopped, swapped) does not run the backlog back to back — the
+deadlines that passed are skipped, counted as *missed* (status ``missed``, telemetry
+``missed``), and the loop resumes on the next deadline still in the future. A burst of
+SYNCs with no period between them would break what the observer assumes (T_s between
+samples) and what the drives expect.
+
+What the controller is told about a gap of m skipped deadlines
+(:meth:`hpfc_hil.control.base.IdobAccelerationController.skipped`): the drives held the
+last target torque through the gap (CST: no SYNC, no new set point), so the observer is
+propagated m periods open-loop with that torque — exactly what its model says happened —
+before the next measurement corrects it. The PFC and the force law need nothing: they
+are recomputed from the estimate every cycle and keep no time of their own. A gap of
+``missed_limit`` or more deadlines is a fault (zero torque, whatever the reaction); the
+observer is then reset to the measured pose instead of being propagated through a gap
+its model cannot bridge. The supervisor's overrun cause stays until
+``overrun_clear_cycles`` cycles in a row were on time, then ``fault-reset`` works.
+
 :func:`apply_realtime` asks for SCHED_FIFO, CPU affinity and ``mlockall``; each is refused
 cleanly (logged with the reason) where not permitted. Garbage collection is frozen and
 disabled during the loop so that it cannot run inside a cycle.
@@ -36,6 +54,7 @@ from drivers import cia402 as ds
 from drivers.arm_io import ArmIO, ArmReading
 from hpfc_hil.config.service import RealtimeSettings
 from hpfc_hil.control import Controller, Measurement
+from hpfc_hil.fault_dumps import FaultDumpWriter, Snapshot, now_utc
 from hpfc_hil.supervisor import CycleInput, Mode, Supervisor
 from hpfc_hil.telemetry import TelemetryQueue, TelemetrySample, encode
 
@@ -86,8 +105,8 @@ class LockstepClock:
     def start(self, period: float) -> None:
         pass
 
-    def wait(self) -> tuple[float, bool]:
-        return 0.0, False
+    def wait(self) -> tuple[float, bool, int]:
+        return 0.0, False, 0
 
     def done(self) -> float:
         return 0.0
@@ -110,16 +129,26 @@ class RealTimeClock:
         self._t0 = time.monotonic_ns()
         self._k = 0
 
-    def wait(self) -> tuple[float, bool]:
-        """Sleep until the next deadline; return (wake-up latency [s], late)."""
+    def wait(self) -> tuple[float, bool, int]:
+        """Sleep until the next deadline; return (wake-up latency [s], late, missed).
+
+        ``late``: the deadline had passed before the wait began (the previous cycle ran
+        over). ``missed``: deadlines skipped because the wait began more than a period
+        after its deadline; the cycle then runs at the next future deadline."""
         self._k += 1
-        deadline = self._t0 + self._k * self._period_ns
+        period = self._period_ns
+        deadline = self._t0 + self._k * period
         now = time.monotonic_ns()
         late = now > deadline
-        if not late:
+        missed = 0
+        if now >= deadline + period:  # a stall: skip every deadline that has passed
+            missed = (now - deadline) // period + 1
+            self._k += missed
+            deadline += missed * period
+        if now < deadline:
             time.sleep((deadline - now) / 1e9)
         self._woke = time.monotonic_ns()
-        return (self._woke - deadline) / 1e9, late
+        return (self._woke - deadline) / 1e9, late, missed
 
     def done(self) -> float:
         """Compute time of this cycle [s] (from wake-up to now)."""
@@ -152,24 +181,25 @@ class FaultRing:
         i = (self.k - 1) % self.n
         return self.vec[name][i] if name in self.vec else self.scalar[name][i]
 
-    def dump(self, path: Path) -> Path:
-        """Oldest first."""
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """Copies of the recorded cycles, oldest first (for a writer on another thread)."""
         m = min(self.k, self.n)
         order = (np.arange(m) + (self.k - m)) % self.n
-        np.savez(
-            path,
-            cycle=self.cycle[order],
-            mode=self.mode[order],
+        return {
+            "cycle": self.cycle[order],
+            "mode": self.mode[order],
             **{f: a[order] for f, a in self.vec.items()},
             **{f: a[order] for f, a in self.scalar.items()},
-        )
-        return path
+        }
 
 
 @dataclass
 class LoopStats:
     cycles: int = 0
     overruns: int = 0
+    missed: int = 0  #: deadlines skipped by the clock (stalls), in all
+    stalls: int = 0  #: wake-ups that skipped deadlines
+    max_missed: int = 0  #: the longest stall, in deadlines
     incomplete_reads: int = 0
     max_latency_s: float = 0.0
     max_compute_s: float = 0.0
@@ -185,16 +215,16 @@ class ControlLoop:
         clock: LockstepClock | RealTimeClock,
         fault_dir: Path | None = None,
         ring: int = 500,
+        fault_dumps_keep: int = 20,
     ):
         self.io, self.controller, self.supervisor, self.clock = io, controller, supervisor, clock
-        self.fault_dir = fault_dir
         self.ring = FaultRing(ring)
+        self.dumps = FaultDumpWriter(fault_dir, fault_dumps_keep) if fault_dir is not None else None
         self.stats = LoopStats()
         self._met = np.ones(100, dtype=bool)
-        self.fault_files: list[Path] = []
         self.period = supervisor.robot.sample_time
-        #: T_ref accepted by a command, applied at the next cycle boundary
-        self.pending_t_ref: tuple[float, float, float] | None = None
+        #: PFC designs made by the ``tref`` command, swapped in at the next cycle boundary
+        self.pending_pfc: tuple | None = None
         #: where each cycle's telemetry sample goes (None: nowhere)
         self.telemetry: TelemetryQueue | None = None
         #: the last cycle's reading (statusword, freshness) for the command thread
@@ -202,12 +232,25 @@ class ControlLoop:
         #: set by the daemon: fault resets that need the bus brought up again
         self.fault_reset_slot = None
 
+    @property
+    def fault_files(self) -> list[Path]:
+        """Fault dumps written so far (the writer thread appends)."""
+        return self.dumps.files if self.dumps is not None else []
+
+    def close(self) -> None:
+        """Finish writing fault dumps (bounded)."""
+        if self.dumps is not None:
+            self.dumps.close()
+
     def start(self, q0: tuple[float, float, float]) -> None:
+        """Reset the controller to ``q0``, collect and freeze the heap (tens of ms with
+        PyBullet and Zenoh loaded: before the clock starts, not inside its first period),
+        then start the clock."""
         self.controller.reset(q0)
-        self.io.heartbeat()
-        self.clock.start(self.period)
         gc.collect()
         gc.freeze()
+        self.io.heartbeat()
+        self.clock.start(self.period)
 
     def restart(self) -> None:
         """After a pause (a bus recovery): read where the arm is now, reset the controller
@@ -235,17 +278,28 @@ class ControlLoop:
         return self.stats
 
     def step(self) -> None:
-        latency, late = self.clock.wait()
-        sup, io = self.supervisor, self.io
+        latency, late, missed = self.clock.wait()
+        sup, io, s = self.supervisor, self.io, self.stats
         mode_before = sup.mode
         refs = sup.begin_cycle()
-        t_ref, self.pending_t_ref = self.pending_t_ref, None
-        if t_ref is not None:
-            self.controller.set_t_ref(t_ref)  # type: ignore[attr-defined]  # validated by the command
+        designs, self.pending_pfc = self.pending_pfc, None
+        if designs is not None:
+            self.controller.use_designs(designs)  # type: ignore[attr-defined]  # made by the command
+        bridged = 0 < missed < sup.limits.missed_limit
+        if missed:
+            s.missed += missed
+            s.stalls += 1
+            s.max_missed = max(s.max_missed, missed)
+            if bridged:
+                self.controller.skipped(missed)
+            else:  # short stalls are only counted: a log line per stall would add to the load
+                log.warning("stall: %d deadlines missed before cycle %d", missed, s.cycles + 1)
         io.sync()
         if self.clock.pump is not None:
             self.clock.pump()
         r = self.last_reading = io.read(self.clock.read_timeout)
+        if missed and not bridged:  # too long to bridge: the supervisor faults this cycle
+            self.controller.reset(r.q)
         cmd = self.controller.update(Measurement(r.q, r.force), refs)
         drive_fault = tuple(
             ds.decode_statusword(sw) in (ds.State.FAULT, ds.State.FAULT_REACTION_ACTIVE)
@@ -255,13 +309,13 @@ class ControlLoop:
         it = cmd.internals
         # ``late``: the previous cycle's work ran past this cycle's deadline (the lateness
         # of the scheduler itself is in ``latency``, not here)
-        tau = sup.end_cycle(CycleInput(it.q_hat, it.dq_hat, r.force, r.fresh, drive_fault, late), cmd.tau)  # type: ignore[arg-type]
+        inp = CycleInput(it.q_hat, it.dq_hat, r.force, r.fresh, drive_fault, late or missed > 0, missed)  # type: ignore[arg-type]
+        tau = sup.end_cycle(inp, cmd.tau)
         self.controller.torque_applied(tau)
         io.write(tau)
         io.heartbeat_if_due(self.period)
         compute = self.clock.done()  # wake-up → RPDO sent: the cycle's work, TPDO wait included
-        overrun = late or compute > self.period
-        s = self.stats
+        overrun = late or missed > 0 or compute > self.period
         s.cycles += 1
         s.overruns += overrun
         s.incomplete_reads += not r.complete
@@ -287,7 +341,7 @@ class ControlLoop:
                 encode(
                     TelemetrySample(
                         s.cycles,
-                        s.cycles * self.period,
+                        (s.cycles + s.missed) * self.period,
                         sup.mode.value,
                         it.saturated,
                         it.q_hat,
@@ -301,13 +355,11 @@ class ControlLoop:
                         tau,
                         latency,
                         compute,
+                        s.missed,
                     )
                 )
             )
         if sup.mode == Mode.FAULT and mode_before != Mode.FAULT:
             log.error("fault at cycle %d: %s", s.cycles, sup.fault_reason)
-            if self.fault_dir is not None:
-                self.fault_dir.mkdir(parents=True, exist_ok=True)
-                path = self.ring.dump(self.fault_dir / f"fault-cycle{s.cycles}.npz")
-                self.fault_files.append(path)
-                log.error("last %d cycles written to %s", min(self.ring.k, self.ring.n), path)
+            if self.dumps is not None:  # a copy to the writer thread; the loop goes on
+                self.dumps.submit(Snapshot(s.cycles, sup.fault_reason, self.ring.snapshot(), now_utc()))

@@ -12,6 +12,7 @@ always off, explicit endpoints.
 from __future__ import annotations
 
 import json
+import logging
 import threading
 from pathlib import Path
 
@@ -19,6 +20,8 @@ import zenoh
 
 from hpfc_hil import commands
 from hpfc_hil.config import default_config_dir
+
+log = logging.getLogger(__name__)
 
 CMD_PREFIX = "hpfc/cmd"
 TELEMETRY_KEY = "hpfc/telemetry"
@@ -55,10 +58,18 @@ class CommandServer:
         self._status_thread = threading.Thread(target=self._status_loop, name="status", daemon=True)
 
     def _on_query(self, query: zenoh.Query) -> None:
-        name = str(query.key_expr).rsplit("/", 1)[-1]
-        payload = query.payload.to_bytes() if query.payload is not None else None
-        reply = commands.handle(self.loop, name, payload)
-        query.reply(query.key_expr, json.dumps(reply))
+        """Every query gets one reply; nothing raised here reaches Zenoh's thread."""
+        try:
+            name = str(query.key_expr).rsplit("/", 1)[-1]
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            reply = commands.handle(self.loop, name, payload)
+        except Exception as e:  # handle() does not raise; reading the query might
+            log.exception("query on %s", query.key_expr)
+            reply = {"ok": False, "error": f"internal error reading the query ({type(e).__name__})"}
+        try:
+            query.reply(query.key_expr, json.dumps(reply))
+        except Exception:  # the client went away
+            log.warning("reply to %s not sent", query.key_expr, exc_info=True)
 
     def publish_telemetry(self, data: bytes) -> None:
         self._telemetry_pub.put(data)

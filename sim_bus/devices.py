@@ -177,6 +177,7 @@ class EmulatedDrive:
             *_comm_and_mapping(0x1800, 0x1A00, 0x180 + n, [0x60410010, 0x60640020], "TPDO1"),
             Entry(ds.CONTROLWORD, 0, "controlword", UNSIGNED16, "rw", 0),
             Entry(ds.STATUSWORD, 0, "statusword", UNSIGNED16, "ro", 0),
+            Entry(ds.ERROR_CODE, 0, "error code", UNSIGNED16, "ro", 0),  # CiA 402: the active fault's code
             Entry(ds.MODES_OF_OPERATION, 0, "modes of operation", INTEGER8, "rw", 0),
             Entry(ds.MODES_DISPLAY, 0, "modes of operation display", INTEGER8, "ro", 0),
             Entry(ds.POSITION_ACTUAL, 0, "position actual value", INTEGER32, "ro", 0),
@@ -212,6 +213,7 @@ class EmulatedDrive:
 
     def _sync_statusword(self) -> None:
         self.store[ds.STATUSWORD, 0] = self.sm.statusword
+        self.store[ds.ERROR_CODE, 0] = self.sm.fault_code
 
     def receive_rpdo(self, data: bytes) -> bool:
         ok = self.rpdo.unpack_into_store(data)
@@ -241,6 +243,7 @@ class EmulatedDrive:
         v = self.store.values
         v[ds.POSITION_ACTUAL, 0] = round(q * self._counts_per_rad)
         v[ds.STATUSWORD, 0] = self.sm.statusword
+        v[ds.ERROR_CODE, 0] = self.sm.fault_code
 
 
 class EmulatedLoadCell:

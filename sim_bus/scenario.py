@@ -13,6 +13,10 @@ faults:                         # all optional; cycles are SYNC counts (1 ms)
 pushes:                         # external forces on links, world frame [N], times [s]
   - {link: 2, start: 10.0, stop: 12.0, force: [0.0, 15.0], at: 0.5, ramp: 0.2}
 ```
+
+Checked on load, beyond each value's range: a window's ``stop`` is -1 or after its
+``start``; a push's ``stop`` is after its ``start``; every fault names a node of the bus
+(``drive_faults``: a drive; ``drop``, ``delay``, ``silence``: a drive or the load cell).
 """
 
 from __future__ import annotations
@@ -20,9 +24,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from hpfc_hil.config.schema import choice, load_yaml, number, vector
+from drivers.bus_config import BusConfig, load_bus
+from hpfc_hil.config.schema import ConfigError, choice, load_yaml, number, vector
 from sim_bus.faults import DriveFault, FaultPlan, NodeWindow, Window
 from sim_bus.pybullet_arm import Push
+
+
+def _check_window(start: int, stop: int) -> None:
+    """``[start, stop)`` in cycles: ``stop`` is -1 (to the end) or after ``start``."""
+    if stop != -1 and stop <= start:
+        raise ConfigError(
+            "stop",
+            stop,
+            f"-1 (to the end) or a cycle > start = {start} (the window is [start, stop))",
+            "is not after start" if stop == start else "is before start",
+        )
 
 
 @dataclass(frozen=True)
@@ -31,11 +47,17 @@ class NodeWindowCfg:
     start: int = number(ge=0, le=10**9)
     stop: int = number(ge=-1, le=10**9, default=-1, doc="-1: to the end")
 
+    def __post_init__(self) -> None:
+        _check_window(self.start, self.stop)
+
 
 @dataclass(frozen=True)
 class WindowCfg:
     start: int = number(ge=0, le=10**9)
-    stop: int = number(ge=-1, le=10**9, default=-1)
+    stop: int = number(ge=-1, le=10**9, default=-1, doc="-1: to the end")
+
+    def __post_init__(self) -> None:
+        _check_window(self.start, self.stop)
 
 
 @dataclass(frozen=True)
@@ -73,6 +95,15 @@ class PushCfg:
     ramp: float = number(ge=0.0, le=100.0, default=0.2)
     frame: str = choice("world", "link", default="world")
 
+    def __post_init__(self) -> None:
+        if not self.stop > self.start:
+            raise ConfigError(
+                "stop",
+                self.stop,
+                f"a time > start = {self.start:g} s",
+                "is not after start" if self.stop == self.start else "is before start",
+            )
+
 
 @dataclass(frozen=True)
 class EmulatorScenario:
@@ -99,10 +130,40 @@ class EmulatorScenario:
     def plant_pushes(self) -> tuple[Push, ...]:
         return pushes_of(self.pushes)
 
+    def check_nodes(self, bus: BusConfig) -> None:
+        """Raise :class:`ConfigError` (key path relative to the file) for a fault on a
+        node the bus does not have: ``drive_faults`` need a drive, ``drop``, ``delay``
+        and ``silence`` a drive or the load cell (the nodes that send TPDOs)."""
+        drives = tuple(d.node_id for d in bus.drives)
+        senders = (*drives, bus.load_cell.node_id)
+        f = self.faults
+        for key, entries, allowed, what in (
+            ("drop", f.drop, senders, "a drive or the load cell"),
+            ("delay", f.delay, senders, "a drive or the load cell"),
+            ("silence", f.silence, senders, "a drive or the load cell"),
+            ("drive_faults", f.drive_faults, drives, "a drive"),
+        ):
+            for i, entry in enumerate(entries):
+                if entry.node not in allowed:
+                    raise ConfigError(
+                        f"faults.{key}[{i}].node",
+                        entry.node,
+                        f"the node id of {what} in bus.yaml: one of {', '.join(map(str, allowed))}",
+                        f"is not {what} of the bus",
+                    )
+
 
 def pushes_of(cfgs: tuple[PushCfg, ...]) -> tuple[Push, ...]:
     return tuple(Push(p.link, p.start, p.stop, (p.force[0], p.force[1]), p.at, p.ramp, p.frame) for p in cfgs)
 
 
-def load_emulator_scenario(path: str | Path) -> EmulatorScenario:
-    return load_yaml(path, EmulatorScenario)
+def load_emulator_scenario(path: str | Path, bus: BusConfig | None = None) -> EmulatorScenario:
+    """Load and check a scenario file for the emulator on ``bus`` (default:
+    ``bus.yaml`` of the config dir); every problem is a :class:`ConfigError` naming the
+    file, the key path, the value and the accepted range."""
+    scenario = load_yaml(path, EmulatorScenario)
+    try:
+        scenario.check_nodes(bus if bus is not None else load_bus())
+    except ConfigError as e:
+        raise ConfigError(f"{Path(path).name}: {e.path}", e.value, e.accepted, e.problem) from None
+    return scenario

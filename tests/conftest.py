@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import os
 
+import processes
 import pytest
 from hypothesis import settings
 
@@ -23,3 +24,20 @@ def ctrl_cfg() -> ControllerConfig:
 settings.register_profile("ci", derandomize=True, print_blob=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+
+@pytest.fixture
+def procs():
+    """Start processes with ``procs.hpfc(...)`` / ``procs.spawn([...])`` (tests/processes.py);
+    at teardown, passed or failed, the group of each one still alive is SIGKILLed and
+    reaped. A test that wants a clean shutdown (SIGTERM, exit status) does it itself."""
+    spawner = processes.Spawner()
+    try:
+        yield spawner
+    finally:
+        spawner.close()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Fail the run if anything started through tests/processes.py is still alive."""
+    processes.finish_session(session)

@@ -1,18 +1,27 @@
-"""Bring-up over NMT/SDO against the emulated drives: the exact frames, clear errors."""
+"""Bring-up over NMT/SDO against the emulated drives: the exact frames, clear errors, and
+a restarted master meeting drives that faulted when the previous one died."""
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import struct
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 
+import can
 import pytest
-from bus_helpers import bring_up, buses, emulator
+from bus_helpers import bring_up, buses, channel, emulator
+from canopen.sdo.exceptions import SdoAbortedError
 
 from drivers import cia402 as ds
-from drivers.bring_up import BringUpError
+from drivers.arm_io import ArmIO
+from drivers.bring_up import BringUpError, Master
 from drivers.bus_config import load_bus
+from sim_bus.devices import EMCY_INJECTED, EMCY_RPDO_TIMEOUT
 from sim_bus.ds402_device import Ds402Device
-from sim_bus.faults import FaultPlan, NodeWindow, Window
+from sim_bus.emulator import ArmEmulator
+from sim_bus.faults import DriveFault, FaultPlan, NodeWindow, Window
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 
@@ -57,6 +66,7 @@ def expected_master_frames(cfg) -> list[tuple[int, bytes]]:
     reqs += [down(0x1017, 0, "H", 100)]
     frames += [(cell, r) for r in reqs]
     frames.append((0x000, bytes([0x01, 0])))
+    frames += [(0x600 + d.node_id, up(0x6041, 0)) for d in cfg.drives]  # any drive in fault?
     for d in cfg.drives:  # SWITCH ON DISABLED -> READY -> SWITCHED ON -> OPERATION ENABLED
         sdo = 0x600 + d.node_id
         for cw in (0x0006, 0x0007, 0x000F):
@@ -81,6 +91,7 @@ def test_start_up_sequence_is_exactly_the_expected_frames(robot, cfg):
     assert [d.sm.state for d in emu.drives] == [ds.State.OPERATION_ENABLED] * 3
     assert report.rated_torque_mnm == {1: 144, 2: 144, 3: 88}
     assert report.identities[10].product_code == 0x404
+    assert report.fault_resets == {}
 
 
 def test_sdo_abort_names_node_object_and_code(robot, cfg):
@@ -164,3 +175,229 @@ def test_fault_reset_refused_while_the_cause_persists():
 )
 def test_statusword_decoding(sw, state):
     assert ds.decode_statusword(sw) == state
+
+
+# --- a restarted master meets drives in fault (issue 10) ---------------------------------
+ACCEPTED = "0x8130 (heartbeat / life guard error), 0x8250 (RPDO timeout)"
+ENABLE = (0x0006, 0x0007, 0x000F)
+
+
+def serve_error_code(emu: ArmEmulator, codes: dict[int, int] | None = None) -> None:
+    """The emulated drives serve 0x603F (CiA 402 error code) from their state machine's
+    fault code; ``codes[node]`` makes a node answer another code instead."""
+    for d in emu.drives:
+        node = d.cfg.node_id
+        if node not in (codes or {}):
+            continue
+        served = d.store.get_data
+
+        def get_data(index, subindex, check_readable=False, _served=served, _code=(codes or {})[node]):
+            if (index, subindex) == (ds.ERROR_CODE, 0):
+                return struct.pack("<H", _code)
+            return _served(index, subindex, check_readable)
+
+        d.store.get_data = get_data  # type: ignore[method-assign]
+
+
+def without_error_code(emu: ArmEmulator) -> None:
+    """Drives without 0x603F (an older drive): an upload of it is aborted, object does
+    not exist (0x06020000), as CiA 301 has a server answer for an object it lacks."""
+    for d in emu.drives:
+        served = d.store.get_data
+
+        def get_data(index, subindex, check_readable=False, _served=served):
+            if (index, subindex) == (ds.ERROR_CODE, 0):
+                raise SdoAbortedError(0x06020000)
+            return _served(index, subindex, check_readable)
+
+        d.store.get_data = get_data  # type: ignore[method-assign]
+
+
+@contextmanager
+def served(emu: ArmEmulator) -> Iterator[None]:
+    """The emulator answers SDOs from a thread (bring-up blocks on each response)."""
+    th = emu.start_thread()
+    try:
+        yield
+    finally:
+        emu.stop()
+        th.join()
+
+
+@contextmanager
+def channel_buses() -> Iterator[tuple[str, ExitStack]]:
+    """A fresh channel and a stack that shuts every bus opened with :func:`open_on` on it."""
+    with ExitStack() as stack:
+        yield channel(), stack
+
+
+def open_on(ch: str, stack: ExitStack) -> can.BusABC:
+    """A bus on ``ch`` from now on: it receives only frames sent after it was opened, as
+    the socket of a freshly started process would."""
+    bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    stack.callback(bus.shutdown)
+    return bus
+
+
+def drain(bus: can.BusABC) -> list[tuple[int, bytes]]:
+    out = []
+    while (m := bus.recv(0)) is not None:
+        out.append((m.arbitration_id, bytes(m.data)))
+    return out
+
+
+def master_sdo_after_nmt_start(frames: list[tuple[int, bytes]]) -> list[tuple[int, bytes]]:
+    i = frames.index((0x000, bytes([0x01, 0])))
+    return [f for f in frames[i + 1 :] if 0x600 <= f[0] < 0x680]
+
+
+def kill_master(io: ArmIO, emu: ArmEmulator, cycles: int | None = None) -> None:
+    """The old master dies: SYNCs without RPDOs (the emulator's time is SYNCs; they stand
+    for the time a real drive's RPDO watchdog counts). By default until the drives have
+    faulted and then one SYNC more: the RPDO timeout fires at SYNC ``rpdo_timeout_cycles +
+    1`` (fault reaction, fault at the end of that cycle), and the emulated 0x6041 is
+    sampled at SYNC, so it reads *fault* from the next one on."""
+    for _ in range(io.cfg.rpdo_timeout_cycles + 2 if cycles is None else cycles):
+        io.sync()
+        emu.service()
+
+
+def plant(robot) -> RigidArmPlant:
+    return RigidArmPlant(robot, PlantOptions(wall_x=None))
+
+
+def test_restarted_master_resets_drives_faulted_by_rpdo_timeout(robot, cfg, caplog):
+    with channel_buses() as (ch, stack):
+        old, ebus, sniff = (open_on(ch, stack) for _ in range(3))
+        emu = emulator(ebus, cfg, plant(robot))
+        bring_up(old, emu, cfg)
+        kill_master(ArmIO(old, cfg), emu)
+        assert [(d.sm.state, d.sm.fault_code) for d in emu.drives] == [(ds.State.FAULT, 0x8250)] * 3
+        drain(sniff)
+        new = open_on(ch, stack)  # the restarted daemon: it never saw the EMCYs
+        with caplog.at_level(logging.INFO, logger="drivers.bring_up"), served(emu), Master(new, cfg) as m:
+            report = m.bring_up()
+        frames = drain(sniff)
+    assert report.fault_resets == {1: EMCY_RPDO_TIMEOUT, 2: EMCY_RPDO_TIMEOUT, 3: EMCY_RPDO_TIMEOUT}
+    assert [d.sm.state for d in emu.drives] == [ds.State.OPERATION_ENABLED] * 3
+    for n in (1, 2, 3):
+        assert f"node {n}: fault 0x8250 (RPDO timeout) from before this master started: reset" in (
+            caplog.messages
+        )
+    # every drive: statusword (fault), 0x603F, the reset edge, statusword (switch on
+    # disabled); only then is any drive walked to operation enabled
+    expected = []
+    for n in (1, 2, 3):
+        sdo = 0x600 + n
+        expected += [(sdo, up(0x6041, 0)), (sdo, up(0x603F, 0))]
+        expected += [(sdo, down(0x6040, 0, "H", 0x0000)), (sdo, down(0x6040, 0, "H", 0x0080))]
+        expected += [(sdo, up(0x6041, 0))]
+    for n in (1, 2, 3):
+        for cw in ENABLE:
+            expected += [(0x600 + n, up(0x6041, 0)), (0x600 + n, down(0x6040, 0, "H", cw))]
+        expected.append((0x600 + n, up(0x6041, 0)))
+    assert master_sdo_after_nmt_start(frames) == expected
+
+
+def test_without_0x603f_the_code_of_an_emcy_the_master_received_is_used(robot, cfg, caplog):
+    """A drive without 0x603F (abort: object does not exist): the master
+    falls back on the EMCY, here because its bus was open when the drive faulted."""
+    with channel_buses() as (ch, stack):
+        old, ebus, new = (open_on(ch, stack) for _ in range(3))
+        emu = emulator(ebus, cfg, plant(robot))
+        without_error_code(emu)
+        bring_up(old, emu, cfg)
+        kill_master(ArmIO(old, cfg), emu)
+        with caplog.at_level(logging.INFO, logger="drivers.bring_up"), served(emu), Master(new, cfg) as m:
+            report = m.bring_up()
+    assert report.fault_resets == {1: 0x8250, 2: 0x8250, 3: 0x8250}
+    assert [d.sm.state for d in emu.drives] == [ds.State.OPERATION_ENABLED] * 3
+    assert "node 2: error code from its EMCY (0x603F: SDO abort 0x06020000 " in "\n".join(caplog.messages)
+
+
+def test_a_fault_whose_code_is_unknown_is_not_reset(robot, cfg):
+    """Neither 0x603F nor an EMCY: the code is unknown, and an unknown fault is refused."""
+    with channel_buses() as (ch, stack):
+        old, ebus = (open_on(ch, stack) for _ in range(2))
+        emu = emulator(ebus, cfg, plant(robot))
+        without_error_code(emu)
+        bring_up(old, emu, cfg)
+        kill_master(ArmIO(old, cfg), emu)
+        with pytest.raises(BringUpError) as ei, served(emu), Master(open_on(ch, stack), cfg) as m:
+            m.bring_up()
+    assert ei.value.node_id == 1
+    msg = str(ei.value)
+    assert msg.startswith("node 1: statusword 0x6041: 0x0208: in fault with an unknown error code (0x603F:")
+    assert "no EMCY received from it since this master started" in msg and ACCEPTED in msg
+    assert [d.sm.state for d in emu.drives] == [ds.State.FAULT] * 3
+
+
+def test_a_fault_of_another_kind_refuses_the_bring_up_before_any_drive_is_enabled(robot, cfg):
+    """Drive 2 faults with an injected hardware fault (0x5000) while the old master runs;
+    then the master dies and drives 1 and 3 fault on RPDO timeout. The new master resets
+    drive 1, refuses drive 2, and enables nothing."""
+    plan = FaultPlan(drive_faults=(DriveFault(2, at_cycle=3),))
+    with channel_buses() as (ch, stack):
+        old, ebus, sniff = (open_on(ch, stack) for _ in range(3))
+        emu = emulator(ebus, cfg, plant(robot), plan)
+        bring_up(old, emu, cfg)
+        io = ArmIO(old, cfg)
+        for _ in range(5):
+            io.sync()
+            emu.service()
+            io.write((0.0, 0.0, 0.0))
+        kill_master(io, emu)
+        assert [d.sm.fault_code for d in emu.drives] == [EMCY_RPDO_TIMEOUT, EMCY_INJECTED, EMCY_RPDO_TIMEOUT]
+        drain(sniff)
+        with pytest.raises(BringUpError) as ei, served(emu), Master(open_on(ch, stack), cfg) as m:
+            m.bring_up()
+        frames = master_sdo_after_nmt_start(drain(sniff))
+    assert ei.value.node_id == 2
+    assert str(ei.value) == (
+        "node 2: statusword 0x6041: in fault with error code 0x5000 (device hardware); not a "
+        f"communication fault that a master restart explains (bring-up resets only {ACCEPTED}); "
+        "reset it at the drive after checking it (hpfc fault-reset after bring-up is not offered)"
+    )
+    assert [d.sm.state for d in emu.drives] == [ds.State.SWITCH_ON_DISABLED, ds.State.FAULT, ds.State.FAULT]
+    assert frames[-2:] == [(0x602, up(0x6041, 0)), (0x602, up(0x603F, 0))]  # no reset edge for it
+    enabling = {down(0x6040, 0, "H", cw) for cw in ENABLE}
+    assert not [f for f in frames if f[1] in enabling]  # no drive was walked toward enabled
+
+
+def test_a_restart_fault_that_a_reset_does_not_clear_refuses_the_bring_up(robot, cfg):
+    """A drive reporting 0x8250 whose fault stays after the reset edge (here: an injected
+    fault whose cause persists, reported as 0x8250) is not enabled."""
+    plan = FaultPlan(drive_faults=(DriveFault(3, at_cycle=1, cause_cycles=10**6),))
+    with channel_buses() as (ch, stack):
+        old, ebus = (open_on(ch, stack) for _ in range(2))
+        emu = emulator(ebus, cfg, plant(robot), plan)
+        serve_error_code(emu, {3: EMCY_RPDO_TIMEOUT})
+        bring_up(old, emu, cfg)
+        io = ArmIO(old, cfg)
+        for _ in range(2):
+            io.sync()
+            emu.service()
+            io.write((0.0, 0.0, 0.0))
+        with pytest.raises(BringUpError) as ei, served(emu), Master(open_on(ch, stack), cfg) as m:
+            m.bring_up()
+    assert str(ei.value) == (
+        "node 3: statusword 0x6041: fault 0x8250 (RPDO timeout) still there after a fault reset "
+        "(fault): its cause persists"
+    )
+    assert emu.drives[2].sm.state == ds.State.FAULT
+
+
+def test_a_drive_still_in_fault_reaction_is_refused(robot, cfg):
+    """Found in *fault reaction active* (the emulated 0x6041 lags by one SYNC here), the
+    drive is neither reset (the edge only acts in *fault*) nor enabled."""
+    with channel_buses() as (ch, stack):
+        old, ebus = (open_on(ch, stack) for _ in range(2))
+        emu = emulator(ebus, cfg, plant(robot))
+        bring_up(old, emu, cfg)
+        kill_master(ArmIO(old, cfg), emu, cfg.rpdo_timeout_cycles + 1)
+        with pytest.raises(BringUpError) as ei, served(emu), Master(open_on(ch, stack), cfg) as m:
+            m.bring_up()
+    assert str(ei.value) == (
+        "node 1: statusword 0x6041: 0x020F (fault reaction active): the drive is still reacting "
+        "to a fault; try again once it is in fault"
+    )

@@ -1,16 +1,33 @@
-"""The ``hpfc`` command line: the demo and its error handling."""
+"""The ``hpfc`` command line: the demo, and bad input to every command: each gives its
+documented exit code and one message naming the value and the accepted range, never a
+traceback."""
 
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from hpfc_hil.cli import EXIT_CONFIG, main
+from hpfc_hil.cli import (
+    EXIT_BUS,
+    EXIT_CODES,
+    EXIT_CONFIG,
+    EXIT_INTERNAL,
+    EXIT_NO_DAEMON,
+    EXIT_OK,
+    EXIT_USAGE,
+    EXIT_ZENOH,
+    TIMEOUT_MAX,
+    build_parser,
+    main,
+)
 from hpfc_hil.config import default_config_dir
+from hpfc_hil.config.controller import PfcConfig
+from hpfc_hil.config.schema import endpoint_problem, field_bounds
 
 
 def test_demo_prints_json_figures(capsys):
@@ -35,7 +52,7 @@ def test_demo_over_the_bus(capsys):
 @pytest.mark.parametrize(
     "args, needle",
     [
-        (["demo", "--fx", "-1"], "--fx = '-1'; accepted: a number in (0, 50]"),
+        (["demo", "--fx", "-1"], "--fx = '-1' is out of range; accepted: a number in (0, 50]"),
         (["demo", "--fx", "nan"], "accepted: a number in (0, 50]"),
         (["demo", "--controller", "pid"], "invalid choice: 'pid'"),
         (["frobnicate"], "invalid choice: 'frobnicate'"),
@@ -63,3 +80,287 @@ def test_console_script_is_installed():
     script = Path(sys.executable).parent / "hpfc"
     r = subprocess.run([str(script), "demo", "--help"], capture_output=True, text=True, check=False)
     assert r.returncode == 0 and "nominal plant" in r.stdout
+
+
+# --- bad input to the client commands and the daemon: exit codes, messages, no traceback ---
+
+#: every verb that takes --connect and --timeout, with the arguments it needs
+CLIENT_VERBS = [
+    ["status"],
+    ["position"],
+    ["stop"],
+    ["fault-reset"],
+    ["ref", "0.45", "0", "0"],
+    ["force", "off"],
+    ["tref", "1", "1", "1"],
+    ["watch"],
+]
+
+
+def _usage_error(capsys, argv: list[str]) -> str:
+    """Run ``hpfc argv`` in-process; it must exit 2 (argparse) without a traceback."""
+    with pytest.raises(SystemExit) as ei:
+        main(argv)
+    err = capsys.readouterr().err
+    assert ei.value.code == EXIT_USAGE, err
+    assert "Traceback" not in err
+    return err
+
+
+@pytest.mark.parametrize("verb", CLIENT_VERBS, ids=lambda v: v[0])
+@pytest.mark.parametrize(
+    "value, problem",
+    [
+        ("-1", "is out of range"),
+        ("0", "is out of range"),
+        ("3600.0001", "is out of range"),
+        ("nan", "is not finite"),
+        ("inf", "is not finite"),
+        ("-inf", "is not finite"),
+        ("soon", "is not a number"),
+    ],
+)
+def test_bad_timeout_is_a_usage_error_naming_the_range(capsys, verb, value, problem):
+    # --timeout=VALUE: argparse reads a lone "-inf" as an option, not as a value
+    err = _usage_error(capsys, [*verb, f"--timeout={value}"])
+    assert f"--timeout = '{value}' {problem}; accepted: a number in (0, 3600] s" in err
+
+
+@pytest.mark.parametrize("value", ["3600", "1e-6", "0.5"])
+def test_timeout_on_and_inside_the_bounds_is_accepted(value):
+    assert build_parser().parse_args(["status", "--timeout", value]).timeout == float(value)
+    assert TIMEOUT_MAX == 3600.0
+
+
+@pytest.mark.parametrize("verb", [*CLIENT_VERBS, ["dashboard", "--save", "x.rrd"]], ids=lambda v: v[0])
+@pytest.mark.parametrize(
+    "value, problem",
+    [
+        ("garbage", "is not of the form PROTOCOL/ADDRESS"),
+        ("127.0.0.1:7447", "is not of the form PROTOCOL/ADDRESS"),
+        ("tcp/127.0.0.1", "has no HOST:PORT address"),
+        ("tcp/", "has no HOST:PORT address"),
+        ("tcp/127.0.0.1:0", "has a port out of range (0)"),
+        ("tcp/127.0.0.1:65536", "has a port out of range (65536)"),
+        ("http/127.0.0.1:80", "has an unknown protocol ('http')"),
+        ("unixsock-stream/", "has no socket path"),
+    ],
+)
+def test_bad_connect_is_a_usage_error_naming_the_accepted_form(capsys, verb, value, problem):
+    err = _usage_error(capsys, [*verb, "--connect", value])
+    assert f"--connect = '{value}' {problem}; accepted: a Zenoh endpoint tcp/HOST:PORT" in err
+    assert "unixsock-stream/PATH" in err and "PORT 1-65535" in err
+
+
+@pytest.mark.parametrize(
+    "endpoint",
+    [
+        "tcp/127.0.0.1:7447",
+        "tcp/127.0.0.1:1",
+        "tcp/127.0.0.1:65535",
+        "tcp/localhost:7447",
+        "tcp/[::1]:7447",
+        "tls/daemon.example.org:7447",
+        "quic/10.0.0.2:7447",
+        "udp/10.0.0.2:7447",
+        "unixsock-stream/run/hpfc.sock",
+        "tcp/127.0.0.1:7447?iface=lo",
+    ],
+)
+def test_good_endpoints_are_accepted(endpoint):
+    assert endpoint_problem(endpoint) is None
+    assert build_parser().parse_args(["status", "--connect", endpoint]).connect == endpoint
+    assert build_parser().parse_args(["dashboard", "--connect", endpoint]).connect == endpoint
+
+
+def test_tref_range_is_the_configs(capsys):
+    b = field_bounds(PfcConfig, "t_ref")
+    assert (b.ge, b.le) == (0.01, 60.0)
+    assert build_parser().parse_args(["tref", "0.01", "60", "1"]).values == [0.01, 60.0, 1.0]
+    for bad, problem in (
+        ("0.00999", "is out of range"),
+        ("60.0001", "is out of range"),
+        ("nan", "is not finite"),
+    ):
+        err = _usage_error(capsys, ["tref", "1", bad, "1"])
+        assert f"T_ref = '{bad}' {problem}; accepted: a number in [0.01, 60] s" in err
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["ref", "0.45", "nan", "0"], "ref value = 'nan' is not finite; accepted: a finite number"),
+        (["ref", "--joint", "inf", "0", "0"], "ref value = 'inf' is not finite"),
+        (["force", "on", "--fx", "inf"], "--fx = 'inf' is not finite; accepted: a finite number"),
+        (
+            ["watch", "--seconds", "-1"],
+            "--seconds = '-1' is out of range; accepted: a number in (0, 1e+07] s",
+        ),
+        (["watch", "--seconds", "nan"], "--seconds = 'nan' is not finite"),
+    ],
+)
+def test_other_client_values_are_checked(capsys, argv, needle):
+    assert needle in _usage_error(capsys, argv)
+
+
+def test_a_zenoh_session_that_cannot_open_exits_4(capsys, monkeypatch):
+    import zenoh  # noqa: PLC0415
+
+    def refuse(_cfg):
+        raise zenoh.ZError("no route at /somewhere/src/lib.rs:12.")
+
+    monkeypatch.setattr(zenoh, "open", refuse)
+    assert main(["status", "--connect", "tcp/127.0.0.1:7447"]) == EXIT_NO_DAEMON
+    err = capsys.readouterr().err
+    assert (
+        "hpfc status: no Zenoh session to reach the daemon at tcp/127.0.0.1:7447 could be opened: no route"
+        in err
+    )
+    assert "lib.rs" not in err and "Traceback" not in err
+    assert main(["dashboard", "--save", "x.rrd", "--connect", "tcp/127.0.0.1:7447"]) == EXIT_NO_DAEMON
+    assert "hpfc dashboard: no Zenoh session" in capsys.readouterr().err
+
+
+def _config_dir(tmp_path: Path, **files: bytes) -> Path:
+    """A copy of the shipped config dir with ``files`` (name with ``_`` for ``.``) replaced."""
+    shutil.copytree(default_config_dir(), tmp_path / "cfg")
+    d = tmp_path / "cfg"
+    for name, data in files.items():
+        (d / name.replace("_yaml", ".yaml").replace("_json5", ".json5")).write_bytes(data)
+    return d
+
+
+def test_a_client_with_a_bad_zenoh_config_exits_3(tmp_path, capsys, monkeypatch):
+    d = _config_dir(tmp_path, zenoh_json5=b'{ mode: "peer" } // caf\xe9\n')
+    monkeypatch.setenv("HPFC_CONFIG_DIR", str(d))
+    assert main(["status"]) == EXIT_CONFIG
+    assert f"{d / 'zenoh.json5'} is not UTF-8 at byte 23 (line 1: 0xe9)" in capsys.readouterr().err
+    (d / "zenoh.json5").write_text('{ mode: "peer", ')
+    assert main(["status"]) == EXIT_CONFIG
+    err = capsys.readouterr().err
+    assert "zenoh.json5 is refused by Zenoh (" in err and ".rs:" not in err
+    (d / "zenoh.json5").unlink()
+    assert main(["status"]) == EXIT_CONFIG
+    assert "zenoh.json5 cannot be read (No such file or directory)" in capsys.readouterr().err
+    assert main(["dashboard", "--wait", "--save", str(tmp_path / "x.rrd")]) == EXIT_CONFIG
+    assert "zenoh.json5 cannot be read" in capsys.readouterr().err
+
+
+NOT_UTF8 = b"# a comment\n# caf\xe9\n"  # 0xe9 (latin-1) at byte 17, line 2
+
+
+@pytest.mark.parametrize(
+    "name, argv",
+    [
+        ("robot.yaml", ["demo"]),
+        ("controller.yaml", ["demo"]),
+        ("bus.yaml", ["reproduce", "--only", "none"]),
+        ("bus.yaml", ["sim"]),
+        ("service.yaml", ["daemon", "--sim", "--seconds", "1"]),
+    ],
+)
+def test_a_config_file_that_is_not_utf8_exits_3_naming_the_file_and_byte(tmp_path, capsys, name, argv):
+    d = _config_dir(tmp_path)
+    (d / name).write_bytes(NOT_UTF8)
+    assert main(["--config-dir", str(d), *argv]) == EXIT_CONFIG
+    err = capsys.readouterr().err
+    assert f"hpfc: config error: {d / name} is not UTF-8 at byte 17 (line 2: 0xe9)" in err
+    assert "accepted: a readable UTF-8 YAML file" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    "make, problem",
+    [
+        (lambda p: None, "cannot be read (No such file or directory); accepted: a readable UTF-8 YAML file"),
+        (lambda p: p.mkdir(), "is a directory; accepted: a readable UTF-8 YAML file"),
+        (
+            lambda p: p.write_text("drives: [1, 2\n"),
+            "is not YAML (expected ',' or ']', but got '<stream end>'",
+        ),
+        (lambda p: p.write_text("# nothing\n"), "is empty; accepted: a YAML mapping with keys interface"),
+    ],
+    ids=["missing", "directory", "not-yaml", "empty"],
+)
+@pytest.mark.parametrize("name", ["robot.yaml", "controller.yaml", "bus.yaml"])
+def test_a_config_file_missing_a_directory_or_not_yaml_exits_3(tmp_path, capsys, name, make, problem):
+    d = _config_dir(tmp_path)
+    (d / name).unlink()
+    make(d / name)
+    argv = ["reproduce", "--only", "none"]
+    assert main(["--config-dir", str(d), *argv]) == EXIT_CONFIG
+    err = capsys.readouterr().err
+    if name != "bus.yaml":
+        problem = problem.split("; accepted: a YAML mapping with keys")[0]
+    assert f"hpfc: config error: {d / name} {problem}" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["sim", "--scenario"], ["reproduce", "--only", "none"]],
+    ids=["sim", "reproduce"],
+)
+def test_a_scenario_file_that_is_not_utf8_exits_3(tmp_path, capsys, argv):
+    p = tmp_path / "scenario.yaml"
+    p.write_bytes(NOT_UTF8)
+    full = [*argv, str(p)] if argv[0] == "sim" else [argv[0], str(p), *argv[1:]]
+    assert main(full) == EXIT_CONFIG
+    err = capsys.readouterr().err
+    assert f"{p} is not UTF-8 at byte 17 (line 2: 0xe9)" in err and "Traceback" not in err
+    p.unlink()
+    p.mkdir()
+    assert main(full) == EXIT_CONFIG
+    assert f"{p} is a directory" in capsys.readouterr().err
+
+
+def test_a_scenario_name_that_is_not_there_lists_the_names(capsys):
+    assert main(["reproduce", "iv_z"]) == EXIT_CONFIG
+    err = capsys.readouterr().err
+    assert "scenario 'iv_z' is not there; accepted: a scenario name in" in err and "iv_b, iv_c, iv_d" in err
+
+
+def test_reproduce_out_must_be_a_directory(tmp_path, capsys):
+    (tmp_path / "f").write_text("")
+    assert main(["reproduce", "--out", str(tmp_path / "f")]) == EXIT_USAGE
+    assert "--out" in capsys.readouterr().err
+
+
+def test_the_daemons_zenoh_config_must_be_utf8(tmp_path, capsys):
+    d = _config_dir(tmp_path, zenoh_json5=b"{ } // \xff\n")
+    assert main(["--config-dir", str(d), "daemon", "--sim", "--seconds", "1"]) == EXIT_CONFIG
+    assert f"{d / 'zenoh.json5'} is not UTF-8 at byte 7 (line 1: 0xff)" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("code", [EXIT_OK, EXIT_CONFIG, EXIT_BUS, EXIT_ZENOH, EXIT_INTERNAL])
+def test_the_daemon_returns_run_daemons_code_unchanged(monkeypatch, code):
+    import hpfc_hil.daemon  # noqa: PLC0415
+
+    monkeypatch.setattr(hpfc_hil.daemon, "run_daemon", lambda *a: code)
+    assert main(["daemon", "--sim"]) == code
+
+
+def test_help_lists_every_exit_code(capsys):
+    assert (EXIT_BUS, EXIT_ZENOH, EXIT_INTERNAL) == (5, 6, 7)
+    with pytest.raises(SystemExit) as ei:
+        main(["--help"])
+    assert ei.value.code == 0
+    out = capsys.readouterr().out
+    assert [c for c, _ in EXIT_CODES] == list(range(8))
+    for code, text in EXIT_CODES:
+        assert f"  {code}  {text.split()[0]}" in out
+    assert "not UTF-8" in out and "fail-safe shutdown" in out
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (
+            ["status", "--timeout", "-1"],
+            "--timeout = '-1' is out of range; accepted: a number in (0, 3600] s",
+        ),
+        (["watch", "--connect", "garbage"], "--connect = 'garbage' is not of the form PROTOCOL/ADDRESS"),
+    ],
+)
+def test_as_a_process_a_bad_flag_exits_2_without_a_traceback(argv, needle):
+    script = Path(sys.executable).parent / "hpfc"
+    r = subprocess.run([str(script), *argv], capture_output=True, text=True, timeout=60, check=False)
+    assert r.returncode == EXIT_USAGE and needle in r.stderr and "Traceback" not in r.stderr

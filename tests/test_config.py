@@ -19,7 +19,8 @@ from hpfc_hil.config import (
     load_controller,
     load_yaml,
 )
-from hpfc_hil.config.schema import parse_yaml
+from hpfc_hil.config.controller import PfcConfig
+from hpfc_hil.config.schema import NO_VALUE, Bounds, field_bounds, parse_yaml, read_text
 
 
 def raw(name: str) -> dict:
@@ -140,7 +141,7 @@ def test_file_errors_name_the_file(tmp_path: Path):
         load_yaml(tmp_path / "absent.yaml", RobotConfig)
     bad = tmp_path / "robot.yaml"
     bad.write_text("sample_time: [1, 2\n")
-    with pytest.raises(ConfigError, match="does not parse"):
+    with pytest.raises(ConfigError, match=r"robot.yaml is not YAML \(.* at line 2, column 1\)"):
         load_yaml(bad, RobotConfig)
     bad.write_text(yaml.safe_dump({**raw("robot.yaml"), "sample_time": 0.5}))
     with pytest.raises(ConfigError) as ei:
@@ -158,3 +159,96 @@ def test_env_var_selects_config_dir(monkeypatch, tmp_path: Path):
     monkeypatch.setenv("HPFC_CONFIG_DIR", str(tmp_path))
     assert default_config_dir() == tmp_path
     assert load_controller().pfc.t_ref == (1.0, 1.0, 1.0)
+
+
+# --- files that are not readable UTF-8 YAML: one ConfigError naming the file, no traceback ---
+
+
+@pytest.mark.parametrize(
+    "data, offset, line",
+    [
+        (b"\xff", 0, 1),  # the first byte
+        (b"sample_time: 0.001 # caf\xe9\n", 24, 1),  # latin-1
+        (b"a: 1\nb: 2\n\xc3\x28\n", 10, 3),  # a broken 2-byte sequence
+        (b"x: \xe2\x82\n", 3, 1),  # a truncated 3-byte sequence
+        (b"\xef\xbb\xbfa: 1\n\xed\xa0\x80", 8, 2),  # BOM is fine; a surrogate is not UTF-8
+    ],
+)
+def test_a_file_that_is_not_utf8_names_the_byte(tmp_path: Path, data, offset, line):
+    p = tmp_path / "robot.yaml"
+    p.write_bytes(data)
+    with pytest.raises(ConfigError) as ei:
+        load_yaml(p, RobotConfig)
+    e = ei.value
+    assert e.path == str(p) and e.value is NO_VALUE
+    assert str(e) == (
+        f"{p} is not UTF-8 at byte {offset} (line {line}: 0x{data[offset]:02x}); "
+        "accepted: a readable UTF-8 YAML file"
+    )
+
+
+def test_utf8_text_with_a_bom_and_non_ascii_comments_loads(tmp_path: Path):
+    p = tmp_path / "robot.yaml"
+    text = (default_config_dir() / "robot.yaml").read_text()
+    p.write_bytes(b"\xef\xbb\xbf" + f"# τ_limit, μ, é\n{text}".encode())
+    assert load_yaml(p, RobotConfig).sample_time == 0.001
+
+
+def test_a_missing_file_or_a_directory_names_it(tmp_path: Path):
+    with pytest.raises(ConfigError) as ei:
+        load_yaml(tmp_path / "absent.yaml", RobotConfig)
+    assert str(ei.value) == (
+        f"{tmp_path / 'absent.yaml'} cannot be read (No such file or directory); "
+        "accepted: a readable UTF-8 YAML file"
+    )
+    with pytest.raises(ConfigError) as ei:
+        load_yaml(tmp_path, RobotConfig)
+    assert str(ei.value) == f"{tmp_path} is a directory; accepted: a readable UTF-8 YAML file"
+
+
+@pytest.mark.parametrize(
+    "text, problem",
+    [
+        ("a: [1, 2\n", "is not YAML (expected ',' or ']', but got '<stream end>' at line 2, column 1)"),
+        ("a: 1\n b: 2\n", "is not YAML (mapping values are not allowed here at line 2, column 3)"),
+        ("a: \x00\n", "is not YAML (unacceptable character #x0000: special characters are not allowed"),
+        ("a: !!python/object:os.system x\n", "is not YAML (could not determine a constructor"),
+        ("[" * 5000 + "]" * 5000, "is not YAML (nested too deeply)"),
+        ("", "is empty; accepted: a YAML mapping with keys sample_time, links"),
+        ("# only a comment\n", "is empty"),
+    ],
+)
+def test_a_file_that_is_not_yaml_names_it(tmp_path: Path, text, problem):
+    p = tmp_path / "robot.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as ei:
+        load_yaml(p, RobotConfig)
+    assert str(ei.value).startswith(f"{p} {problem}")
+
+
+def test_a_yaml_file_that_is_not_a_mapping_names_the_file(tmp_path: Path):
+    p = tmp_path / "robot.yaml"
+    p.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError) as ei:
+        load_yaml(p, RobotConfig)
+    assert str(ei.value).startswith("robot.yaml = [1, 2] has the wrong type (list); accepted: a mapping")
+
+
+def test_read_text_names_what_is_accepted(tmp_path: Path):
+    p = tmp_path / "z.json5"
+    p.write_bytes(b"{}\n")
+    assert read_text(p) == "{}\n"
+    p.write_bytes(b"{\x80}")
+    with pytest.raises(ConfigError, match=r"z.json5 is not UTF-8 at byte 1 .*; accepted: a Zenoh file$"):
+        read_text(p, "a Zenoh file")
+
+
+def test_an_error_about_a_whole_file_shows_no_value():
+    assert str(ConfigError("f.yaml", NO_VALUE, "x", "is odd")) == "f.yaml is odd; accepted: x"
+    assert str(ConfigError("k", None, "x", "is missing")) == "k = None is missing; accepted: x"
+
+
+def test_field_bounds_are_the_declared_ones():
+    assert field_bounds(PfcConfig, "t_ref") == Bounds(ge=0.01, le=60.0)
+    with pytest.raises(KeyError):
+        field_bounds(PfcConfig, "nope")

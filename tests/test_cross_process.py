@@ -5,9 +5,6 @@ elsewhere these tests skip and say why."""
 from __future__ import annotations
 
 import signal
-import subprocess
-import sys
-import threading
 
 import pytest
 from bus_helpers import assert_reached_x0_then_held
@@ -37,58 +34,28 @@ def test_udp_multicast_is_refused_outside_a_private_namespace(monkeypatch):
         open_bus(load_bus(), "master", interface="udp_multicast")
 
 
-class Emulator:
-    """``hpfc sim`` in a subprocess; its log is drained by a thread."""
-
-    def __init__(self, *args: str):
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hpfc_hil.cli", "sim", "--interface", "udp_multicast", *args],
-            stderr=subprocess.PIPE,
-            stdout=subprocess.DEVNULL,
-            text=True,
-        )
-        self.lines: list[str] = []
-        self.ready = threading.Event()
-        self._t = threading.Thread(target=self._drain, daemon=True)
-        self._t.start()
-
-    def _drain(self) -> None:
-        assert self.proc.stderr is not None
-        for line in self.proc.stderr:
-            self.lines.append(line)
-            if "emulator ready" in line:
-                self.ready.set()
-
-    def stop(self) -> int:
-        self.proc.send_signal(signal.SIGTERM)
-        rc = self.proc.wait(timeout=20)
-        self._t.join(timeout=5)
-        return rc
-
-
 @in_private_netns
-def test_closed_loop_with_the_emulator_in_another_process(robot, ctrl_cfg):
+def test_closed_loop_with_the_emulator_in_another_process(robot, ctrl_cfg, procs):
     cfg = load_bus()
     q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
-    emu = Emulator("--mount-from", "3.0")
+    emu = procs.hpfc("sim", "--interface", "udp_multicast", "--mount-from", "3.0")
+    assert emu.wait_for_line("emulator ready", 60), emu.log()
+    bus = open_bus(cfg, "master", interface="udp_multicast")
     try:
-        assert emu.ready.wait(60), "".join(emu.lines)
-        bus = open_bus(cfg, "master", interface="udp_multicast")
-        try:
-            with Master(bus, cfg) as m:
-                m.bring_up()
-            io = ArmIO(bus, cfg)
-            ctrl = make_controller("proposed", robot, ctrl_cfg)
-            arm = PlanarArm3.from_lengths(robot.links.lengths)
-            run = run_over_bus(
-                ctrl, io, standard_phases(q0, 2.0, 3.0, 3.0), arm, robot.sample_time, q0, read_timeout=2.0
-            )
-        finally:
-            bus.shutdown()
+        with Master(bus, cfg) as m:
+            m.bring_up()
+        io = ArmIO(bus, cfg)
+        ctrl = make_controller("proposed", robot, ctrl_cfg)
+        arm = PlanarArm3.from_lengths(robot.links.lengths)
+        run = run_over_bus(
+            ctrl, io, standard_phases(q0, 2.0, 3.0, 3.0), arm, robot.sample_time, q0, read_timeout=2.0
+        )
     finally:
-        rc = emu.stop()
-    assert rc == 0, "".join(emu.lines)
-    assert any("emulator stopped after 6000 SYNCs" in line for line in emu.lines)
+        bus.shutdown()
+    emu.signal(signal.SIGTERM)
+    rc = emu.wait(20)
+    assert rc == 0, emu.log()
+    assert any("emulator stopped after 6000 SYNCs" in line for line in emu.err_lines), emu.log()
     tr = run.trace
     assert run.readings_incomplete == 0 and io.counters.unknown == 0
     assert_reached_x0_then_held(tr, 2.0, force_tol=0.02)

@@ -3,6 +3,7 @@ handling, and the unit file checked by systemd-analyze."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -31,6 +32,25 @@ def test_notify_sends_datagrams_to_the_socket(tmp_path):
     assert not Notifier("").notify(READY=1)  # outside systemd: a no-op
 
 
+def test_a_reader_that_is_behind_never_blocks_the_sender(tmp_path):
+    """Nobody reads the socket: its queue fills, and every later notify returns False at
+    once (counted) instead of blocking the loop thread that sends it."""
+    import threading  # noqa: PLC0415
+
+    path = str(tmp_path / "notify.sock")
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as srv:
+        srv.bind(path)
+        n = Notifier(path)
+        results: list[bool] = []
+        t = threading.Thread(target=lambda: results.extend(n.notify(WATCHDOG=1) for _ in range(5000)))
+        t.start()
+        t.join(30)
+        assert not t.is_alive(), "notify blocked on a full socket"
+        assert len(results) == 5000 and results[0] is True
+        assert n.dropped == results.count(False) > 0
+        n.close()
+
+
 def test_abstract_socket_names(tmp_path):
     name = f"hpfc-test-{os.getpid()}"
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as srv:
@@ -39,43 +59,44 @@ def test_abstract_socket_names(tmp_path):
         assert srv.recv(64) == b"WATCHDOG=1"
 
 
-def test_daemon_notifies_and_stops_cleanly_on_sigterm(tmp_path):
+def test_daemon_notifies_and_stops_cleanly_on_sigterm(tmp_path, procs):
     path = str(tmp_path / "notify.sock")
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as srv:
         srv.bind(path)
-        srv.settimeout(60)
         env = {**os.environ, "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000", "WATCHDOG_PID": ""}
         port = free_port()
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "hpfc_hil.cli", "daemon", "--sim", "--listen", f"tcp/127.0.0.1:{port}"],
-            env=env,
-            cwd=tmp_path,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        try:
-            msgs = [srv.recv(4096).decode()]
-            assert msgs[0].startswith("READY=1"), msgs
-            while not any("WATCHDOG=1" in m for m in msgs):
-                msgs.append(srv.recv(4096).decode())
-            t0 = time.monotonic()
-            proc.send_signal(signal.SIGTERM)
-            rc = proc.wait(timeout=30)
-            stop_s = time.monotonic() - t0
-            srv.settimeout(1)
-            while True:
-                try:
+        daemon = procs.hpfc("daemon", "--sim", "--listen", f"tcp/127.0.0.1:{port}", env=env, cwd=tmp_path)
+        msgs: list[str] = []
+        deadline = time.monotonic() + 60  # for READY=1 and a WATCHDOG=1, together
+
+        def receive_until(what: str) -> None:
+            while not any(what in m for m in msgs):
+                left = deadline - time.monotonic()
+                if daemon.popen.poll() is not None:
+                    raise AssertionError(f"the daemon exited before {what}; got {msgs}\n{daemon.log()}")
+                if left <= 0:
+                    raise AssertionError(f"no {what} within 60 s of the start; got {msgs}\n{daemon.log()}")
+                srv.settimeout(min(left, 1.0))
+                with contextlib.suppress(TimeoutError):
                     msgs.append(srv.recv(4096).decode())
-                except TimeoutError:
-                    break
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-        err = proc.stderr.read() if proc.stderr else ""
+
+        receive_until("READY=1")
+        assert msgs[0].startswith("READY=1"), msgs
+        receive_until("WATCHDOG=1")
+        t0 = time.monotonic()
+        daemon.signal(signal.SIGTERM)
+        rc = daemon.wait(30)
+        stop_s = time.monotonic() - t0
+        srv.settimeout(1)
+        for _ in range(10_000):  # what it sent before it exited
+            try:
+                msgs.append(srv.recv(4096).decode())
+            except TimeoutError:
+                break
+    err = daemon.stderr_text
     assert rc == 0, err
-    assert any(m.startswith("STATUS=mode idle") for m in msgs)
-    assert any(m.startswith("STOPPING=1") for m in msgs)
+    assert any(m.startswith("STATUS=mode idle") for m in msgs), msgs
+    assert any(m.startswith("STOPPING=1") for m in msgs), msgs
     assert "daemon stopped after" in err
     print(f"SIGTERM to exit: {stop_s:.3f} s")  # reported; no wall-clock assertion
 

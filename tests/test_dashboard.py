@@ -123,7 +123,7 @@ def test_bad_offline_input_is_refused_with_the_reason(tmp_path):
         str(tmp_path / "o.rrd"),
     ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
-    assert r.returncode == 2 and "is not a whole number of 116-byte samples" in r.stderr
+    assert r.returncode == 2 and f"is not a whole number of {SAMPLE.size}-byte samples" in r.stderr
     r = subprocess.run(cmd[:-2], capture_output=True, text=True, timeout=120, check=False)
     assert r.returncode == 2 and "give --save OUT.rrd" in r.stderr
 

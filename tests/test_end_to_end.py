@@ -7,13 +7,11 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
 import zenoh
+from processes import Proc, hpfc, wait_until
 
 from drivers.bus_open import only_loopback
 from hpfc_hil.loopback import free_port
@@ -27,115 +25,111 @@ pytestmark = pytest.mark.skipif(
 
 
 def _cli(*args: str, endpoint: str) -> tuple[int, dict]:
-    r = subprocess.run(
-        [sys.executable, "-m", "hpfc_hil.cli", *args, "--connect", endpoint, "--json"],
-        capture_output=True,
-        text=True,
-        check=False,
-        timeout=60,
-    )
-    return r.returncode, json.loads(r.stdout.strip().splitlines()[-1]) if r.stdout.strip() else {}
+    """One `hpfc ARGS --connect ENDPOINT --json`: its exit status and its last JSON line."""
+    p = hpfc(*args, "--connect", endpoint, "--json")
+    try:
+        rc = p.wait(60)
+    finally:
+        p.kill_group()  # a no-op once it has exited and nothing of its group is left
+    out = p.stdout_text.strip()
+    return rc, json.loads(out.splitlines()[-1]) if out else {}
 
 
-PY = [sys.executable, "-m", "hpfc_hil.cli"]
-
-
-def _start_sim(cwd, *args: str) -> subprocess.Popen:
-    """`hpfc sim` on the netns udp_multicast bus; its log on stderr (a pipe)."""
-    sim = subprocess.Popen(
-        [*PY, "sim", "--interface", "udp_multicast", *args],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=cwd,
-    )
-    time.sleep(3.0)  # PyBullet loads
+def _start_sim(procs, cwd, *args: str) -> Proc:
+    """`hpfc sim` on the netns udp_multicast bus; returns once it says it is ready."""
+    sim = procs.hpfc("sim", "--interface", "udp_multicast", *args, cwd=cwd)
+    assert sim.wait_for_line("emulator ready", 60), sim.log()
     return sim
 
 
-def _start_daemon(cwd, endpoint: str) -> subprocess.Popen:
-    """`hpfc daemon` on the same bus, answering on ``endpoint``; returns once it does."""
-    daemon = subprocess.Popen(
-        [
-            *PY,
-            "daemon",
-            "--interface",
-            "udp_multicast",
-            "--listen",
-            endpoint,
-            "--missing-cycles",
-            "50",
-            "--overrun-limit",
-            "1000",
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
+def _start_daemon(procs, cwd, endpoint: str) -> Proc:
+    """`hpfc daemon` on the same bus, answering on ``endpoint``; returns once it does.
+
+    These tests are about the force experiment and bus recovery, not the timing policy
+    (tests/test_daemon_failsafe.py, test_rt_loop.py): late cycles and stalls of a loaded
+    machine must not fault them. The emulator's time is counted in SYNCs, so a stall of
+    the daemon stalls the plant too and changes nothing the assertions look at."""
+    daemon = procs.hpfc(
+        "daemon",
+        "--interface",
+        "udp_multicast",
+        "--listen",
+        endpoint,
+        "--missing-cycles",
+        "50",
+        "--overrun-limit",
+        "100000",
+        "--missed-limit",
+        "100000",
         cwd=cwd,
     )
-    for _ in range(60):
+
+    def answers() -> dict | None:
+        assert daemon.popen.poll() is None, daemon.log()
         rc, st = _cli("status", endpoint=endpoint)
-        if rc == 0:
-            break
-        time.sleep(0.5)
-    assert rc == 0 and st["mode"] == "idle", st
+        return st if rc == 0 else None
+
+    st = wait_until(answers, 60, interval=0.5, what=f"the daemon to answer on {endpoint}")
+    assert st["mode"] == "idle", st
     return daemon
 
 
 def _force_on_once_settled(endpoint: str, fx: str = "2") -> None:
     """`hpfc force on`, retried while the daemon says the joint move has not settled."""
-    for _ in range(40):
+
+    def accepted() -> bool:
         rc, r = _cli("force", "on", "--fx", fx, endpoint=endpoint)
-        if rc == 0:
-            return
-        assert "not settled" in r.get("error", ""), r
-        time.sleep(0.5)
-    raise AssertionError(f"force control not accepted in 20 s: {r}")
+        assert rc == 0 or "not settled" in r.get("error", ""), r
+        return rc == 0
+
+    wait_until(accepted, 60, interval=0.5, what="force control to be accepted (the joint move to settle)")
 
 
-def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
+def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path, procs):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     # the mount appears 2 s (of the emulator's SYNC time) in, once the joint move has taken
     # the tip back from the stretched start pose
-    sim = _start_sim(tmp_path, "--mount-from", "2.0")
-    daemon = _start_daemon(tmp_path, endpoint)
+    sim = _start_sim(procs, tmp_path, "--mount-from", "2.0")
+    daemon = _start_daemon(procs, tmp_path, endpoint)
     rrd = tmp_path / "dashboard.rrd"  # the dashboard, a process of its own, records the run
-    dashboard = subprocess.Popen(
-        [
-            *PY,
-            "dashboard",
-            "--connect",
-            endpoint,
-            "--save",
-            str(rrd),
-            "--record-raw",
-            str(tmp_path / "raw.bin"),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+    dashboard = procs.hpfc(
+        "dashboard", "--connect", endpoint, "--save", str(rrd), "--record-raw", str(tmp_path / "raw.bin")
     )
     samples: list[bytes] = []
+    last = {"force": 0, "mode": ""}  # force-mode samples so far, and the latest mode
+
+    def on_sample(s) -> None:
+        b = bytes(s.payload.to_bytes())
+        samples.append(b)
+        mode = decode(b).mode
+        last["mode"] = mode
+        last["force"] += mode == "force"
+
+    def six_seconds_of_force() -> bool:
+        assert last["mode"] != "fault", f"the daemon faulted: {_cli('status', endpoint=endpoint)[1]}"
+        assert daemon.popen.poll() is None, daemon.log()
+        return last["force"] >= 6000
+
     session = zenoh.open(session_config(connect=[endpoint]))
     try:
-        sub = session.declare_subscriber(TELEMETRY_KEY, lambda s: samples.append(bytes(s.payload.to_bytes())))
-        assert _cli("position", endpoint=endpoint)[0] == 0
+        sub = session.declare_subscriber(TELEMETRY_KEY, on_sample)
+        rc, r = _cli("position", endpoint=endpoint)
+        assert rc == 0, r
         _force_on_once_settled(endpoint)
-        time.sleep(6.0)
+        wait_until(six_seconds_of_force, 60, interval=0.1, what="6000 force-mode samples in the telemetry")
         _, st = _cli("status", endpoint=endpoint)
         sub.undeclare()
-        dashboard.send_signal(signal.SIGTERM)  # sends what it still holds, closes the .rrd
-        dash_out, dash_err = dashboard.communicate(timeout=30)
     finally:
         session.close()
-        if dashboard.poll() is None:
-            dashboard.kill()
-        daemon.send_signal(signal.SIGTERM)  # in force mode
-        d_rc = daemon.wait(timeout=30)
-        sim.send_signal(signal.SIGTERM)
-        sim.wait(timeout=30)
-    err = daemon.stderr.read() if daemon.stderr else ""
-    sim_log = sim.stderr.read() if sim.stderr else ""
+    dashboard.signal(signal.SIGTERM)  # sends what it still holds, closes the .rrd
+    dash_rc = dashboard.wait(30)
+    dash_out, dash_err = dashboard.stdout_text, dashboard.stderr_text
+    daemon.signal(signal.SIGTERM)  # in force mode
+    d_rc = daemon.wait(30)
+    sim.signal(signal.SIGTERM)
+    sim.wait(30)
+    err = daemon.stderr_text
+    sim_log = sim.stderr_text
     assert d_rc == 0, err
     assert st["mode"] == "force", st
     # the SIGTERM disabled the drives on the bus: controlword 0 (switch on disabled), NMT stopped
@@ -145,14 +139,14 @@ def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path):
     assert "NMT: 1: 0x04, 2: 0x04, 3: 0x04" in sim_log
     dec = [decode(s) for s in samples]
     force_phase = [d for d in dec if d.mode == "force"]
-    last = np.array([d.force for d in force_phase[-1000:]])
+    last_f = np.array([d.force for d in force_phase[-1000:]])
     assert len(force_phase) > 3000
-    assert last.mean() == pytest.approx(2.0, abs=0.05)
+    assert last_f.mean() == pytest.approx(2.0, abs=0.05)
     assert all(
         abs(t) <= lim + 1e-6 for d in dec for t, lim in zip(d.tau, (20.736, 20.736, 12.672), strict=True)
     )
     # the dashboard got every cycle it saw, in order, and wrote them all to its .rrd
-    assert dashboard.returncode == 0, dash_err
+    assert dash_rc == 0, dash_err
     got = [int(x) for x in dash_out.split(" samples received, ")[0].split()[-1:]]
     force = _rrd_force(rrd)
     assert got and force.size == got[0] > 3000 and " 0 missing in the stream" in dash_out, dash_out
@@ -176,38 +170,42 @@ def _rrd_force(path) -> np.ndarray:
     return np.array([f for _, f in rows])
 
 
-def test_emulator_killed_mid_run_the_daemon_faults_stays_up_and_recovers_once_it_is_back(tmp_path):
+def test_emulator_killed_mid_run_the_daemon_faults_stays_up_and_recovers_once_it_is_back(tmp_path, procs):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    sim = _start_sim(tmp_path)
-    daemon = _start_daemon(tmp_path, endpoint)
-    try:
-        assert _cli("position", endpoint=endpoint)[0] == 0
-        time.sleep(1.0)
-        sim.kill()
-        sim.wait(timeout=10)
-        for _ in range(20):
-            rc, st = _cli("status", endpoint=endpoint)
-            if st.get("mode") == "fault":
-                break
-            time.sleep(0.25)
-        assert rc == 0 and st["mode"] == "fault" and "TPDO missing" in st["fault"], st
-        assert st["fault_files"], st  # the ring of the last cycles was written
-        rc, r = _cli("fault-reset", endpoint=endpoint)
-        assert rc == 1 and "the cause is still present" in r["error"]  # the drives are gone
-        assert "bring-up to recover failed" in r["error"] and "no SDO response" in r["error"], r
-        assert daemon.poll() is None  # still up
-        assert _cli("status", endpoint=endpoint)[1]["mode"] == "fault"
+    sim = _start_sim(procs, tmp_path)
+    daemon = _start_daemon(procs, tmp_path, endpoint)
+    rc, r = _cli("position", endpoint=endpoint)
+    assert rc == 0, r
+    c0 = _cli("status", endpoint=endpoint)[1]["cycles"]
 
-        sim = _start_sim(tmp_path)  # the emulator is back: pre-operational, no PDO mapping
-        rc, r = _cli("fault-reset", endpoint=endpoint)
-        assert rc == 0, r
+    def a_second_in_position() -> bool:  # a second of cycles over the bus, in position mode
         rc, st = _cli("status", endpoint=endpoint)
-        assert st["mode"] == "idle" and st["fault"] == "", st
-        assert _cli("position", endpoint=endpoint)[0] == 0
-        _force_on_once_settled(endpoint)  # the joint move settled at q0_ref again
-        assert _cli("status", endpoint=endpoint)[1]["mode"] == "force"
-    finally:
-        if sim.poll() is None:
-            sim.kill()
-        daemon.send_signal(signal.SIGTERM)
-        daemon.wait(timeout=30)
+        return rc == 0 and st["cycles"] >= c0 + 1000
+
+    wait_until(a_second_in_position, 60, interval=0.25, what="1000 cycles in position mode")
+    sim.kill_group()
+
+    def faulted() -> tuple[int, dict] | None:
+        rc, st = _cli("status", endpoint=endpoint)
+        return (rc, st) if st.get("mode") == "fault" else None
+
+    rc, st = wait_until(faulted, 60, interval=0.25, what="the daemon to fault once the emulator is gone")
+    assert rc == 0 and st["mode"] == "fault" and "TPDO missing" in st["fault"], st
+    assert st["fault_files"], st  # the ring of the last cycles was written
+    rc, r = _cli("fault-reset", endpoint=endpoint)
+    assert rc == 1 and "the cause is still present" in r["error"]  # the drives are gone
+    assert "bring-up to recover failed" in r["error"] and "no SDO response" in r["error"], r
+    assert daemon.popen.poll() is None  # still up
+    assert _cli("status", endpoint=endpoint)[1]["mode"] == "fault"
+
+    _start_sim(procs, tmp_path)  # the emulator is back: pre-operational, no PDO mapping
+    rc, r = _cli("fault-reset", endpoint=endpoint)
+    assert rc == 0, r
+    rc, st = _cli("status", endpoint=endpoint)
+    assert st["mode"] == "idle" and st["fault"] == "", st
+    rc, r = _cli("position", endpoint=endpoint)
+    assert rc == 0, r
+    _force_on_once_settled(endpoint)  # the joint move settled at q0_ref again
+    assert _cli("status", endpoint=endpoint)[1]["mode"] == "force"
+    daemon.signal(signal.SIGTERM)
+    daemon.wait(30)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from contextlib import contextmanager
 
 import pytest
@@ -13,6 +14,7 @@ from drivers.bring_up import Master, enable_drive, fault_reset
 from drivers.bus_config import load_bus
 from drivers.pdo import CELL_FROZEN
 from hpfc_hil.config import ConfigError, default_config_dir
+from hpfc_hil.experiments.scenario import load_experiment
 from sim_bus.faults import DriveFault, FaultInjector, FaultPlan, NodeWindow, Window
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 from sim_bus.scenario import load_emulator_scenario
@@ -84,6 +86,149 @@ def test_bad_scenario_names_the_key(tmp_path):
         ConfigError, match=r"pushes\[0\].link = 4 is out of range; accepted: an integer >= 1 and <= 3"
     ):
         load_emulator_scenario(p)
+
+
+def _scenario(tmp_path, text: str, bus=None):
+    p = tmp_path / "s.yaml"
+    p.write_text(text)
+    return load_emulator_scenario(p, bus)
+
+
+def _refused(tmp_path, text: str, bus=None) -> str:
+    with pytest.raises(ConfigError) as ei:
+        _scenario(tmp_path, text, bus)
+    return str(ei.value)
+
+
+@pytest.mark.parametrize("key", ["drop", "silence"])
+def test_a_node_window_must_end_after_it_starts(tmp_path, key):
+    msg = _refused(tmp_path, f"faults: {{{key}: [{{node: 2, start: 1000, stop: 999}}]}}")
+    assert msg == (
+        f"s.yaml: faults.{key}[0].stop = 999 is before start; "
+        "accepted: -1 (to the end) or a cycle > start = 1000 (the window is [start, stop))"
+    )
+    msg = _refused(tmp_path, f"faults: {{{key}: [{{node: 2, start: 1000, stop: 1000}}]}}")
+    assert f"faults.{key}[0].stop = 1000 is not after start; accepted: -1 (to the end)" in msg
+    assert msg.startswith("s.yaml: ")
+    # on the bounds: one cycle long, and to the end
+    plan = _scenario(tmp_path, f"faults: {{{key}: [{{node: 2, start: 1000, stop: 1001}}]}}").fault_plan()
+    w = getattr(plan, key)[0].window
+    assert 1000 in w and 1001 not in w
+    plan = _scenario(tmp_path, f"faults: {{{key}: [{{node: 2, start: 1000, stop: -1}}]}}").fault_plan()
+    assert getattr(plan, key)[0].window.stop is None
+
+
+def test_a_load_cell_freeze_must_end_after_it_starts(tmp_path):
+    msg = _refused(tmp_path, "faults: {freeze_load_cell: [{start: 50, stop: 10}]}")
+    assert (
+        "faults.freeze_load_cell[0].stop = 10 is before start; accepted: -1 (to the end) or a cycle > start"
+        in msg
+    )
+    msg = _refused(tmp_path, "faults: {freeze_load_cell: [{start: 0, stop: 0}]}")
+    assert "freeze_load_cell[0].stop = 0 is not after start" in msg
+    assert (
+        _scenario(tmp_path, "faults: {freeze_load_cell: [{start: 0, stop: 1}]}").fault_plan().freeze_load_cell
+    )
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        (
+            "faults: {drop: [{node: 2, start: -5, stop: 10}]}",
+            "faults.drop[0].start = -5 is out of range; accepted: an integer >= 0",
+        ),
+        (
+            "faults: {silence: [{node: 10, start: 5, stop: -2}]}",
+            "faults.silence[0].stop = -2 is out of range; accepted: an integer >= -1",
+        ),
+        ("faults: {delay: [{node: 3, cycles: -1}]}", "faults.delay[0].cycles = -1 is out of range"),
+        (
+            "faults: {drive_faults: [{node: 1, at: 10, cause_cycles: -3}]}",
+            "faults.drive_faults[0].cause_cycles = -3 is out of range; accepted: an integer >= 0",
+        ),
+    ],
+)
+def test_negative_cycles_are_refused(tmp_path, text, needle):
+    assert needle in _refused(tmp_path, text)
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        (
+            "pushes: [{link: 2, start: 4.0, stop: 3.5, force: [0, 1]}]",
+            "s.yaml: pushes[0].stop = 3.5 is before start; accepted: a time > start = 4 s",
+        ),
+        (
+            "pushes: [{link: 2, start: 4.0, stop: 4.0, force: [0, 1]}]",
+            "s.yaml: pushes[0].stop = 4.0 is not after start; accepted: a time > start = 4 s",
+        ),
+    ],
+)
+def test_a_push_must_stop_after_it_starts(tmp_path, text, needle):
+    assert needle in _refused(tmp_path, text)
+    ok = _scenario(tmp_path, "pushes: [{link: 2, start: 4.0, stop: 4.001, force: [0, 1]}]")
+    assert ok.plant_pushes()[0].stop == 4.001
+
+
+def test_an_experiment_push_must_stop_after_it_starts(tmp_path):
+    p = tmp_path / "exp.yaml"
+    base = (default_config_dir() / "scenarios" / "iv_b.yaml").read_text()
+    p.write_text(base + "pushes: [{link: 1, start: 2.0, stop: 1.0, force: [0, 10]}]\n")
+    with pytest.raises(
+        ConfigError, match=r"exp.yaml: pushes\[0\].stop = 1.0 is before start; accepted: a time"
+    ):
+        load_experiment(p)
+    p.write_text(
+        base.replace("paper: IV-B 2N proposed}", "pushes: [{link: 1, start: 2, stop: 2, force: [0, 1]}]}")
+    )
+    with pytest.raises(ConfigError, match=r"exp.yaml: runs\[0\].pushes\[0\].stop = 2.0 is not after start"):
+        load_experiment(p)
+
+
+def test_a_run_t_ref_has_the_controller_configs_range(tmp_path):
+    p = tmp_path / "exp.yaml"
+    base = (default_config_dir() / "scenarios" / "iv_d.yaml").read_text()
+    p.write_text(base.replace("t_ref: [1.0, 1.0, 0.7]", "t_ref: [1.0, 1.0, 0.001]"))
+    with pytest.raises(
+        ConfigError, match=r"runs\[0\].t_ref\[2\] = 0.001 is out of range; accepted: .*>= 0.01 and <= 60"
+    ):
+        load_experiment(p)
+
+
+@pytest.mark.parametrize("key", ["drop", "silence"])
+def test_a_fault_on_a_node_the_bus_does_not_have_is_refused(tmp_path, key):
+    msg = _refused(tmp_path, f"faults: {{{key}: [{{node: 2, start: 0}}, {{node: 4, start: 0}}]}}")
+    assert msg == (
+        f"s.yaml: faults.{key}[1].node = 4 is not a drive or the load cell of the bus; "
+        "accepted: the node id of a drive or the load cell in bus.yaml: one of 1, 2, 3, 10"
+    )
+    assert getattr(_scenario(tmp_path, f"faults: {{{key}: [{{node: 10, start: 0}}]}}").fault_plan(), key)
+
+
+def test_delays_and_drive_faults_need_a_node_of_the_bus(tmp_path):
+    msg = _refused(tmp_path, "faults: {delay: [{node: 127, cycles: 1}]}")  # the master: sends no TPDO
+    assert "faults.delay[0].node = 127 is not a drive or the load cell of the bus" in msg
+    msg = _refused(tmp_path, "faults: {drive_faults: [{node: 10, at: 5}]}")  # the load cell is no drive
+    assert msg == (
+        "s.yaml: faults.drive_faults[0].node = 10 is not a drive of the bus; "
+        "accepted: the node id of a drive in bus.yaml: one of 1, 2, 3"
+    )
+
+
+def test_node_ids_are_checked_against_the_bus_given(tmp_path):
+    bus = load_bus()
+    other = dataclasses.replace(bus, load_cell=dataclasses.replace(bus.load_cell, node_id=20))
+    text = "faults: {silence: [{node: 20, start: 0}]}"
+    assert "one of 1, 2, 3, 10" in _refused(tmp_path, text)  # default: bus.yaml
+    assert _scenario(tmp_path, text, other).fault_plan().silence[0].node_id == 20
+    assert "one of 1, 2, 3, 20" in _refused(tmp_path, "faults: {silence: [{node: 10, start: 0}]}", other)
+
+
+@pytest.mark.parametrize("name", ["iv_b", "iv_c", "iv_d"])
+def test_shipped_experiments_pass_the_checks(name):
+    assert load_experiment(name).runs
 
 
 @contextmanager

@@ -4,7 +4,9 @@ and a real-time smoke run (no wall-clock assertion)."""
 from __future__ import annotations
 
 import os
+import re
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -62,7 +64,9 @@ def test_drive_fault_cuts_torque_in_the_same_cycle_and_dumps_the_ring(robot, ctr
             np.any(sent[1498] != 0.0) and np.all(sent[1499] == 0.0) and np.all(np.array(sent[1499:]) == 0.0)
         )
         assert not sup.submit(Request("fault_reset")).ok  # the cause lasts 100 cycles
+        loop.close()  # the writer thread has written what the loop handed over
         assert len(loop.fault_files) == 1
+        assert re.fullmatch(r"fault-\d{8}T\d{6}\.\d{6}Z-cycle1500\.npz", loop.fault_files[0].name)
         dump = np.load(loop.fault_files[0])
         assert len(dump["cycle"]) == 500 and dump["cycle"][-1] == 1500 and dump["mode"][-1] == "fault"
         assert list(dump["cycle"]) == list(range(1001, 1501))
@@ -94,6 +98,51 @@ def test_real_time_clock_runs_the_same_loop(robot, ctrl_cfg):
             th.join()
     assert stats.cycles == 300 and 0 <= stats.last100_met <= 100
     assert stats.max_latency_s >= 0.0 and stats.max_compute_s > 0.0
+
+
+def test_a_stalled_loop_skips_the_missed_deadlines_faults_and_recovers(robot, ctrl_cfg):
+    """A 200 ms stall (an injected sleep inside a cycle) on real deadlines: the next wait
+    skips the deadlines that passed (counted), the loop resumes on a future deadline — no
+    burst: the 100 cycles after the stall take at least 99 periods — the supervisor
+    faults on the missed deadlines, and fault_reset works once the loop has been on time.
+    Verdicts on counts and lower bounds of time only (the machine may be loaded)."""
+    cfg = load_bus()
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    # the cause must clear on a loaded machine too: one on-time cycle is enough here (the
+    # clear count itself is tested in test_supervisor); overruns alone never fault
+    limits = SupervisorLimits(
+        overrun_limit=100_000, missed_limit=5, overrun_clear_cycles=1, missing_cycles=1000
+    )
+    with buses(2) as (mbus, ebus):
+        plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_x=None))
+        emu = emulator(ebus, cfg, plant)
+        bring_up(mbus, emu, cfg)
+        th = emu.start_thread()
+        try:
+            sup = Supervisor(robot, q0, limits)
+            loop = ControlLoop(
+                ArmIO(mbus, cfg), make_controller("proposed", robot, ctrl_cfg), sup, RealTimeClock(0.02)
+            )
+            loop.start(q0)
+            loop.run(50)
+            time.sleep(0.2)  # the stall: inside a cycle, from the clock's point of view
+            t0 = time.monotonic()
+            loop.run(100)
+            after = time.monotonic() - t0
+            st = loop.stats
+            assert st.stalls >= 1 and st.max_missed >= 190, st
+            assert after >= 99 * loop.period, after  # no backlog run back to back
+            assert sup.mode == Mode.FAULT and "deadlines missed in one stall" in sup.fault_reason
+            for _ in range(2000):  # bounded: until one cycle was on time again
+                if sup.submit(Request("fault_reset")).ok:
+                    break
+                loop.run(1)
+            loop.run(1)
+            assert sup.mode == Mode.IDLE, sup.fault_reason
+            assert loop.clock._k == st.cycles + st.missed  # every deadline: a cycle or counted missed
+        finally:
+            emu.stop()
+            th.join()
 
 
 def test_realtime_requests_are_refused_cleanly(monkeypatch):

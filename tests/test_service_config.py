@@ -94,3 +94,37 @@ def test_the_daemon_refuses_a_missing_zenoh_config_before_touching_the_bus(tmp_p
         f"zenoh_config = 'nowhere.json5' is not there; accepted: a Zenoh config file in {tmp_path}"
         in r.stderr
     )
+
+
+def test_the_daemon_refuses_a_service_file_that_is_not_utf8(tmp_path):
+    p = tmp_path / "service.yaml"
+    p.write_bytes(b"controller: hpfc\n# gr\xfc\xdfe\n")
+    r = _daemon_with(p)
+    assert r.returncode == 3 and "Traceback" not in r.stderr
+    want = f"config error: {p} is not UTF-8 at byte 21 (line 2: 0xfc); accepted: a readable UTF-8 YAML file"
+    assert want in r.stderr
+
+
+@pytest.mark.parametrize(
+    "make, problem",
+    [
+        (lambda p: p.mkdir(), "is a directory"),
+        (lambda p: None, "cannot be read (No such file or directory)"),
+        (lambda p: p.write_text("supervisor: {overrun_limit: 5\n"), "is not YAML (expected ',' or '}'"),
+    ],
+    ids=["directory", "missing", "not-yaml"],
+)
+def test_the_daemon_refuses_a_service_file_it_cannot_read(tmp_path, make, problem):
+    p = tmp_path / "service.yaml"
+    make(p)
+    r = _daemon_with(p)
+    assert r.returncode == 3 and "Traceback" not in r.stderr
+    assert f"config error: {p} {problem}" in r.stderr
+
+
+def test_the_daemon_refuses_a_zenoh_config_that_is_not_utf8(tmp_path):
+    (tmp_path / "service.yaml").write_text("zenoh_config: z.json5\n")
+    (tmp_path / "z.json5").write_bytes(b'{ mode: "peer" } // \xa9 2024\n')
+    r = _daemon_with(tmp_path / "service.yaml")
+    assert r.returncode == 3 and "Traceback" not in r.stderr
+    assert f"{tmp_path / 'z.json5'} is not UTF-8 at byte 20 (line 1: 0xa9)" in r.stderr

@@ -3,16 +3,24 @@ explicit tcp/127.0.0.1 endpoints)."""
 
 from __future__ import annotations
 
-import time
-
 import pytest
 import zenoh
 from bus_helpers import buses, supervised_lockstep
+from processes import wait_until
 
 from hpfc_hil.loopback import free_port
 from hpfc_hil.supervisor import Mode
 from hpfc_hil.telemetry import SAMPLE, PublisherThread, TelemetryQueue, decode
 from hpfc_hil.zenoh_io import TELEMETRY_KEY, CommandServer, NoDaemonError, command, session_config
+
+
+def _answers(client) -> bool:
+    """Whether the server answers a status query (which changes nothing)."""
+    try:
+        command(client, "status", timeout=0.5)
+    except NoDaemonError:
+        return False
+    return True
 
 
 @pytest.fixture
@@ -24,8 +32,8 @@ def daemon(robot, ctrl_cfg):
         server_session = zenoh.open(session_config(listen=[endpoint]))
         server = CommandServer(server_session, loop).start()
         client = zenoh.open(session_config(connect=[endpoint]))
-        time.sleep(0.3)  # let the client's session reach the daemon's
         try:
+            wait_until(lambda: _answers(client), 30, what=f"the command server to answer on {endpoint}")
             yield loop, server, client
         finally:
             server.close()
@@ -70,15 +78,17 @@ def test_telemetry_arrives_complete_and_decodes(daemon):
     loop, server, client = daemon
     got: list[bytes] = []
     sub = client.declare_subscriber(TELEMETRY_KEY, lambda s: got.append(bytes(s.payload.to_bytes())))
-    time.sleep(0.3)
+    probe = server.session.declare_publisher(TELEMETRY_KEY)  # matched once the subscriber reached it
+    try:
+        wait_until(lambda: probe.matching_status.matching, 30, what="the subscriber to reach the server")
+    finally:
+        probe.undeclare()
     loop.telemetry = TelemetryQueue()
     pub = PublisherThread(loop.telemetry, server.publish_telemetry).start()
     command(client, "position")
     loop.run(2000)
     pub.stop()
-    deadline = time.monotonic() + 5
-    while len(got) < 2000 and time.monotonic() < deadline:
-        time.sleep(0.05)
+    wait_until(lambda: len(got) >= 2000, 30, what="2000 telemetry samples")
     sub.undeclare()
     assert loop.telemetry.queued == loop.telemetry.published == 2000 and loop.telemetry.dropped == 0
     assert len(got) == 2000 and all(len(g) == SAMPLE.size for g in got)

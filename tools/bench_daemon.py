@@ -108,7 +108,14 @@ def run_one(policy: str, seconds: float, workdir: Path) -> dict:
     )
     time.sleep(3.0)
     daemon_cmd = [*PY, "daemon", "--interface", "udp_multicast", "--listen", endpoint]
-    daemon_cmd += ["--overrun-limit", "100000", "--missing-cycles", "1000"]  # measure, never fault
+    daemon_cmd += [
+        "--overrun-limit",
+        "100000",
+        "--missed-limit",
+        "100000",
+        "--missing-cycles",
+        "1000",
+    ]  # measure, never fault
     if prio:
         daemon_cmd += ["--fifo-priority", str(prio)]
     log_path = workdir / f"daemon-{policy}.log"

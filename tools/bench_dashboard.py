@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/bench_dashboard.py [--seconds 60] [--no-web]
 
-A publisher in another process puts one 116-byte sample per millisecond on Zenoh
+A publisher in another process puts one telemetry sample (120 bytes) per millisecond on Zenoh
 (``tcp/127.0.0.1``, paced on absolute CLOCK_MONOTONIC deadlines, as the daemon's
 publisher thread would) and records when it put each cycle. This process runs the
 bridge of ``hpfc dashboard`` — Zenoh subscriber → batches → ``send_columns`` — into a

@@ -58,7 +58,16 @@ def main() -> int:
             )
             time.sleep(3.0)
             daemon = [*PY, "daemon", "--interface", "udp_multicast", "--listen", endpoint]
-            daemon += ["--missing-cycles", "50", "--overrun-limit", "1000", "--fifo-priority", "80"]
+            daemon += [
+                "--missing-cycles",
+                "50",
+                "--overrun-limit",
+                "1000",
+                "--missed-limit",
+                "1000",
+                "--fifo-priority",
+                "80",
+            ]
             procs.append(subprocess.Popen(daemon, stderr=subprocess.DEVNULL, cwd=wd))
             for _ in range(60):
                 if cli(endpoint, "status")[0] == 0:

@@ -10,7 +10,8 @@ walks the dataclass fields, checks the incoming mapping and raises one
 * what is accepted.
 
 Kinds of error: unknown key, missing key, wrong type, non-finite number, number out of
-range, wrong vector length, value not among the choices.
+range, wrong vector length, value not among the choices; and for a file: cannot be read
+(missing, a directory, no permission), not UTF-8 (with the byte offset), not YAML.
 """
 
 from __future__ import annotations
@@ -30,6 +31,18 @@ import yaml
 T = TypeVar("T")
 
 
+class _NoValue:
+    """The type of :data:`NO_VALUE`."""
+
+    def __repr__(self) -> str:
+        return "<no value>"
+
+
+#: ``value`` of a :class:`ConfigError` about a whole file (unreadable, not UTF-8, not
+#: YAML): the message then reads ``PATH problem; accepted: ...`` without ``= value``.
+NO_VALUE: Any = _NoValue()
+
+
 class ConfigError(ValueError):
     """A configuration value is wrong; the message names the key path, the value and
     the accepted range."""
@@ -39,7 +52,8 @@ class ConfigError(ValueError):
         self.value = value
         self.accepted = accepted
         self.problem = problem
-        super().__init__(f"{path or '<root>'} = {value!r} {problem}; accepted: {accepted}")
+        shown = "" if value is NO_VALUE else f" = {value!r}"
+        super().__init__(f"{path or '<root>'}{shown} {problem}; accepted: {accepted}")
 
 
 @dataclass(frozen=True)
@@ -275,23 +289,109 @@ _Loader.add_implicit_resolver(
 )
 
 
+def field_bounds(cls: type, name: str) -> Bounds:
+    """The :class:`Bounds` that field ``name`` of config dataclass ``cls`` declares (for
+    a vector: those of each element), so that other checks can use exactly the same range."""
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            return f.metadata.get("bounds", Bounds())
+    raise KeyError(f"{cls.__name__} has no field {name!r}")  # programming error
+
+
+#: the Zenoh endpoints accepted by the command line, in words (the ``accepted`` of errors)
+ENDPOINT_FORMS = (
+    "a Zenoh endpoint tcp/HOST:PORT, tls/HOST:PORT, quic/HOST:PORT or udp/HOST:PORT "
+    "(HOST a name, an IPv4 address or [IPv6]; PORT 1-65535), or unixsock-stream/PATH; "
+    "e.g. tcp/127.0.0.1:7447"
+)
+_HOST_PORT_PROTOCOLS = ("tcp", "tls", "quic", "udp")
+_HOST_PORT = re.compile(
+    r"^(?:\[[0-9A-Fa-f:.]+(?:%[\w.-]+)?\]|[A-Za-z0-9](?:[A-Za-z0-9._-]*[A-Za-z0-9])?):(?P<port>[0-9]+)$"
+)
+
+
+def endpoint_problem(text: str) -> str | None:
+    """What is wrong with Zenoh endpoint ``text`` (``None``: nothing), as the
+    ``problem`` part of an error; the accepted forms are :data:`ENDPOINT_FORMS`.
+
+    ``PROTOCOL/ADDRESS[?metadata][#config]``: PROTOCOL is tcp, tls, quic or udp with
+    ADDRESS ``HOST:PORT``, or unixsock-stream with a socket path.
+    """
+    protocol, slash, rest = text.partition("/")
+    if not slash:
+        return "is not of the form PROTOCOL/ADDRESS"
+    address = re.split(r"[?#]", rest, maxsplit=1)[0]
+    if protocol == "unixsock-stream":
+        return None if address.strip() else "has no socket path"
+    if protocol not in _HOST_PORT_PROTOCOLS:
+        return f"has an unknown protocol ({protocol!r})"
+    m = _HOST_PORT.match(address)
+    if m is None:
+        return "has no HOST:PORT address"
+    if not 1 <= int(m["port"]) <= 65535:
+        return f"has a port out of range ({m['port']})"
+    return None
+
+
 def parse_yaml(text: str) -> Any:
     """Parse YAML text with :class:`_Loader`."""
     return yaml.load(text, Loader=_Loader)  # _Loader is a SafeLoader
 
 
-def load_yaml(path: str | Path, cls: type[T]) -> T:
-    """Read ``path`` and build ``cls`` from it; errors name the file."""
+def read_text(path: str | Path, what: str = "a readable UTF-8 text file") -> str:
+    """The text of ``path`` decoded as UTF-8.
+
+    Raises :class:`ConfigError` naming the file when it cannot be read (missing, a
+    directory, no permission) or is not UTF-8 (with the byte offset of the first bad
+    byte, counted from 0, and its line); ``what`` is the ``accepted`` part of the error.
+    """
     p = Path(path)
+    if p.is_dir():
+        raise ConfigError(str(p), NO_VALUE, what, "is a directory")
     try:
-        text = p.read_text(encoding="utf-8")
+        data = p.read_bytes()
     except OSError as e:
-        raise ConfigError(str(p), None, "a readable YAML file", f"cannot be read ({e.strerror})") from None
+        raise ConfigError(str(p), NO_VALUE, what, f"cannot be read ({e.strerror or e})") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data.count(b"\n", 0, e.start) + 1
+        raise ConfigError(
+            str(p),
+            NO_VALUE,
+            what,
+            f"is not UTF-8 at byte {e.start} (line {line}: 0x{data[e.start]:02x})",
+        ) from None
+
+
+def _yaml_problem(e: yaml.YAMLError) -> str:
+    """One line for a YAML error: what is wrong and where (line, column from 1)."""
+    if isinstance(e, yaml.MarkedYAMLError) and e.problem_mark is not None:
+        m = e.problem_mark
+        return f"{e.problem or e.context} at line {m.line + 1}, column {m.column + 1}"
+    return " ".join(str(e).split())
+
+
+def load_yaml(path: str | Path, cls: type[T]) -> T:
+    """Read ``path`` and build ``cls`` from it.
+
+    Every problem is a :class:`ConfigError` naming the file: cannot be read, is a
+    directory, not UTF-8 (byte offset), not YAML (line and column), empty, and then the key
+    path, value and accepted range of the first bad value.
+    """
+    p = Path(path)
+    text = read_text(p, "a readable UTF-8 YAML file")
     try:
         data = parse_yaml(text)
     except yaml.YAMLError as e:
-        raise ConfigError(str(p), None, "valid YAML", f"does not parse ({e})") from None
+        raise ConfigError(str(p), NO_VALUE, "a YAML mapping", f"is not YAML ({_yaml_problem(e)})") from None
+    except RecursionError:
+        raise ConfigError(str(p), NO_VALUE, "a YAML mapping", "is not YAML (nested too deeply)") from None
+    if data is None:  # nothing but comments or blanks
+        keys = ", ".join(f.name for f in dataclasses.fields(cls))  # type: ignore[arg-type]
+        raise ConfigError(str(p), NO_VALUE, f"a YAML mapping with keys {keys}", "is empty")
     try:
         return build(cls, data)
     except ConfigError as e:
-        raise ConfigError(f"{p.name}: {e.path}", e.value, e.accepted, e.problem) from None
+        where = f"{p.name}: {e.path}" if e.path else p.name
+        raise ConfigError(where, e.value, e.accepted, e.problem) from None

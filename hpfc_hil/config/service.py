@@ -49,6 +49,18 @@ class SupervisorLimits:
     settle_cycles: int = number(ge=1, le=100_000, default=200, doc="settled cycles before force mode")
     torque_rate_limit: float = number(ge=0.0, le=1000.0, default=0.0, doc="max |Δτ| per cycle [N m]; 0 off")
     overrun_limit: int = number(ge=1, le=100_000, default=5, doc="consecutive overruns → fault")
+    missed_limit: int = number(
+        ge=1, le=100_000, default=5, doc="deadlines missed in one stall (skipped by the clock) → fault"
+    )
+    overrun_clear_cycles: int = number(
+        ge=1,
+        le=1_000_000,
+        default=100,
+        doc="on-time cycles in a row after which an overrun fault's cause is gone",
+    )
+    request_queue: int = number(
+        ge=1, le=1000, default=16, doc="requests waiting for a cycle boundary; full → busy"
+    )
     fault_reaction: str = choice("zero_torque", "quick_stop", default="zero_torque")
     quick_stop_damping: tuple[float, ...] = vector(
         3, ge=0.0, le=1000.0, default=(25.0, 15.0, 8.0), doc="D of the quick stop [N m s/rad]"
@@ -74,6 +86,7 @@ class ServiceConfig:
         default="zenoh.json5", doc="Zenoh config file; relative: from the service file's directory"
     )
     fault_dir: str = text(default="runs/faults", doc="where the ring of the last cycles goes on a fault")
+    fault_dumps_keep: int = number(ge=1, le=10_000, default=20, doc="newest fault dumps kept in fault_dir")
     realtime: RealtimeSettings = field(default_factory=RealtimeSettings)
     supervisor: SupervisorLimits = field(default_factory=SupervisorLimits)
 

@@ -7,7 +7,7 @@ Inputs:
   reference mode is shown instead (joint → ``position``, workspace → ``hold``, force →
   ``force``); its pose is the forward kinematics of the measured q; it has no loop timing
   (shown as 0);
-* a raw telemetry file (``.bin``: concatenated 116-byte samples, as ``hpfc dashboard
+* a raw telemetry file (``.bin``: concatenated samples of ``telemetry.SAMPLE.size`` bytes, as ``hpfc dashboard
   --record-raw`` writes them from a live stream).
 """
 

@@ -22,8 +22,21 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hpfc_hil.config import default_config_dir
-from hpfc_hil.config.schema import ConfigError, choice, load_yaml, number, text, vector
+from hpfc_hil.config.controller import PfcConfig
+from hpfc_hil.config.schema import (
+    NO_VALUE,
+    ConfigError,
+    choice,
+    field_bounds,
+    load_yaml,
+    number,
+    text,
+    vector,
+)
 from sim_bus.scenario import PushCfg
+
+#: a run's T_ref is checked against exactly controller.yaml's range for pfc.t_ref
+_T_REF = field_bounds(PfcConfig, "t_ref")
 
 
 @dataclass(frozen=True)
@@ -58,7 +71,9 @@ class RunCfg:
     controller: str = choice("proposed", "hpfc", "drac")
     fx: float = number(gt=0.0, le=50.0, doc="F_x^ref [N]")
     gain_set: str = choice("2N", "5N", default="2N")
-    t_ref: tuple[float, ...] = vector(3, ge=0.01, le=60.0, default=(1.0, 1.0, 1.0))
+    t_ref: tuple[float, ...] = vector(
+        3, ge=_T_REF.ge, gt=_T_REF.gt, le=_T_REF.le, lt=_T_REF.lt, default=(1.0, 1.0, 1.0)
+    )
     torque_limits: tuple[float, ...] = vector(None, min_length=0, ge=0.01, le=1e4, default=())
     paper: str = text(default="", doc="key of the paper's numbers to compare with")
     #: external forces on this run (IV-C); times count from the start of the second phase
@@ -93,12 +108,27 @@ class ExperimentCfg:
 
 
 def scenario_dir() -> Path:
+    """``scenarios/`` in the config dir."""
     return default_config_dir() / "scenarios"
 
 
 def load_experiment(name_or_path: str | Path) -> ExperimentCfg:
-    """``iv_b`` (a file in config/scenarios/) or a path to a YAML file."""
+    """``iv_b`` (a file in config/scenarios/) or a path to a YAML file.
+
+    Raises :class:`ConfigError` for a name with no file (listing the names there), and
+    as :func:`~hpfc_hil.config.schema.load_yaml` for a file that cannot be read, is not
+    UTF-8 or YAML, or has a bad value.
+    """
     p = Path(name_or_path)
     if not p.suffix:
-        p = scenario_dir() / f"{p.name}.yaml"
+        d = scenario_dir()
+        p = d / f"{p.name}.yaml"
+        if not p.exists():
+            names = ", ".join(sorted(f.stem for f in d.glob("*.yaml"))) or "none there"
+            raise ConfigError(
+                f"scenario {str(name_or_path)!r}",
+                NO_VALUE,
+                f"a scenario name in {d} ({names}) or a path to a YAML file",
+                "is not there",
+            )
     return load_yaml(p, ExperimentCfg)
