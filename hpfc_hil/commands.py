@@ -121,9 +121,7 @@ def handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
         return _handle(loop, name, payload)
     except Exception as e:  # a bug of ours: the client still gets an answer
         log.exception("command %r: internal error", name)
-        return _err(
-            f"{name}: internal error ({type(e).__name__}: {str(e)[:200]}); see the daemon's log"
-        )
+        return _err(f"{name}: internal error ({type(e).__name__}: {str(e)[:200]}); see the daemon's log")
 
 
 def _handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
