@@ -64,7 +64,11 @@ class _ExitError(Exception):
 def _number(name: str, lo: float, hi: float, lo_open: bool = True, hi_open: bool = False, unit: str = ""):
     """argparse type: a finite number in (lo, hi] (``lo_open``/``hi_open`` choose the
     brackets); the error names the value, what is wrong with it and the range."""
-    accepted = f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+    accepted = (
+        "a finite number"
+        if (lo, hi) == (-math.inf, math.inf)
+        else f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+    )
     accepted += f" {unit}" if unit else ""
 
     def parse(text: str) -> float:
@@ -93,19 +97,7 @@ def _bounded(name: str, b: Bounds, unit: str = ""):
 
 def _finite(name: str):
     """argparse type: any finite number (the daemon checks the range it accepts)."""
-
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{name} = {text!r} is not a number; accepted: a finite number"
-            ) from None
-        if not math.isfinite(v):
-            raise argparse.ArgumentTypeError(f"{name} = {text!r} is not finite; accepted: a finite number")
-        return v
-
-    return parse
+    return _number(name, -math.inf, math.inf, lo_open=True, hi_open=True)
 
 
 def _endpoint(name: str):

@@ -11,7 +11,7 @@ from contextlib import ExitStack, contextmanager
 
 import can
 import pytest
-from bus_helpers import bring_up, buses, channel, emulator
+from bus_helpers import bring_up, buses, channel, emulator, served
 from canopen.sdo.exceptions import SdoAbortedError
 
 from drivers import cia402 as ds
@@ -211,17 +211,6 @@ def without_error_code(emu: ArmEmulator) -> None:
             return _served(index, subindex, check_readable)
 
         d.store.get_data = get_data  # type: ignore[method-assign]
-
-
-@contextmanager
-def served(emu: ArmEmulator) -> Iterator[None]:
-    """The emulator answers SDOs from a thread (bring-up blocks on each response)."""
-    th = emu.start_thread()
-    try:
-        yield
-    finally:
-        emu.stop()
-        th.join()
 
 
 @contextmanager

@@ -7,12 +7,11 @@ from __future__ import annotations
 
 import logging
 import struct
-from collections.abc import Iterator
 from contextlib import contextmanager
 
 import can
 import pytest
-from bus_helpers import buses, emulator
+from bus_helpers import buses, emulator, served
 from canopen.sdo.exceptions import SdoAbortedError
 
 from drivers import cia402 as ds
@@ -20,7 +19,7 @@ from drivers.arm_io import ArmIO
 from drivers.bring_up import Master
 from drivers.bus_config import load_bus
 from drivers.shutdown import disable_drives
-from sim_bus.emulator import NMT_STOPPED, ArmEmulator
+from sim_bus.emulator import NMT_STOPPED
 from sim_bus.faults import FaultPlan, NodeWindow, Window
 from sim_bus.object_store import ABORT_STATE
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
@@ -32,16 +31,6 @@ READ_SW = struct.pack("<BHB4x", 0x40, 0x6041, 0)
 @pytest.fixture
 def cfg():
     return load_bus()
-
-
-@contextmanager
-def served(emu: ArmEmulator) -> Iterator[None]:
-    th = emu.start_thread()
-    try:
-        yield
-    finally:
-        emu.stop()
-        th.join()
 
 
 @contextmanager
