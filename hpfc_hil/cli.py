@@ -232,7 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--missed-limit",
         type=int,
         default=None,
-        help="deadlines missed in one stall that fault the loop (service.yaml; at least 50 with --sim)",
+        help="deadlines missed in one stall that fault the loop (service.yaml; 100000 with --sim, "
+        "whose emulated arm stalls with the loop: a stall is counted there, not faulted)",
     )
     dm.add_argument(
         "--missing-cycles",
@@ -548,8 +549,9 @@ def service_config(args: argparse.Namespace):
             d["supervisor"]["overrun_limit"] = max(1000, d["supervisor"]["overrun_limit"])
         if args.missing_cycles is None:
             d["supervisor"]["missing_cycles"] = max(50, d["supervisor"]["missing_cycles"])
-        if args.missed_limit is None:
-            d["supervisor"]["missed_limit"] = max(50, d["supervisor"]["missed_limit"])
+        if args.missed_limit is None:  # the emulated arm stalls with the loop (its time is SYNCs):
+            d["supervisor"]["missed_limit"] = 100_000  # a stall is counted, not faulted
+
         # the in-process emulator's own stalls make long on-time runs rare on a busy machine
         d["supervisor"]["overrun_clear_cycles"] = min(10, d["supervisor"]["overrun_clear_cycles"])
     try:

@@ -2,8 +2,13 @@
 commands and publish telemetry over Zenoh, and talk to systemd.
 
 * ``--sim``: the emulated arm (PyBullet behind emulated CiA 402 drives and load cell) in
-  this process, on a python-can virtual bus, served by its own thread — the embedded
-  default for trying the daemon without hardware. Otherwise the bus of ``bus.yaml``.
+  this process, on a python-can virtual bus — the embedded default for trying the daemon
+  without hardware. A thread serves its SDOs while the bus is brought up, recovered or
+  shut down; in cyclic operation the loop itself lets it answer right after each SYNC, as
+  the lockstep runs do, so its TPDOs never wait for a second thread to get the CPU and
+  the GIL (on a loaded machine that wait made whole bursts of TPDOs "missing"). What the
+  TPDO timeout path faces on a real bus is tested with the emulator in another process.
+  Otherwise the bus of ``bus.yaml``.
 * systemd: READY=1 once the drives are in *operation enabled*; STATUS= with the mode;
   WATCHDOG=1 while the loop completes cycles — in fault too: the watchdog means "the loop
   is alive", and a fault is the supervisor's to handle (zero torque, fault dump, explicit
@@ -44,6 +49,8 @@ import re
 import signal
 import threading
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -92,16 +99,19 @@ def _zenoh_message(e: Exception) -> str:
     return re.sub(r" at /\S+?\.rs:\d+\.?", "", str(e)).strip() or type(e).__name__
 
 
-def _safe_shutdown(master: Master, io: ArmIO | None, cfg: BusConfig, why: str) -> bool:
+def _safe_shutdown(
+    master: Master, io: ArmIO | None, cfg: BusConfig, why: str, serving: Callable = nullcontext
+) -> bool:
     """Zero torque, drives disabled and read back, NMT stop; log what each drive was left
-    in. True if every drive answered in a state with its power stage off."""
+    in. True if every drive answered in a state with its power stage off. ``serving``:
+    what must run while SDOs are answered (--sim: the emulator's thread)."""
     if io is not None:
         try:
             io.write((0.0, 0.0, 0.0))
         except Exception as e:  # the bus may be what failed
             log.error("zero torque not sent (%s): %s", why, e)
     try:
-        with master:
+        with serving(), master:
             states = disable_drives(master, cfg)
     except Exception as e:
         log.error("drives not disabled (%s): %s", why, e)
@@ -110,7 +120,7 @@ def _safe_shutdown(master: Master, io: ArmIO | None, cfg: BusConfig, why: str) -
 
 
 class _Sim:
-    """--sim: the emulated arm in this process on a virtual bus, served by a thread."""
+    """--sim: the emulated arm in this process on a virtual bus (module docstring)."""
 
     def __init__(
         self, robot: RobotConfig, ctrl_cfg: ControllerConfig, bus_cfg: BusConfig, opts: DaemonOptions
@@ -129,11 +139,19 @@ class _Sim:
         )
         self.emu = ArmEmulator(self.ebus, bus_cfg, self.plant)
         self.emu.power_on()
-        self.thread = self.emu.start_thread()
+
+    @contextmanager
+    def serving(self) -> Iterator[None]:
+        """The emulator answers from a thread of its own while the block runs (SDO
+        exchanges block on each answer); the bus has one reader again after it."""
+        th = self.emu.start_thread()
+        try:
+            yield
+        finally:
+            self.emu.stop()
+            th.join(timeout=5)
 
     def close(self) -> None:
-        self.emu.stop()
-        self.thread.join(timeout=5)
         self.ebus.shutdown()
         self.plant.close()
 
@@ -183,7 +201,7 @@ def _run_with_session(
             sim.close()
         return EXIT_BUS
     try:
-        return _run_on_bus(robot, ctrl_cfg, bus_cfg, opts, session, bus)
+        return _run_on_bus(robot, ctrl_cfg, bus_cfg, opts, session, bus, sim)
     finally:
         bus.shutdown()
         if sim is not None:
@@ -197,19 +215,21 @@ def _run_on_bus(
     opts: DaemonOptions,
     session,
     bus: can.BusABC,
+    sim: _Sim | None,
 ) -> int:
     svc = opts.service
     master = Master(bus, bus_cfg)
+    serving = sim.serving if sim is not None else nullcontext
     try:
-        with master:
+        with serving(), master:
             report = master.bring_up()
     except BringUpError as e:
         log.error("bring-up failed: %s", e)
-        _safe_shutdown(master, None, bus_cfg, "bring-up failed")  # some drives may be enabled
+        _safe_shutdown(master, None, bus_cfg, "bring-up failed", serving)  # some drives may be enabled
         return EXIT_BUS
     except (OSError, can.CanError) as e:
         log.error("bring-up failed: the bus: %s", e)
-        _safe_shutdown(master, None, bus_cfg, "bring-up failed")
+        _safe_shutdown(master, None, bus_cfg, "bring-up failed", serving)
         return EXIT_BUS
     log.debug("bring-up: %s", report)
     notifier = Notifier()
@@ -220,11 +240,14 @@ def _run_on_bus(
     try:
         q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
         sup = Supervisor(robot, q0, svc.supervisor)
+        clock = RealTimeClock(read_timeout=svc.realtime.read_timeout_us * 1e-6)
+        if sim is not None:
+            clock.pump = sim.emu.service  # the emulator answers on this thread, right after SYNC
         loop = ControlLoop(
             io,
             make_controller(svc.controller, robot, ctrl_cfg, svc.gain_set),
             sup,
-            RealTimeClock(read_timeout=svc.realtime.read_timeout_us * 1e-6),
+            clock,
             fault_dir=Path(svc.fault_dir),
             fault_dumps_keep=svc.fault_dumps_keep,
         )
@@ -255,7 +278,7 @@ def _run_on_bus(
             job = slot.take()
             if job is not None:  # between two cycles, on this thread
                 notifier.notify(WATCHDOG=1)
-                slot.finish(job, recover(loop, master))
+                slot.finish(job, recover(loop, master, sdo_context=serving))
                 notifier.notify(WATCHDOG=1)
             if sup.mode != last_mode or k % 1000 == 0:
                 last_mode = sup.mode
@@ -263,7 +286,7 @@ def _run_on_bus(
                     STATUS=f"mode {sup.mode.value}" + (f": {sup.fault_reason}" if sup.fault_reason else "")
                 )
         notifier.notify(STOPPING=1, STATUS="stopping: torque off, drives disabled")
-        ok = _safe_shutdown(master, io, bus_cfg, "stop")
+        ok = _safe_shutdown(master, io, bus_cfg, "stop", serving)
         log.info(
             "daemon stopped after %d cycles (%d overruns, %d deadlines missed in %d stalls)%s",
             loop.stats.cycles,
@@ -276,7 +299,7 @@ def _run_on_bus(
     except Exception:
         log.exception("internal error after the drives were enabled: zero torque, disabling the drives")
         notifier.notify(STOPPING=1, STATUS="internal error: torque off, drives disabled")
-        _safe_shutdown(master, io, bus_cfg, "internal error")
+        _safe_shutdown(master, io, bus_cfg, "internal error", serving)
         return EXIT_INTERNAL
     finally:
         if publisher is not None:

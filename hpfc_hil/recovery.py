@@ -25,6 +25,7 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 
 from drivers import cia402 as ds
@@ -82,8 +83,16 @@ def needs_bus_recovery(loop: ControlLoop) -> bool:
     )
 
 
-def recover(loop: ControlLoop, master: Master, settle: int = 50, bring_up: Callable | None = None) -> dict:
-    """Steps 1–5 above, on the loop's thread; returns the command reply ``{ok, error}``."""
+def recover(
+    loop: ControlLoop,
+    master: Master,
+    settle: int = 50,
+    bring_up: Callable | None = None,
+    sdo_context: Callable[[], AbstractContextManager] = nullcontext,
+) -> dict:
+    """Steps 1–5 above, on the loop's thread; returns the command reply ``{ok, error}``.
+    ``sdo_context``: what must run while steps 1–2 exchange SDOs (``hpfc daemon --sim``:
+    the in-process emulator's thread; the loop pumps it itself in cyclic operation)."""
     sup = loop.supervisor
     if sup.mode != Mode.FAULT:
         return {"ok": False, "error": f"fault_reset: mode is {sup.mode.value}, not fault"}
@@ -92,7 +101,7 @@ def recover(loop: ControlLoop, master: Master, settle: int = 50, bring_up: Calla
     cause = "; ".join(sup.causes) or sup.fault_reason
     log.warning("fault reset with bus recovery (fault: %s)", sup.fault_reason)
     try:
-        with master:
+        with sdo_context(), master:
             last = loop.last_reading
             for d, sw in zip(master.cfg.drives, last.statusword if last else (0, 0, 0), strict=True):
                 if ds.decode_statusword(sw) in (ds.State.FAULT, ds.State.FAULT_REACTION_ACTIVE):

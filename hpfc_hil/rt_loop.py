@@ -19,15 +19,19 @@ deadlines that passed are skipped, counted as *missed* (status ``missed``, telem
 SYNCs with no period between them would break what the observer assumes (T_s between
 samples) and what the drives expect.
 
-What the controller is told about a gap of m skipped deadlines
-(:meth:`hpfc_hil.control.base.IdobAccelerationController.skipped`): the drives held the
-last target torque through the gap (CST: no SYNC, no new set point), so the observer is
-propagated m periods open-loop with that torque — exactly what its model says happened —
-before the next measurement corrects it. The PFC and the force law need nothing: they
-are recomputed from the estimate every cycle and keep no time of their own. A gap of
-``missed_limit`` or more deadlines is a fault (zero torque, whatever the reaction); the
-observer is then reset to the measured pose instead of being propagated through a gap
-its model cannot bridge. The supervisor's overrun cause stays until
+What the controller is told about a gap of m skipped deadlines: nothing, while m is
+below ``missed_limit``. The next cycle is one observer step after the last, as on the
+emulator (its time is SYNCs: in a gap the emulated arm does not move, so this is exact
+there). On hardware the arm moved under the held torque for m periods; that motion,
+at most ½ (τ_max/J_n)(4 T_s)² ≈ 2e-4 rad for m ≤ 4, is taken by the observer for a
+disturbance and decays with its poles (−40 … −48 s⁻¹). Propagating the observer
+through the gap instead (exact for hardware) was tried and dropped: on the SYNC-timed
+emulator every gap then injected a motion that did not happen, and with the thousands
+of stalls of a loaded VM the estimate ran away (the arm left the workspace in
+``hpfc daemon --sim`` with two busy processes). The PFC and the force law keep no time
+of their own. A gap of ``missed_limit`` or more deadlines is a fault (zero torque,
+whatever the reaction), and the observer is reset to the measured pose rather than
+carried across a gap its model cannot bridge. The supervisor's overrun cause stays until
 ``overrun_clear_cycles`` cycles in a row were on time, then ``fault-reset`` works.
 
 :func:`apply_realtime` asks for SCHED_FIFO, CPU affinity and ``mlockall``; each is refused
@@ -285,20 +289,18 @@ class ControlLoop:
         designs, self.pending_pfc = self.pending_pfc, None
         if designs is not None:
             self.controller.use_designs(designs)  # type: ignore[attr-defined]  # made by the command
-        bridged = 0 < missed < sup.limits.missed_limit
+        too_long = missed >= sup.limits.missed_limit
         if missed:
             s.missed += missed
             s.stalls += 1
             s.max_missed = max(s.max_missed, missed)
-            if bridged:
-                self.controller.skipped(missed)
-            else:  # short stalls are only counted: a log line per stall would add to the load
+            if too_long:  # short stalls are only counted: a log line each would add to the load
                 log.warning("stall: %d deadlines missed before cycle %d", missed, s.cycles + 1)
         io.sync()
         if self.clock.pump is not None:
             self.clock.pump()
         r = self.last_reading = io.read(self.clock.read_timeout)
-        if missed and not bridged:  # too long to bridge: the supervisor faults this cycle
+        if too_long:  # the supervisor faults this cycle; start the observer from here
             self.controller.reset(r.q)
         cmd = self.controller.update(Measurement(r.q, r.force), refs)
         drive_fault = tuple(

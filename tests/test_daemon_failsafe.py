@@ -155,7 +155,18 @@ def test_a_stall_faults_the_loop_which_keeps_the_watchdog_fed_and_recovers_by_fa
         srv.bind(sock_path)
         srv.settimeout(0.2)
         env = {**os.environ, "NOTIFY_SOCKET": sock_path, "WATCHDOG_USEC": "200000", "WATCHDOG_PID": ""}
-        d = procs.hpfc("daemon", "--sim", "--config", str(cfg), "--listen", endpoint, cwd=tmp_path, env=env)
+        d = procs.hpfc(
+            "daemon",
+            "--sim",
+            "--config",
+            str(cfg),
+            "--missed-limit",
+            "50",
+            "--listen",
+            endpoint,
+            cwd=tmp_path,
+            env=env,
+        )
         msgs: list[str] = []
 
         def got(text: str) -> bool:

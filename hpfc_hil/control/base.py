@@ -29,9 +29,6 @@ class Controller(Protocol):
     def torque_applied(self, tau: Vec3) -> None:
         """Tell the controller the torque really sent this cycle, if it differs."""
 
-    def skipped(self, periods: int) -> None:
-        """``periods`` sample periods passed with no cycle (the loop's clock skipped them)."""
-
 
 class IdobAccelerationController:
     """Base: IDOB + low-pass in, τ = sat(J_n q̈^ref + τ̂_d) out, observer fed sat(τ)."""
@@ -65,15 +62,6 @@ class IdobAccelerationController:
         if delta != (0.0, 0.0, 0.0):
             self.observer.adjust_input(delta)
             self._last_tau = (tau[0], tau[1], tau[2])
-
-    def skipped(self, periods: int) -> None:
-        """The loop skipped ``periods`` deadlines (a stall): no SYNC went out, so the
-        drives held the last target torque that long. Propagate the observer's model
-        through the gap with that torque (no measurement came), so that the next
-        correction sees only what the model does not explain. The force low-pass is left
-        as it is (no new sample came). See :mod:`hpfc_hil.rt_loop` for why this is safe."""
-        for _ in range(periods):
-            self.observer.predict(self._last_tau)
 
     def force_gain(self, fx_ref: float) -> float:
         """K_f = 10 F_x^ref (configurable rule), eq. (13)."""
