@@ -41,3 +41,23 @@ def procs():
 def pytest_sessionfinish(session, exitstatus):
     """Fail the run if anything started through tests/processes.py is still alive."""
     processes.finish_session(session)
+
+
+#: skip reasons that mean "this machine lacks what CI must have": under CI=true such a
+#: skip fails the test (a developer's machine may still skip); vcan0 is not among them —
+#: the CI kernel has no vcan module
+CI_REQUIRED = ("private network namespace", "systemd-analyze", "Chromium")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Under CI=true, a test that skips for want of the namespace, systemd-analyze or
+    Chromium fails the run with the reason, instead of passing silently."""
+    outcome = yield
+    rep = outcome.get_result()
+    if not os.environ.get("CI") or not rep.skipped or rep.when not in ("setup", "call"):
+        return
+    reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
+    if any(k in reason for k in CI_REQUIRED):
+        rep.outcome = "failed"
+        rep.longrepr = f"CI=true: this test must run in CI but would skip: {reason}"
