@@ -14,7 +14,8 @@ changes. Served over Zenoh as ``hpfc/cmd/<name>`` (see :mod:`hpfc_hil.zenoh_io`)
 | fault_reset | — | fault → idle, once the cause is gone (after a bus fault: bring-up again first) |
 
 A command that is refused changes nothing, and its ``error`` says what was wrong and what
-is accepted. Accepted requests take effect at the next cycle boundary.
+is accepted. Accepted requests take effect at the next cycle boundary; the reply of a
+request for the supervisor carries ``cycle``, the loop's cycle count when it was accepted.
 
 Every payload gets a reply, whatever it holds: a payload over :data:`MAX_PAYLOAD` bytes,
 one that is not UTF-8 or nests too deep, a number too large for a float, and any
@@ -162,7 +163,9 @@ def _handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
     if name == "fault_reset" and slot is not None and needs_bus_recovery(loop):
         return slot.request()  # the loop thread brings the bus up again, then resets
     v = sup.submit(req)
-    return {"ok": True} if v.ok else _err(v.error)
+    # the loop's cycle count when the request was accepted: it takes effect at the next
+    # boundary, so a client can measure the latency in cycles from telemetry
+    return {"ok": True, "cycle": loop.stats.cycles} if v.ok else _err(v.error)
 
 
 def status(loop) -> dict[str, Any]:

@@ -257,3 +257,74 @@ def test_a_port_taken_leaves_the_emulated_drives_untouched(procs, tmp_path):
     log = sim.stderr_text
     assert "emulator stopped after 0 SYNCs" in log, log
     assert "operation enabled" not in log.split("drive states at exit:")[-1], log
+
+
+def test_stop_over_zenoh_amid_10000_requests_is_applied_within_2_cycles(procs, tmp_path):
+    """Three clients flood the daemon with 10 000 joint references between them; half-way
+    a fourth sends stop. The stop's reply names the cycle it was accepted in; telemetry
+    shows STOPPED at most 2 cycles later, and the references that keep coming after it
+    are refused (the arm stays stopped)."""
+    import threading  # noqa: PLC0415
+
+    import zenoh  # noqa: PLC0415
+
+    from hpfc_hil.telemetry import decode  # noqa: PLC0415
+    from hpfc_hil.zenoh_io import TELEMETRY_KEY, command, session_config  # noqa: PLC0415
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    d = procs.hpfc("daemon", "--sim", "--listen", endpoint, cwd=tmp_path)
+    wait_until(
+        lambda: _cli("status", endpoint=endpoint)[1].get("mode") == "idle",
+        START,
+        what=f"idle\n{d.log(tail=20)}",
+    )
+    samples: list[tuple[int, str]] = []
+    session = zenoh.open(session_config(connect=[endpoint]))
+    try:
+
+        def keep(sample) -> None:
+            x = decode(bytes(sample.payload.to_bytes()))
+            samples.append((x.cycle, x.mode))
+
+        session.declare_subscriber(TELEMETRY_KEY, keep)
+        assert command(session, "position", timeout=10)["ok"]
+        sent = [0]
+        verdicts: list[bool] = []
+        lock = threading.Lock()
+
+        def flood() -> None:
+            while True:
+                with lock:
+                    if sent[0] >= 10_000:
+                        return
+                    sent[0] += 1
+                    k = sent[0]
+                r = command(session, "ref_joint", {"q": [0.9, -1.2 - 1e-5 * (k % 100), 0.9]}, timeout=10)
+                verdicts.append(r["ok"])
+
+        threads = [threading.Thread(target=flood) for _ in range(3)]
+        for t in threads:
+            t.start()
+        wait_until(lambda: sent[0] >= 5000, 300, what="5000 requests sent")
+        stop_session = zenoh.open(session_config(connect=[endpoint]))
+        try:
+            r = command(stop_session, "stop", timeout=10)
+        finally:
+            stop_session.close()
+        assert r["ok"], r
+        for t in threads:
+            t.join(300)
+        assert not any(t.is_alive() for t in threads)
+        stopped = wait_until(
+            lambda: next((c for c, m in list(samples) if m == "stopped"), None),
+            30,
+            what="STOPPED in telemetry",
+        )
+        assert r["cycle"] < stopped <= r["cycle"] + 2, (r, stopped)
+        after = [m for c, m in list(samples) if c >= stopped]
+        assert after and set(after) == {"stopped"}
+        assert verdicts.count(True) > 0 and verdicts.count(False) > 0  # accepted before, refused after
+    finally:
+        session.close()
+    d.signal(signal.SIGTERM)
+    assert d.wait(60) == 0

@@ -75,11 +75,11 @@ def test_fault_reset_brings_a_restarted_arm_up_again(robot, ctrl_cfg):
         assert replies == [{"ok": True}] and sup.mode == Mode.IDLE
         assert emu2.stats.syncs > 0
 
-        assert commands.handle(loop, "position", b"") == {"ok": True}
+        assert commands.handle(loop, "position", b"")["ok"] is True
         loop.run(3000)
         assert sup.mode == Mode.POSITION
         assert np.max(np.abs(loop.ring.last("q") - np.array(q0))) < 2e-3  # reached q0_ref again
-        assert commands.handle(loop, "force_on", b'{"fx": 2.0}') == {"ok": True}  # settled: force allowed
+        assert commands.handle(loop, "force_on", b'{"fx": 2.0}')["ok"] is True  # settled: force allowed
 
 
 def test_a_fault_without_a_bus_cause_is_the_supervisors_alone(robot, ctrl_cfg):
@@ -101,6 +101,6 @@ def test_a_fault_without_a_bus_cause_is_the_supervisors_alone(robot, ctrl_cfg):
         sup._fault("test fault", frozenset({"collision"}))  # as a collision would
         loop.run(1)
         assert not needs_bus_recovery(loop)  # drives enabled, TPDOs fresh
-        assert commands.handle(loop, "fault_reset", b"") == {"ok": True}  # no slot hand-over needed
+        assert commands.handle(loop, "fault_reset", b"")["ok"] is True  # no slot hand-over needed
         loop.run(1)
         assert sup.mode == Mode.IDLE
