@@ -7,13 +7,15 @@ the force curve in orange, and plot panels (not a blank or a loading page)."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from bus_helpers import lockstep_telemetry
 from matplotlib import image
 
 from drivers.bus_open import only_loopback
-from hpfc_hil.dashboard.browser import find_chromium, screenshot
+from hpfc_hil.dashboard.browser import HeadlessChromium, find_chromium
 from hpfc_hil.dashboard.columns import ARM_BLUE, ORANGE, TelemetryLogger
 from hpfc_hil.dashboard.layout import blueprint
 from hpfc_hil.dashboard.sinks import open_sink
@@ -37,9 +39,23 @@ def _pixels_near(img: np.ndarray, rgb: tuple[int, int, int], tol: int = 40) -> i
     return int((np.abs(px - np.array(rgb)).max(axis=2) <= tol).sum())
 
 
+def _measure(path) -> tuple[np.ndarray, int, int, float]:
+    img = image.imread(path)
+    light = float((img[..., :3].mean(axis=2) > 0.9).mean())
+    return img, _pixels_near(img, ARM_BLUE), _pixels_near(img, ORANGE), light
+
+
+def _drawn(arm: int, force: int, light: float) -> bool:
+    return arm > 2000 and force > 200 and 0.3 < light < 0.99
+
+
 def test_the_served_web_viewer_shows_the_dashboard(robot, ctrl_cfg, tmp_path):
+    """Screenshots every 2 s until the viewer has drawn the dashboard (at most 240 s: it
+    renders in software, slower on a loaded machine), then the checks on the last one."""
     rows = decode_many(lockstep_telemetry(robot, ctrl_cfg, 5000, force_at=3000))
     sink = open_sink(blueprint(window=5.0), serve_web=(free_port(), free_port()))
+    shot = tmp_path / "dashboard.png"
+    shots = 0
     try:
         logger = TelemetryLogger(sink.live, robot, rate=200.0)  # type: ignore[arg-type]
         logger.static(mount_x=0.48)
@@ -47,16 +63,25 @@ def test_the_served_web_viewer_shows_the_dashboard(robot, ctrl_cfg, tmp_path):
             logger.send(rows[i : i + 100])
         sink.live.flush()  # type: ignore[union-attr]
         assert sink.web_url and sink.web_url.startswith("http://127.0.0.1:")
-        shot = screenshot(sink.web_url, tmp_path / "dashboard.png", wait=15.0)
+        with HeadlessChromium(sink.web_url, (1600, 1000)) as browser:
+            deadline = time.monotonic() + 240.0
+            while True:
+                time.sleep(2.0)
+                browser.capture(shot)
+                shots += 1
+                _, arm, force, light = _measure(shot)
+                if _drawn(arm, force, light) or time.monotonic() > deadline:
+                    break
     finally:
         server = sink.server
         sink.close()
     assert server is not None and server.poll() is not None  # the rerun server is gone with the sink
-    img = image.imread(shot)
+    img, arm, force, light = _measure(shot)
     assert img.shape[:2] == (1000, 1600)
-    arm, force = _pixels_near(img, ARM_BLUE), _pixels_near(img, ORANGE)
-    light = (img[..., :3].mean(axis=2) > 0.9).mean()
-    print(f"\nscreenshot {shot}: arm-blue pixels {arm}, orange pixels {force}, light share {light:.2f}")
+    print(
+        f"\nscreenshot {shot} ({shots} taken): arm-blue pixels {arm}, orange pixels {force}, "
+        f"light share {light:.2f}"
+    )
     assert arm > 2000, "the arm is not drawn"
     assert force > 200, "the force curve is not drawn"
     assert 0.3 < light < 0.99, "a blank page, or no plot panels"
