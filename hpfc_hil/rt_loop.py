@@ -305,7 +305,7 @@ class ControlLoop:
         cmd = self.controller.update(Measurement(r.q, r.force), refs)
         drive_fault = tuple(
             ds.decode_statusword(sw) in (ds.State.FAULT, ds.State.FAULT_REACTION_ACTIVE)
-            or any(e.node_id == d.node_id for e in r.emcy)
+            or any(e.node_id == d.node_id and e.code != 0x0000 for e in r.emcy)  # 0: error reset
             for sw, d in zip(r.statusword, io.cfg.drives, strict=True)
         )
         it = cmd.internals

@@ -27,7 +27,7 @@ def _command(cw: int) -> str | None:
 _TRANSITIONS: dict[tuple[State, str], State] = {
     (State.SWITCH_ON_DISABLED, "shutdown"): State.READY_TO_SWITCH_ON,
     (State.READY_TO_SWITCH_ON, "switch_on"): State.SWITCHED_ON,
-    (State.READY_TO_SWITCH_ON, "enable_operation"): State.SWITCHED_ON,
+    (State.READY_TO_SWITCH_ON, "enable_operation"): State.OPERATION_ENABLED,  # CiA 402: 3 + 4
     (State.READY_TO_SWITCH_ON, "disable_voltage"): State.SWITCH_ON_DISABLED,
     (State.READY_TO_SWITCH_ON, "quick_stop"): State.SWITCH_ON_DISABLED,
     (State.SWITCHED_ON, "enable_operation"): State.OPERATION_ENABLED,

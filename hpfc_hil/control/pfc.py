@@ -93,7 +93,7 @@ def design_pfc(T_ref: float, Ts: float, n: int = 3) -> PfcDesign:
     if not (math.isfinite(T_ref) and T_ref > 0 and Ts > 0):
         raise ValueError(f"T_ref = {T_ref!r}; accepted: a finite number > 0")
     h = coincidence_points(T_ref, Ts, n)
-    if h[0] < 2 or len(set(h)) != n:
+    if T_ref < 2 * n * Ts or h[0] < 2 or len(set(h)) != n:
         raise ValueError(
             f"T_ref = {T_ref:g} s gives coincidence points {h} at T_s = {Ts:g} s; accepted: "
             f"T_ref >= {2 * n * Ts:g} s so that they are distinct and >= 2 samples"
