@@ -32,3 +32,11 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
+
+# Mutation testing with mutmut (docs/mutation.md), module by module against the fast
+# in-process tests, each module within a time budget. E.g.
+#   make mutation MUTATION_ARGS="--module supervisor --module control/pfc --budget 900"
+MUTATION_ARGS ?= --budget 600
+.PHONY: mutation
+mutation: $(STAMP)
+	$(BIN)/python tools/mutation.py $(MUTATION_ARGS)
