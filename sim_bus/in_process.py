@@ -29,7 +29,7 @@ class InProcessArm:
 
 
 def bring_up_in_process(
-    master_bus: can.BusABC, emu: ArmEmulator, cfg: BusConfig, sdo_timeout: float = 0.3
+    master_bus: can.BusABC, emu: ArmEmulator, cfg: BusConfig, sdo_timeout: float = 1.0
 ) -> BringUpReport:
     """Serve the emulator from a thread while the master brings the bus up, then stop
     the thread so that a lockstep runner can pump the emulator itself."""

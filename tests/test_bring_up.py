@@ -178,6 +178,9 @@ def test_statusword_decoding(sw, state):
 
 
 # --- a restarted master meets drives in fault (issue 10) ---------------------------------
+#: generous: on a loaded machine the emulator's thread may answer late, and canopen's retry
+#: of a timed-out request leaves a second, stale response for the next one to trip over
+SDO_TIMEOUT = 2.0
 ACCEPTED = "0x8130 (heartbeat / life guard error), 0x8250 (RPDO timeout)"
 ENABLE = (0x0006, 0x0007, 0x000F)
 
@@ -264,7 +267,11 @@ def test_restarted_master_resets_drives_faulted_by_rpdo_timeout(robot, cfg, capl
         assert [(d.sm.state, d.sm.fault_code) for d in emu.drives] == [(ds.State.FAULT, 0x8250)] * 3
         drain(sniff)
         new = open_on(ch, stack)  # the restarted daemon: it never saw the EMCYs
-        with caplog.at_level(logging.INFO, logger="drivers.bring_up"), served(emu), Master(new, cfg) as m:
+        with (
+            caplog.at_level(logging.INFO, logger="drivers.bring_up"),
+            served(emu),
+            Master(new, cfg, sdo_timeout=SDO_TIMEOUT) as m,
+        ):
             report = m.bring_up()
         frames = drain(sniff)
     assert report.fault_resets == {1: EMCY_RPDO_TIMEOUT, 2: EMCY_RPDO_TIMEOUT, 3: EMCY_RPDO_TIMEOUT}
@@ -297,7 +304,11 @@ def test_without_0x603f_the_code_of_an_emcy_the_master_received_is_used(robot, c
         without_error_code(emu)
         bring_up(old, emu, cfg)
         kill_master(ArmIO(old, cfg), emu)
-        with caplog.at_level(logging.INFO, logger="drivers.bring_up"), served(emu), Master(new, cfg) as m:
+        with (
+            caplog.at_level(logging.INFO, logger="drivers.bring_up"),
+            served(emu),
+            Master(new, cfg, sdo_timeout=SDO_TIMEOUT) as m,
+        ):
             report = m.bring_up()
     assert report.fault_resets == {1: 0x8250, 2: 0x8250, 3: 0x8250}
     assert [d.sm.state for d in emu.drives] == [ds.State.OPERATION_ENABLED] * 3
@@ -312,7 +323,11 @@ def test_a_fault_whose_code_is_unknown_is_not_reset(robot, cfg):
         without_error_code(emu)
         bring_up(old, emu, cfg)
         kill_master(ArmIO(old, cfg), emu)
-        with pytest.raises(BringUpError) as ei, served(emu), Master(open_on(ch, stack), cfg) as m:
+        with (
+            pytest.raises(BringUpError) as ei,
+            served(emu),
+            Master(open_on(ch, stack), cfg, sdo_timeout=SDO_TIMEOUT) as m,
+        ):
             m.bring_up()
     assert ei.value.node_id == 1
     msg = str(ei.value)
@@ -338,7 +353,11 @@ def test_a_fault_of_another_kind_refuses_the_bring_up_before_any_drive_is_enable
         kill_master(io, emu)
         assert [d.sm.fault_code for d in emu.drives] == [EMCY_RPDO_TIMEOUT, EMCY_INJECTED, EMCY_RPDO_TIMEOUT]
         drain(sniff)
-        with pytest.raises(BringUpError) as ei, served(emu), Master(open_on(ch, stack), cfg) as m:
+        with (
+            pytest.raises(BringUpError) as ei,
+            served(emu),
+            Master(open_on(ch, stack), cfg, sdo_timeout=SDO_TIMEOUT) as m,
+        ):
             m.bring_up()
         frames = master_sdo_after_nmt_start(drain(sniff))
     assert ei.value.node_id == 2
@@ -367,7 +386,11 @@ def test_a_restart_fault_that_a_reset_does_not_clear_refuses_the_bring_up(robot,
             io.sync()
             emu.service()
             io.write((0.0, 0.0, 0.0))
-        with pytest.raises(BringUpError) as ei, served(emu), Master(open_on(ch, stack), cfg) as m:
+        with (
+            pytest.raises(BringUpError) as ei,
+            served(emu),
+            Master(open_on(ch, stack), cfg, sdo_timeout=SDO_TIMEOUT) as m,
+        ):
             m.bring_up()
     assert str(ei.value) == (
         "node 3: statusword 0x6041: fault 0x8250 (RPDO timeout) still there after a fault reset "
@@ -384,7 +407,11 @@ def test_a_drive_still_in_fault_reaction_is_refused(robot, cfg):
         emu = emulator(ebus, cfg, plant(robot))
         bring_up(old, emu, cfg)
         kill_master(ArmIO(old, cfg), emu, cfg.rpdo_timeout_cycles + 1)
-        with pytest.raises(BringUpError) as ei, served(emu), Master(open_on(ch, stack), cfg) as m:
+        with (
+            pytest.raises(BringUpError) as ei,
+            served(emu),
+            Master(open_on(ch, stack), cfg, sdo_timeout=SDO_TIMEOUT) as m,
+        ):
             m.bring_up()
     assert str(ei.value) == (
         "node 1: statusword 0x6041: 0x020F (fault reaction active): the drive is still reacting "

@@ -321,7 +321,8 @@ def test_stop_over_zenoh_amid_10000_requests_is_applied_within_2_cycles(procs, t
             what="STOPPED in telemetry",
         )
         print(
-            f"\nstop accepted after cycle {r['cycle']}, STOPPED in cycle {stopped}: {stopped - r['cycle']} cycle(s)"
+            f"\nstop accepted after cycle {r['cycle']}, STOPPED in cycle {stopped}: "
+            f"{stopped - r['cycle']} cycle(s)"
         )
         assert r["cycle"] < stopped <= r["cycle"] + 2, (r, stopped)
         after = [m for c, m in list(samples) if c >= stopped]
