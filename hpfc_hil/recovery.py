@@ -8,7 +8,8 @@ loop's thread and between two cycles (torque is zero in fault anyway):
 2. the full bring-up again (NMT, PDO mapping, heartbeats, CiA 402 enable);
 3. one SYNC to read where the arm is now; the controller is reset to that pose (the
    observer would otherwise see the jump as a disturbance) and the clock restarted;
-4. cycles run until the supervisor sees no cause (at most ``settle`` cycles);
+4. cycles run until the supervisor sees no cause (at most ``settle`` cycles, by default
+   enough for an overrun cause to clear: ``overrun_clear_cycles`` + 10);
 5. the supervisor's own ``fault_reset``: fault → idle. Never straight back into a mode
    that moves the arm: ``position`` is the operator's next command.
 
@@ -86,7 +87,7 @@ def needs_bus_recovery(loop: ControlLoop) -> bool:
 def recover(
     loop: ControlLoop,
     master: Master,
-    settle: int = 50,
+    settle: int | None = None,
     bring_up: Callable | None = None,
     sdo_context: Callable[[], AbstractContextManager] = nullcontext,
 ) -> dict:
@@ -110,11 +111,16 @@ def recover(
             (bring_up or master.bring_up)()
     except BringUpError as e:
         log.error("bus recovery failed: %s", e)
+        # the attempt ran on the loop's thread between two cycles: that time is not a stall
+        # of the loop (it would trip the overrun cause and spoil the next, valid attempt)
+        loop.clock.start(loop.period)
         return {
             "ok": False,
             "error": f"fault_reset: the cause is still present ({cause}); bring-up to recover failed: {e}",
         }
     loop.restart()
+    if settle is None:  # long enough for an overrun cause to clear, too
+        settle = max(50, sup.limits.overrun_clear_cycles + 10)
     for _ in range(settle):
         loop.step()
         if not sup.causes:
