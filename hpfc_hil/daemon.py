@@ -218,7 +218,10 @@ def _run_on_bus(
     sim: _Sim | None,
 ) -> int:
     svc = opts.service
-    master = Master(bus, bus_cfg)
+    # SDO answers come within milliseconds on a real bus; 1 s leaves room for a loaded
+    # controller PC, 5 s with --sim for a VM that freezes for a second or two (both
+    # processes stop then, and the timeout runs out as they resume)
+    master = Master(bus, bus_cfg, sdo_timeout=5.0 if sim is not None else 1.0)
     serving = sim.serving if sim is not None else nullcontext
     try:
         with serving(), master:

@@ -29,10 +29,12 @@ class InProcessArm:
 
 
 def bring_up_in_process(
-    master_bus: can.BusABC, emu: ArmEmulator, cfg: BusConfig, sdo_timeout: float = 1.0
+    master_bus: can.BusABC, emu: ArmEmulator, cfg: BusConfig, sdo_timeout: float = 5.0
 ) -> BringUpReport:
     """Serve the emulator from a thread while the master brings the bus up, then stop
-    the thread so that a lockstep runner can pump the emulator itself."""
+    the thread so that a lockstep runner can pump the emulator itself. The SDO timeout is
+    long: in one process nothing is lost on the way, and a VM that freezes for a second or
+    two (this one does) would otherwise time out an answer that is on its way."""
     emu.power_on()
     th = emu.start_thread()
     try:

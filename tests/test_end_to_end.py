@@ -46,9 +46,9 @@ def _start_daemon(procs, cwd, endpoint: str) -> Proc:
     """`hpfc daemon` on the same bus, answering on ``endpoint``; returns once it does.
 
     These tests are about the force experiment and bus recovery, not the timing policy
-    (tests/test_daemon_failsafe.py, test_rt_loop.py): late cycles and stalls of a loaded
-    machine must not fault them. The emulator's time is counted in SYNCs, so a stall of
-    the daemon stalls the plant too and changes nothing the assertions look at."""
+    (tests/test_daemon_failsafe.py, test_rt_loop.py, the fault campaign): late cycles,
+    stalls and late frames of a loaded machine must not fault them. The emulator's time is
+    counted in SYNCs, so a stall of the daemon stalls the plant too."""
     daemon = procs.hpfc(
         "daemon",
         "--interface",
@@ -56,7 +56,7 @@ def _start_daemon(procs, cwd, endpoint: str) -> Proc:
         "--listen",
         endpoint,
         "--missing-cycles",
-        "50",
+        "500",  # the emulator's process may be off the CPU that long here; the kill below still faults
         "--overrun-limit",
         "100000",
         "--missed-limit",
