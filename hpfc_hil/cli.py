@@ -12,7 +12,6 @@ import argparse
 import json
 import logging
 import math
-import re
 import signal
 import sys
 import textwrap
@@ -329,11 +328,6 @@ def _client_args(c: argparse.ArgumentParser, timeout: float = 2.0) -> None:
     )
 
 
-def _zenoh_message(e: Exception) -> str:
-    """Zenoh's error text without the Rust source location it appends."""
-    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", " ".join(str(e).split())).strip()
-
-
 def _client_zenoh_file() -> Path:
     """``zenoh.json5`` of the config dir, the base of every client session (what
     :func:`hpfc_hil.zenoh_io.session_config` reads by default), once it is known to be
@@ -355,13 +349,13 @@ def _open_session(verb: str, endpoint: str):
     """
     import zenoh  # noqa: PLC0415 - only the client commands need it
 
-    from hpfc_hil.zenoh_io import session_config  # noqa: PLC0415
+    from hpfc_hil.zenoh_io import error_text, session_config  # noqa: PLC0415
 
     zfile = _client_zenoh_file()
     try:
         cfg = session_config(connect=[endpoint], path=zfile)
     except zenoh.ZError as e:
-        problem = f"is refused by Zenoh ({_zenoh_message(e)})"
+        problem = f"is refused by Zenoh ({error_text(e)})"
         err = ConfigError(str(zfile), NO_VALUE, "a Zenoh JSON5 config file", problem)
         raise _ExitError(EXIT_CONFIG, f"hpfc: config error: {err}") from None
     try:
@@ -370,14 +364,14 @@ def _open_session(verb: str, endpoint: str):
         raise _ExitError(
             EXIT_NO_DAEMON,
             f"hpfc {verb}: no Zenoh session to reach the daemon at {endpoint} could be opened: "
-            f"{_zenoh_message(e)}",
+            f"{error_text(e)}",
         ) from None
 
 
 def _client(args: argparse.Namespace, robot) -> int:
     import zenoh  # noqa: PLC0415 - only the client commands need it
 
-    from hpfc_hil.zenoh_io import NoDaemonError, command  # noqa: PLC0415
+    from hpfc_hil.zenoh_io import NoDaemonError, command, error_text  # noqa: PLC0415
 
     name, payload = {
         "status": ("status", None),
@@ -414,7 +408,7 @@ def _client(args: argparse.Namespace, robot) -> int:
             try:
                 reply = command(session, name, payload, timeout=args.timeout)
             except zenoh.ZError as e:
-                print(f"hpfc {args.command}: Zenoh failed: {_zenoh_message(e)}", file=sys.stderr)
+                print(f"hpfc {args.command}: Zenoh failed: {error_text(e)}", file=sys.stderr)
                 return EXIT_NO_DAEMON
             except NoDaemonError as e:
                 print(

@@ -45,12 +45,11 @@ Settings come from ``config/service.yaml`` (:class:`hpfc_hil.config.service.Serv
 from __future__ import annotations
 
 import logging
-import re
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager, nullcontext
+from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -72,7 +71,7 @@ from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, apply_realtime
 from hpfc_hil.sd_notify import Notifier
 from hpfc_hil.supervisor import Supervisor
 from hpfc_hil.telemetry import PublisherThread, TelemetryQueue
-from hpfc_hil.zenoh_io import CommandServer, session_config
+from hpfc_hil.zenoh_io import CommandServer, error_text, session_config
 
 log = logging.getLogger(__name__)
 
@@ -92,11 +91,6 @@ class DaemonOptions:
     #: where a relative ``zenoh_config`` is looked up: the service file's directory
     #: (default: the config dir)
     config_dir: Path | None = None
-
-
-def _zenoh_message(e: Exception) -> str:
-    """Zenoh's error text without the source locations it appends."""
-    return re.sub(r" at /\S+?\.rs:\d+\.?", "", str(e)).strip() or type(e).__name__
 
 
 def _safe_shutdown(
@@ -140,17 +134,6 @@ class _Sim:
         self.emu = ArmEmulator(self.ebus, bus_cfg, self.plant)
         self.emu.power_on()
 
-    @contextmanager
-    def serving(self) -> Iterator[None]:
-        """The emulator answers from a thread of its own while the block runs (SDO
-        exchanges block on each answer); the bus has one reader again after it."""
-        th = self.emu.start_thread()
-        try:
-            yield
-        finally:
-            self.emu.stop()
-            th.join(timeout=5)
-
     def close(self) -> None:
         self.ebus.shutdown()
         self.plant.close()
@@ -175,7 +158,7 @@ def run_daemon(
         log.error(
             "zenoh: the session cannot open on %s: %s; no drive was touched",
             ", ".join(svc.zenoh_listen),
-            _zenoh_message(e),
+            error_text(e),
         )
         return EXIT_ZENOH
     try:
@@ -222,17 +205,13 @@ def _run_on_bus(
     # controller PC, 5 s with --sim for a VM that freezes for a second or two (both
     # processes stop then, and the timeout runs out as they resume)
     master = Master(bus, bus_cfg, sdo_timeout=5.0 if sim is not None else 1.0)
-    serving = sim.serving if sim is not None else nullcontext
+    serving = sim.emu.serving if sim is not None else nullcontext
     try:
         with serving(), master:
             report = master.bring_up()
-    except BringUpError as e:
-        log.error("bring-up failed: %s", e)
+    except (BringUpError, OSError, can.CanError) as e:
+        log.error("bring-up failed: %s%s", "" if isinstance(e, BringUpError) else "the bus: ", e)
         _safe_shutdown(master, None, bus_cfg, "bring-up failed", serving)  # some drives may be enabled
-        return EXIT_BUS
-    except (OSError, can.CanError) as e:
-        log.error("bring-up failed: the bus: %s", e)
-        _safe_shutdown(master, None, bus_cfg, "bring-up failed", serving)
         return EXIT_BUS
     log.debug("bring-up: %s", report)
     notifier = Notifier()

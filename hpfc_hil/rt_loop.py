@@ -311,13 +311,13 @@ class ControlLoop:
         it = cmd.internals
         # ``late``: the previous cycle's work ran past this cycle's deadline (the lateness
         # of the scheduler itself is in ``latency``, not here)
-        inp = CycleInput(it.q_hat, it.dq_hat, r.force, r.fresh, drive_fault, late or missed > 0, missed)  # type: ignore[arg-type]
+        inp = CycleInput(it.q_hat, it.dq_hat, r.force, r.fresh, drive_fault, late, missed)  # type: ignore[arg-type]
         tau = sup.end_cycle(inp, cmd.tau)
         self.controller.torque_applied(tau)
         io.write(tau)
         io.heartbeat_if_due(self.period)
         compute = self.clock.done()  # wake-up → RPDO sent: the cycle's work, TPDO wait included
-        overrun = late or missed > 0 or compute > self.period
+        overrun = late or compute > self.period  # a skip (missed > 0) is always late too
         s.cycles += 1
         s.overruns += overrun
         s.incomplete_reads += not r.complete

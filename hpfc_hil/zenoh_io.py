@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import threading
 from pathlib import Path
 
@@ -27,6 +28,11 @@ CMD_PREFIX = "hpfc/cmd"
 TELEMETRY_KEY = "hpfc/telemetry"
 STATUS_KEY = "hpfc/status"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def error_text(e: Exception) -> str:
+    """Zenoh's error text on one line, without the Rust source locations it appends."""
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", " ".join(str(e).split())).strip() or type(e).__name__
 
 
 class NoDaemonError(RuntimeError):

@@ -24,6 +24,8 @@ import logging
 import struct
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -148,6 +150,17 @@ class ArmEmulator:
         t = threading.Thread(target=self.run, name="arm-emulator", daemon=True)
         t.start()
         return t
+
+    @contextmanager
+    def serving(self) -> Iterator[None]:
+        """Serve the bus from a thread of its own while the block runs (a master's SDO
+        exchanges block on each answer); the bus has one reader again after it."""
+        th = self.start_thread()
+        try:
+            yield
+        finally:
+            self.stop()
+            th.join(timeout=5)
 
     # --- frames --------------------------------------------------------------------------
     def handle(self, msg: can.Message) -> None:

@@ -36,13 +36,8 @@ def bring_up_in_process(
     long: in one process nothing is lost on the way, and a VM that freezes for a second or
     two (this one does) would otherwise time out an answer that is on its way."""
     emu.power_on()
-    th = emu.start_thread()
-    try:
-        with Master(master_bus, cfg, sdo_timeout=sdo_timeout) as m:
-            return m.bring_up()
-    finally:
-        emu.stop()
-        th.join()
+    with emu.serving(), Master(master_bus, cfg, sdo_timeout=sdo_timeout) as m:
+        return m.bring_up()
 
 
 @contextmanager

@@ -43,18 +43,6 @@ bring_up = bring_up_in_process
 emulator = ArmEmulator
 
 
-@contextmanager
-def served(emu: ArmEmulator):
-    """The emulator answers from a thread while the block runs (bring-up and shutdown
-    block on each SDO response)."""
-    th = emu.start_thread()
-    try:
-        yield
-    finally:
-        emu.stop()
-        th.join()
-
-
 def assert_reached_x0_then_held(trace, fx: float, force_tol: float, x0_tol: float = 1e-3) -> None:
     """The IV-B sequence did what it should: X0_ref reached at the end of the joint move,
     F_x^ref held over the last second with y held."""

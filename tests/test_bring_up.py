@@ -11,7 +11,7 @@ from contextlib import ExitStack, contextmanager
 
 import can
 import pytest
-from bus_helpers import bring_up, buses, channel, emulator, served
+from bus_helpers import bring_up, buses, channel, emulator
 from canopen.sdo.exceptions import SdoAbortedError
 
 from drivers import cia402 as ds
@@ -269,7 +269,7 @@ def test_restarted_master_resets_drives_faulted_by_rpdo_timeout(robot, cfg, capl
         new = open_on(ch, stack)  # the restarted daemon: it never saw the EMCYs
         with (
             caplog.at_level(logging.INFO, logger="drivers.bring_up"),
-            served(emu),
+            emu.serving(),
             Master(new, cfg, sdo_timeout=SDO_TIMEOUT) as m,
         ):
             report = m.bring_up()
@@ -306,7 +306,7 @@ def test_without_0x603f_the_code_of_an_emcy_the_master_received_is_used(robot, c
         kill_master(ArmIO(old, cfg), emu)
         with (
             caplog.at_level(logging.INFO, logger="drivers.bring_up"),
-            served(emu),
+            emu.serving(),
             Master(new, cfg, sdo_timeout=SDO_TIMEOUT) as m,
         ):
             report = m.bring_up()
@@ -325,7 +325,7 @@ def test_a_fault_whose_code_is_unknown_is_not_reset(robot, cfg):
         kill_master(ArmIO(old, cfg), emu)
         with (
             pytest.raises(BringUpError) as ei,
-            served(emu),
+            emu.serving(),
             Master(open_on(ch, stack), cfg, sdo_timeout=SDO_TIMEOUT) as m,
         ):
             m.bring_up()
@@ -355,7 +355,7 @@ def test_a_fault_of_another_kind_refuses_the_bring_up_before_any_drive_is_enable
         drain(sniff)
         with (
             pytest.raises(BringUpError) as ei,
-            served(emu),
+            emu.serving(),
             Master(open_on(ch, stack), cfg, sdo_timeout=SDO_TIMEOUT) as m,
         ):
             m.bring_up()
@@ -388,7 +388,7 @@ def test_a_restart_fault_that_a_reset_does_not_clear_refuses_the_bring_up(robot,
             io.write((0.0, 0.0, 0.0))
         with (
             pytest.raises(BringUpError) as ei,
-            served(emu),
+            emu.serving(),
             Master(open_on(ch, stack), cfg, sdo_timeout=SDO_TIMEOUT) as m,
         ):
             m.bring_up()
@@ -409,7 +409,7 @@ def test_a_drive_still_in_fault_reaction_is_refused(robot, cfg):
         kill_master(ArmIO(old, cfg), emu, cfg.rpdo_timeout_cycles + 1)
         with (
             pytest.raises(BringUpError) as ei,
-            served(emu),
+            emu.serving(),
             Master(open_on(ch, stack), cfg, sdo_timeout=SDO_TIMEOUT) as m,
         ):
             m.bring_up()

@@ -11,7 +11,7 @@ from contextlib import contextmanager
 
 import can
 import pytest
-from bus_helpers import buses, emulator, served
+from bus_helpers import buses, emulator
 from canopen.sdo.exceptions import SdoAbortedError
 
 from drivers import cia402 as ds
@@ -41,7 +41,7 @@ def brought_up(robot, cfg, plan: FaultPlan | None = None, sdo_timeout: float = 0
         emu = emulator(ebus, cfg, RigidArmPlant(robot, PlantOptions(wall_x=None)), plan)
         emu.power_on()
         master = Master(mbus, cfg, sdo_timeout=sdo_timeout)
-        with served(emu), master:
+        with emu.serving(), master:
             master.bring_up()
         io = ArmIO(mbus, cfg)
         io.sync()
@@ -71,7 +71,7 @@ def all_frames(sniff: can.BusABC) -> list[tuple[int, bytes]]:
 
 def test_every_drive_is_read_back_disabled_then_nmt_stop(robot, cfg, caplog):
     with brought_up(robot, cfg) as (master, emu, sniff), caplog.at_level(logging.INFO, "drivers.shutdown"):
-        with served(emu):
+        with emu.serving():
             states = disable_drives(master, cfg)  # enters the master's context by itself
         frames = all_frames(sniff)
     assert states == {n: ds.State.SWITCH_ON_DISABLED for n in (1, 2, 3)}
@@ -91,7 +91,7 @@ def test_every_drive_is_read_back_disabled_then_nmt_stop(robot, cfg, caplog):
 def test_a_silent_node_is_reported_after_a_bounded_number_of_requests(robot, cfg, caplog, retries):
     plan = FaultPlan(silence=(NodeWindow(3, Window(1)),))  # node 3 silent from SYNC 1 on
     with brought_up(robot, cfg, plan) as (master, emu, sniff), caplog.at_level(logging.INFO):
-        with served(emu), master:  # the caller's context: used as it is
+        with emu.serving(), master:  # the caller's context: used as it is
             states = disable_drives(master, cfg, retries=retries)
         to3 = sdo_frames(sniff, 3)
     assert states == {1: ds.State.SWITCH_ON_DISABLED, 2: ds.State.SWITCH_ON_DISABLED, 3: None}
@@ -118,7 +118,7 @@ def test_a_drive_that_refuses_the_controlword_is_reported_still_enabled(robot, c
             raise SdoAbortedError(ABORT_STATE)
 
         emu.drives[1].store.on_write(ds.CONTROLWORD, 0, refuse)
-        with served(emu):
+        with emu.serving():
             states = disable_drives(master, cfg, retries=3)
         to2 = sdo_frames(sniff, 2)
     assert states[2] == ds.State.OPERATION_ENABLED
