@@ -213,11 +213,9 @@ def test_a_stall_faults_the_loop_which_keeps_the_watchdog_fed_and_recovers_by_fa
             interval=0.2,
             what="fault-reset to be accepted",
         )
-        wait_until(
-            lambda: _cli("status", endpoint=endpoint)[1].get("mode") == "idle",
-            10,
-            what="idle after fault-reset",
-        )
+        # idle after the reset; a freeze of this VM may fault the loop again meanwhile (a
+        # stall of its own, seen in a run with two busy processes): reset that one too
+        wait_until(idle, 60, interval=0.2, what="idle after fault-reset")
         d.signal(signal.SIGTERM)
         assert d.wait(60) == 0, d.log(tail=40)
     _no_traceback(d.stderr_text)
