@@ -56,23 +56,35 @@ def _t(*names: str) -> tuple[str, ...]:
 #: imports and what they assert; only in-process tests (python-can ``virtual`` bus, no
 #: processes, no vcan/netns/zenoh).
 MODULES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
-    "control/saturation": (("hpfc_hil/control/saturation.py",), _t("controllers", "supervisor")),
-    "control/force_law": (("hpfc_hil/control/force_law.py",), _t("controllers", "oracles")),
-    "control/drac": (("hpfc_hil/control/drac.py",), _t("controllers", "config")),
-    "control/hpfc": (("hpfc_hil/control/hpfc.py",), _t("controllers")),
-    "control/proposed": (("hpfc_hil/control/proposed.py",), _t("controllers")),
+    "control/saturation": (
+        ("hpfc_hil/control/saturation.py",),
+        _t("control_contracts", "controllers", "supervisor"),
+    ),
+    "control/force_law": (
+        ("hpfc_hil/control/force_law.py",),
+        _t("control_contracts", "controllers", "oracles"),
+    ),
+    "control/drac": (("hpfc_hil/control/drac.py",), _t("control_contracts", "controllers", "config")),
+    "control/hpfc": (("hpfc_hil/control/hpfc.py",), _t("control_contracts", "controllers")),
+    "control/proposed": (("hpfc_hil/control/proposed.py",), _t("control_contracts", "controllers")),
     "control/base": (
         ("hpfc_hil/control/base.py", "hpfc_hil/control/types.py", "hpfc_hil/control/__init__.py"),
-        _t("controllers", "supervisor"),
+        _t("control_contracts", "controllers", "supervisor"),
     ),
-    "control/pfc": (("hpfc_hil/control/pfc.py",), _t("pfc", "oracles", "boundaries", "controllers")),
-    "control/idob": (("hpfc_hil/control/idob.py",), _t("idob", "controllers")),
-    "control/inverse_kinematics": (("hpfc_hil/control/inverse_kinematics.py",), _t("ik")),
+    "control/pfc": (
+        ("hpfc_hil/control/pfc.py",),
+        _t("control_contracts", "pfc", "oracles", "boundaries", "controllers"),
+    ),
+    "control/idob": (("hpfc_hil/control/idob.py",), _t("control_contracts", "idob", "controllers")),
+    "control/inverse_kinematics": (
+        ("hpfc_hil/control/inverse_kinematics.py",),
+        _t("control_contracts", "ik"),
+    ),
     "supervisor": (
         ("hpfc_hil/supervisor.py",),
-        _t("supervisor", "boundaries", "oracles", "command_robustness"),
+        _t("supervisor_contracts", "supervisor", "boundaries", "oracles", "command_robustness"),
     ),
-    "commands": (("hpfc_hil/commands.py",), _t("command_robustness", "recovery")),
+    "commands": (("hpfc_hil/commands.py",), _t("command_contracts", "command_robustness", "recovery")),
     "config": (
         (
             "hpfc_hil/config/__init__.py",
@@ -80,25 +92,40 @@ MODULES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
             "hpfc_hil/config/robot.py",
             "hpfc_hil/config/schema.py",
         ),
-        _t("config", "boundaries"),
+        _t("config_contracts", "config", "boundaries"),
     ),
-    "config/service": (("hpfc_hil/config/service.py",), _t("config", "boundaries", "supervisor", "rt_loop")),
-    "drivers/cia402": (("drivers/cia402.py",), _t("oracles", "bring_up", "shutdown")),
-    "drivers/bring_up": (("drivers/bring_up.py",), _t("bring_up", "oracles", "shutdown", "faults")),
-    "drivers/pdo": (("drivers/pdo.py",), _t("bus_load", "oracles", "bring_up", "faults")),
-    "drivers/bus_load": (("drivers/bus_load.py",), _t("bus_load", "oracles")),
-    "drivers/bus_config": (("drivers/bus_config.py",), _t("bus_load", "boundaries", "bring_up")),
+    "config/service": (
+        ("hpfc_hil/config/service.py",),
+        _t("config_contracts", "config", "boundaries", "supervisor", "rt_loop"),
+    ),
+    "drivers/cia402": (("drivers/cia402.py",), _t("driver_contracts", "oracles", "bring_up", "shutdown")),
+    "drivers/bring_up": (
+        ("drivers/bring_up.py",),
+        _t("driver_contracts", "bring_up", "oracles", "shutdown", "faults"),
+    ),
+    "drivers/pdo": (("drivers/pdo.py",), _t("driver_contracts", "bus_load", "oracles", "bring_up", "faults")),
+    "drivers/bus_load": (("drivers/bus_load.py",), _t("driver_contracts", "bus_load", "oracles")),
+    "drivers/bus_config": (
+        ("drivers/bus_config.py",),
+        _t("driver_contracts", "bus_load", "boundaries", "bring_up"),
+    ),
     "drivers/arm_io": (
         ("drivers/arm_io.py",),
-        _t("oracles", "boundaries", "bring_up", "faults", "bus_closed_loop"),
+        _t("driver_contracts", "oracles", "boundaries", "bring_up", "faults", "bus_closed_loop"),
     ),
-    "drivers/shutdown": (("drivers/shutdown.py",), _t("shutdown")),
-    "sim_bus/ds402_device": (("sim_bus/ds402_device.py",), _t("oracles", "bring_up", "shutdown")),
+    "drivers/shutdown": (("drivers/shutdown.py",), _t("driver_contracts", "shutdown")),
+    "sim_bus/ds402_device": (
+        ("sim_bus/ds402_device.py",),
+        _t("emulator_contracts", "oracles", "bring_up", "shutdown"),
+    ),
     "sim_bus/devices": (
         ("sim_bus/devices.py",),
-        _t("oracles", "boundaries", "bring_up", "shutdown", "faults"),
+        _t("emulator_contracts", "oracles", "boundaries", "bring_up", "shutdown", "faults"),
     ),
-    "sim_bus/faults": (("sim_bus/faults.py",), _t("faults", "command_robustness", "bring_up")),
+    "sim_bus/faults": (
+        ("sim_bus/faults.py",),
+        _t("emulator_contracts", "faults", "command_robustness", "bring_up"),
+    ),
 }
 #: In the issue's list but only exercised by process / vcan tests: not run here.
 NOT_COVERED = {"drivers/bus_open.py": "only tests that start processes or need vcan0 open a real bus"}

@@ -1,0 +1,1 @@
+"""Contract tests written to kill mutants (docs/mutation.md)."""
