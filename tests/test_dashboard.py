@@ -15,6 +15,7 @@ import pyarrow as pa
 import pytest
 import zenoh
 from bus_helpers import lockstep_telemetry
+from processes import wait_until
 from rerun.chunk import RrdReader
 
 from hpfc_hil.control import make_controller
@@ -148,12 +149,19 @@ def bridged(robot, rrd: Path, batch_period: float = 0.05):
     sink = open_sink(blueprint(), save=rrd)
     try:
         bridge = Bridge(sub_session, TelemetryLogger(sink.file, robot), batch_period=batch_period).start()
-        time.sleep(0.5)  # the subscriber is declared on the publisher's side
         yield pub_session, bridge
     finally:
         sink.close()
         sub_session.close()
         pub_session.close()
+
+
+def _matched(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher on ``key`` once the bridge's subscriber is known on its side (a put before
+    that is lost)."""
+    pub = session.declare_publisher(key)
+    wait_until(lambda: pub.matching_status.matching, 10, interval=0.01, what=f"a subscriber to {key}")
+    return pub
 
 
 def _synthetic(n: int, start: int = 1) -> np.ndarray:
@@ -171,7 +179,7 @@ def test_the_bridge_keeps_up_with_1khz_and_loses_nothing(robot, tmp_path):
     bridge and in the .rrd written through Rerun."""
     n = 3000
     with bridged(robot, tmp_path / "live.rrd") as (pub_session, bridge):
-        pub = pub_session.declare_publisher(TELEMETRY_KEY)
+        pub = _matched(pub_session, TELEMETRY_KEY)
         rows = _synthetic(n)
         published = 0
         t0 = time.monotonic()
@@ -181,7 +189,7 @@ def test_the_bridge_keeps_up_with_1khz_and_loses_nothing(robot, tmp_path):
                 time.sleep(delay)
             pub.put(rows[k : k + 1].tobytes())
             published += 1
-        time.sleep(0.5)
+        wait_until(lambda: bridge.counters.received >= n, 30, what=f"{n} samples at the bridge")
         c = bridge.stop()
     assert published == n
     assert (c.received, c.sent, c.gaps, c.rejected) == (n, n, 0, 0)
@@ -193,7 +201,7 @@ def test_the_bridge_keeps_up_with_1khz_and_loses_nothing(robot, tmp_path):
 
 def test_the_bridge_rejects_bad_samples_and_counts_gaps(robot, tmp_path):
     with bridged(robot, tmp_path / "b.rrd", batch_period=10.0) as (pub_session, bridge):
-        pub = pub_session.declare_publisher(TELEMETRY_KEY)
+        pub = _matched(pub_session, TELEMETRY_KEY)
         good = _synthetic(10)
         wrong_version = _synthetic(1, start=11)
         wrong_version["version"] = 7
@@ -201,7 +209,7 @@ def test_the_bridge_rejects_bad_samples_and_counts_gaps(robot, tmp_path):
             for k in range(0, len(data), SAMPLE.size) if len(data) >= SAMPLE.size else [0]:
                 pub.put(data[k : k + SAMPLE.size] if len(data) >= SAMPLE.size else data)
         pub.put(_synthetic(1, start=20).tobytes())  # cycles 11-19 never arrive
-        time.sleep(0.5)
+        wait_until(lambda: bridge.counters.received >= 13, 30, what="13 payloads at the bridge")
         c = bridge.stop()
     assert c.received == 13 and c.rejected == 2 and c.sent == 11 and c.gaps == 9
     assert read_back(tmp_path / "b.rrd")["/plots/force"]["rows"] == 11
@@ -228,13 +236,13 @@ def test_a_live_rate_thins_the_viewer_stream_not_the_file(robot, tmp_path):
 
 def test_status_faults_become_text_log_lines(robot, tmp_path):
     with bridged(robot, tmp_path / "f.rrd") as (pub_session, bridge):
-        status = pub_session.declare_publisher("hpfc/status")
+        status = _matched(pub_session, "hpfc/status")
         for _ in range(3):  # repeated at 10 Hz: one line, not three
             status.put(
                 '{"mode": "fault", "fault": "drive 2 in fault", "reaction": "zero torque", "cycles": 1500}'
             )
         status.put("not json")
-        time.sleep(0.5)
+        wait_until(lambda: bridge.counters.statuses >= 4, 30, what="4 status messages at the bridge")
         bridge.stop()
     ev = read_back(tmp_path / "f.rrd")["/events"]
     assert ev["text"] == ["fault: drive 2 in fault (reaction: zero torque)"]

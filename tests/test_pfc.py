@@ -6,6 +6,7 @@ integrator."""
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -33,11 +34,52 @@ def test_coincidence_points_and_alpha_for_t_ref_1s():
     assert d.alpha == pytest.approx(math.exp(-3e-3))
 
 
-def test_equivalent_gains_for_t_ref_1s():
-    d = design_pfc(1.0, TS, 3)
-    # measured; reported in the closing note
-    assert d.kp == pytest.approx(27.297, abs=1e-3)
-    assert d.kd == pytest.approx(12.012, abs=1e-3)
+def _exact_gains(T_ref: float, h: tuple[int, ...]) -> tuple[float, float]:
+    """k_p and k_d of (39) in exact rational arithmetic, by a route that shares nothing with
+    the code: y_b(h) of (32) as the plain integer sums Σ_{i=0}^{h−1} (h−1−i) i^b (T_s powers
+    kept apart), the n × n system Y_b f = e_1 solved by Gauss–Jordan elimination on
+    Fractions (with n = len(h) coincidence points, Y_b is square and the least-squares
+    solution of (33) is f_fo = Y_b^{-T} e_1), then k_p = f_fo · (1 − α^h), k_d = f_fo · h T_s."""
+
+    ts = Fraction(1, 1000)
+    n = len(h)
+    Yb = [[sum((hj - 1 - i) * i**b for i in range(hj)) * ts ** (b + 2) for hj in h] for b in range(n)]
+    # rows of Y_b are the base functions b, columns the coincidence points j:
+    # f_fo = first row of (Y_b Y_b^T)^{-1} Y_b = Y_b^{-T} e_1, i.e. the x with Y_b x = e_1
+    A = [[*Yb[b], Fraction(int(b == 0))] for b in range(n)]
+    for c in range(n):
+        p = next(r for r in range(c, n) if A[r][c] != 0)
+        A[c], A[p] = A[p], A[c]
+        A[c] = [v / A[c][c] for v in A[c]]
+        for r in range(n):
+            if r != c:
+                A[r] = [a - A[r][c] * b for a, b in zip(A[r], A[c], strict=True)]
+    f = [A[j][n] for j in range(n)]
+    alpha = math.exp(-3e-3 / T_ref)
+    kp = sum(float(fj) * (1.0 - alpha**hj) for fj, hj in zip(f, h, strict=True))
+    kd = float(sum(fj * hj * ts for fj, hj in zip(f, h, strict=True)))
+    return kp, kd
+
+
+@pytest.mark.parametrize("T_ref", [0.5, 1.0, 1.2])
+def test_equivalent_gains_equal_the_exact_rational_solution(T_ref):
+    """(39) for n = 3 against _exact_gains (independent of the code's Faulhaber sums and numpy
+    solve); for T_ref = 1 s they are k_p = 27.297, k_d = 12.012 (reported in docs/method.md)."""
+    d = design_pfc(T_ref, TS, 3)
+    kp, kd = _exact_gains(T_ref, d.h)
+    assert d.kp == pytest.approx(kp, rel=1e-9)
+    assert d.kd == pytest.approx(kd, rel=1e-9)
+
+
+@pytest.mark.parametrize("T_ref, h", [(1.0, 1000), (0.5, 500)])
+def test_one_coincidence_point_gives_the_closed_form_gains(T_ref, h):
+    """n = 1: y_b(h) = T_s² h(h−1)/2, so k_p = 2(1 − α^h)/(T_s² h(h−1)) and
+    k_d = 2/(T_s (h−1)) (for T_ref = 1 s: 1.902 33 and 2.002 00)."""
+    d = design_pfc(T_ref, TS, 1)
+    assert d.h == (h,)
+    alpha = math.exp(-3 * TS / T_ref)
+    assert d.kp == pytest.approx(2 * (1 - alpha**h) / (TS**2 * h * (h - 1)), rel=1e-12)
+    assert d.kd == pytest.approx(2 / (TS * (h - 1)), rel=1e-12)
 
 
 @pytest.mark.parametrize("h", [2, 7, 333])

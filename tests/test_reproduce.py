@@ -31,6 +31,9 @@ def test_proposed_never_commands_torque_beyond_the_limits(results):
         assert np.all(np.abs(r.trace.tau) <= np.array(r.torque_limits))
 
 
+@pytest.mark.regression_pin(
+    "the paper claims a lower peak than DRAC, not by how much; measured ratios 0.73 and 0.50"
+)
 def test_proposed_peak_force_is_below_dracs(results):
     # measured: 7.31 N vs 10.00 N at 2 N; 9.12 N vs 18.06 N at 5 N
     assert results["proposed-2N"].metrics.max_force_N < 0.85 * results["drac-2N"].metrics.max_force_N
@@ -43,6 +46,9 @@ def test_proposed_keeps_contact_at_5n_and_settles_on_the_reference(results):
     assert abs(m.mean_force_error_N) < 0.01  # measured 0.0001 N over 6-8 s
 
 
+@pytest.mark.regression_pin(
+    "the paper shows tighter y and φ than DRAC, no number; measured y ratios 0.14 and 0.10"
+)
 def test_proposed_holds_y_and_phi_tighter_than_drac(results):
     # measured rms y 2.4 / 1.3 mm (proposed) against 16.8 / 13.3 mm (DRAC)
     for f in ("2N", "5N"):
@@ -74,6 +80,9 @@ def test_iv_c_proposed_yields_monotonically_once_saturated(pushes):
             assert m.saturated_before_yield and m.monotonic  # measured: all six pushes
 
 
+@pytest.mark.regression_pin(
+    "a saturated nonlinear plant: no closed form; measured at most 1.5 mrad and 1.9 s"
+)
 def test_iv_c_proposed_returns_without_overshoot_on_links_1_and_2(pushes):
     metrics, _ = pushes
     for lab in ("proposed-l1", "proposed-l2"):
@@ -82,6 +91,9 @@ def test_iv_c_proposed_returns_without_overshoot_on_links_1_and_2(pushes):
             assert m.settle_s < 2.5  # measured 1.4-1.9 s to within 5 mrad
 
 
+@pytest.mark.regression_pin(
+    "the return after a 14 N m push on link 3 is measured (5.5 mrad, 3.0 s); no analytic value"
+)
 def test_iv_c_after_link_3_only_the_proposed_returns_to_its_pose(pushes):
     """Push and pull on link 3 (14 N m against a 12.7 N m limit). Measured on the short
     variant: the proposed method has joint 3 back within 5 mrad of its pre-push angle 3.0 s

@@ -1,1 +1,497 @@
-"""Contract tests written to kill mutants (docs/mutation.md)."""
+"""Contract tests of the supervisor (issue 11, docs/mutation.md): each one drives the
+:class:`Supervisor` object directly, cycle by cycle, with hand-built measurements, and
+asserts what the module docstring promises — the mode, the whole reference snapshot, the
+torque, the settle count (through the ``force_on`` gate), the queue, and the reason texts
+an operator reads (they name the request, the field and the accepted range).
+
+Expected values are literals from the configuration (config/robot.yaml, the defaults of
+``SupervisorLimits``) and hand arithmetic, not values read back from the code.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import pytest
+
+from hpfc_hil.control import References, RefMode
+from hpfc_hil.demo import q0_reference
+from hpfc_hil.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits, Verdict
+
+OK = (True, True, True, True)
+ZERO = (0.0, 0.0, 0.0)
+TAU = (1.0, -1.0, 0.5)  #: inside every torque limit (20.736, 20.736, 12.672 N m)
+X2 = (0.44, 0.01, 0.0)  #: a second reachable pose inside the box, ≠ fk(q0_ref) = (0.45, 0, 0)
+Q2 = (0.5, -1.0, 0.75)  #: a joint reference inside the limits, tip inside the box
+
+
+def make(robot, ctrl_cfg, **limits) -> Supervisor:
+    return Supervisor(robot, q0_reference(robot, ctrl_cfg.ik.elbow), SupervisorLimits(**limits))
+
+
+def meas(s: Supervisor, q=None, dq=ZERO, force=0.0, fresh=OK, **kw) -> CycleInput:
+    return CycleInput(q=s.q0_ref if q is None else q, dq=dq, force=force, fresh=fresh, **kw)
+
+
+def cycle(s: Supervisor, n: int = 1, tau=TAU, **kw):
+    out = None
+    for _ in range(n):
+        s.begin_cycle()
+        out = s.end_cycle(meas(s, **kw), tau)
+    return out
+
+
+def force_on_accepted(s: Supervisor, fx: float = 2.0) -> bool:
+    """Ask the force_on gate without leaving the request queued."""
+    v = s.submit(Request("force_on", (fx,)))
+    if v.ok:
+        with s._lock:
+            s._queue.clear()
+    return v.ok
+
+
+def apply(s: Supervisor, req: Request) -> References:
+    """Submit ``req`` (it must be accepted) and run the boundary that applies it."""
+    v = s.submit(req)
+    assert v.ok, v.error
+    return s.begin_cycle()
+
+
+def in_position(s: Supervisor) -> None:
+    apply(s, Request("position"))
+    s.end_cycle(meas(s), TAU)
+    cycle(s, s.limits.settle_cycles)
+    assert s.mode == Mode.POSITION and force_on_accepted(s)
+
+
+def in_force(s: Supervisor, fx: float = 2.0) -> None:
+    in_position(s)
+    apply(s, Request("force_on", (fx,)))
+    s.end_cycle(meas(s), TAU)
+    assert s.mode == Mode.FORCE
+
+
+def in_hold(s: Supervisor) -> tuple[float, float, float]:
+    """HOLD on X = fk(q0_ref), settled (the measured q is q0_ref, so fk(q) == X exactly)."""
+    in_position(s)
+    X = s.arm.fk(s.q0_ref)
+    apply(s, Request("workspace", X))
+    s.end_cycle(meas(s), TAU)
+    cycle(s, s.limits.settle_cycles)
+    assert s.mode == Mode.HOLD and force_on_accepted(s)
+    return X
+
+
+# --- the references each request sets ---------------------------------------------------------
+
+
+def test_position_and_joint_set_a_joint_reference_in_position_mode(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    refs = apply(s, Request("position"))
+    assert s.mode == Mode.POSITION
+    assert refs == References(RefMode.JOINT, q=s.q0_ref) and refs.mode is RefMode.JOINT
+    refs = apply(s, Request("joint", Q2))
+    assert s.mode == Mode.POSITION
+    assert refs == References(RefMode.JOINT, q=Q2) and refs.mode is RefMode.JOINT
+
+
+def test_workspace_from_position_holds_the_new_pose_in_workspace_mode(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    apply(s, Request("position"))
+    refs = apply(s, Request("workspace", X2))
+    assert s.mode == Mode.HOLD
+    assert refs == References(RefMode.WORKSPACE, X=X2) and refs.mode is RefMode.WORKSPACE
+
+
+def test_workspace_in_force_mode_keeps_force_mode_and_fx_and_takes_the_new_pose(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, settle_cycles=2)
+    in_force(s, 3.5)
+    refs = apply(s, Request("workspace", X2))
+    assert s.mode == Mode.FORCE
+    assert refs == References(RefMode.FORCE, X=X2, fx=3.5)
+
+
+def test_force_on_from_position_holds_the_tip_at_fk_of_the_joint_reference(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, settle_cycles=2)
+    apply(s, Request("joint", Q2))
+    cycle(s, 2, q=Q2)
+    refs = apply(s, Request("force_on", (2.0,)))
+    # fk(0.5, -1.0, 0.75) by hand: angles 0.5, -0.5, 0.25 of the three 0.2 m links
+    x = 0.2 * (math.cos(0.5) + math.cos(-0.5) + math.cos(0.25))
+    y = 0.2 * (math.sin(0.5) + math.sin(-0.5) + math.sin(0.25))
+    assert s.mode == Mode.FORCE and refs.mode is RefMode.FORCE and refs.fx == 2.0
+    assert pytest.approx((x, y, 0.25), abs=1e-12) == refs.X
+
+
+def test_force_on_from_hold_keeps_the_workspace_reference(robot, ctrl_cfg):
+    """In HOLD, refs.q is the default (0, 0, 0): fk of it is the stretched arm
+    (0.6, 0, 0), not the pose that is held."""
+    s = make(robot, ctrl_cfg, settle_cycles=2)
+    X = in_hold(s)
+    refs = apply(s, Request("force_on", (2.0,)))
+    assert s.mode == Mode.FORCE and refs == References(RefMode.FORCE, X=X, fx=2.0)
+
+
+def test_force_on_in_force_mode_changes_fx_and_keeps_the_pose(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, settle_cycles=2)
+    in_force(s, 2.0)
+    apply(s, Request("workspace", X2))
+    refs = apply(s, Request("force_on", (5.0,)))
+    assert s.mode == Mode.FORCE and refs == References(RefMode.FORCE, X=X2, fx=5.0)
+
+
+def test_force_off_holds_the_last_pose_with_fx_zero(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, settle_cycles=2)
+    in_force(s, 2.0)
+    apply(s, Request("workspace", X2))
+    refs = apply(s, Request("force_off"))
+    assert s.mode == Mode.HOLD and refs == References(RefMode.WORKSPACE, X=X2)
+
+
+# --- settled restarts from zero on every new reference ------------------------------------------
+
+
+def _cycles_until_force_on(s: Supervisor, limit: int = 20) -> int:
+    """End cycles (the applying boundary's included) at rest until force_on is accepted."""
+    for k in range(1, limit + 1):
+        s.end_cycle(meas(s), TAU)
+        if force_on_accepted(s):
+            return k
+        s.begin_cycle()
+    return -1
+
+
+@pytest.mark.parametrize("kind", ["position", "joint", "workspace"])
+def test_a_new_reference_after_a_settled_position_restarts_the_settle_count(robot, ctrl_cfg, kind):
+    """Settled for 3 × settle_cycles, then a new reference that is met at once: force_on
+    waits exactly settle_cycles cycles again, not one fewer."""
+    n = 3
+    s = make(robot, ctrl_cfg, settle_cycles=n)
+    in_position(s)
+    cycle(s, 2 * n)
+    values = {"position": (), "joint": s.q0_ref, "workspace": s.arm.fk(s.q0_ref)}[kind]
+    apply(s, Request(kind, values))
+    assert _cycles_until_force_on(s) == n
+
+
+def test_a_new_workspace_reference_in_hold_restarts_the_settle_count(robot, ctrl_cfg):
+    n = 3
+    s = make(robot, ctrl_cfg, settle_cycles=n)
+    X = in_hold(s)
+    cycle(s, 2 * n)
+    apply(s, Request("workspace", X))
+    assert _cycles_until_force_on(s) == n
+
+
+def test_force_off_restarts_the_settle_count(robot, ctrl_cfg):
+    n = 3
+    s = make(robot, ctrl_cfg, settle_cycles=n)
+    in_force(s)
+    cycle(s, 2 * n)
+    apply(s, Request("force_off"))
+    assert s.mode == Mode.HOLD
+    assert _cycles_until_force_on(s) == n
+
+
+# --- what each mode accepts ---------------------------------------------------------------------
+
+
+def test_position_takes_no_values(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    v = s.submit(Request("position", (1.0,)))
+    assert v == Verdict(False, "position: takes no values") and v.ok is False
+    assert s.queued == 0
+
+
+def test_joint_is_refused_in_force_and_stopped_mode(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, settle_cycles=2)
+    in_force(s)
+    v = s.submit(Request("joint", Q2))
+    assert v == Verdict(False, "joint: not in force mode") and v.ok is False
+    assert s.submit(Request("stop")) == Verdict(True, "")
+    cycle(s)
+    assert s.mode == Mode.STOPPED
+    assert s.submit(Request("joint", Q2)) == Verdict(False, "joint: not in stopped mode")
+    assert s.queued == 0
+
+
+def test_joint_is_accepted_in_idle_position_and_hold(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, settle_cycles=2)
+    assert s.submit(Request("joint", Q2)) == Verdict(True, "")
+    cycle(s)
+    assert s.mode == Mode.POSITION and s.refs.q == Q2
+    apply(s, Request("workspace", X2))
+    assert s.mode == Mode.HOLD
+    assert s.submit(Request("joint", Q2)).ok
+
+
+def test_workspace_is_refused_in_idle_and_stopped_mode(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    assert s.submit(Request("workspace", X2)) == Verdict(False, "workspace: not in idle mode")
+    apply(s, Request("position"))
+    apply(s, Request("stop"))
+    assert s.mode == Mode.STOPPED
+    assert s.submit(Request("workspace", X2)) == Verdict(False, "workspace: not in stopped mode")
+
+
+def test_workspace_with_a_wrong_count_names_the_accepted_values(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    apply(s, Request("position"))
+    v = s.submit(Request("workspace", (0.4, 0.0)))
+    assert v == Verdict(False, "workspace: 2 values; accepted: x, y [m], phi [rad]")
+
+
+def test_an_unreachable_workspace_pose_inside_the_box_is_refused_with_the_wrist_distance(robot, ctrl_cfg):
+    """(0.61, 0, 0) is inside the box (x ≤ 0.61) but its wrist is 0.61 − 0.2 = 0.41 m from
+    the base, beyond l1 + l2 = 0.4 m."""
+    s = make(robot, ctrl_cfg)
+    apply(s, Request("position"))
+    v = s.submit(Request("workspace", (0.61, 0.0, 0.0)))
+    assert v.ok is False
+    assert v.error.startswith("workspace: X = (0.61, 0.0, 0.0): wrist at 0.4100 m from the base")
+    assert "accepted: a wrist distance in [0.0000, 0.4000] m" in v.error
+
+
+def test_force_on_is_refused_outside_position_and_hold(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, settle_cycles=1)
+    msg = "force_on: mode is {}; force control starts from a settled position"
+    assert s.submit(Request("force_on", (2.0,))) == Verdict(False, msg.format("idle"))
+    in_position(s)
+    apply(s, Request("stop"))
+    cycle(s, 3)
+    assert s.submit(Request("force_on", (2.0,))) == Verdict(False, msg.format("stopped"))
+
+
+def test_force_on_with_a_bad_value_names_what_it_got_and_the_range(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, settle_cycles=1, max_force_reference=20.0)
+    in_position(s)
+    for values, got in [((), "nothing"), ((1.0, 2.0), "1, 2"), ((0.0,), "0"), ((25.0,), "25")]:
+        v = s.submit(Request("force_on", values))
+        assert v == Verdict(False, f"force_on: fx = {got}; accepted: one value in (0, 20] N"), values
+    assert s.queued == 0
+
+
+def test_force_on_while_a_reference_is_queued_is_refused(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, settle_cycles=1)
+    in_position(s)
+    for ref in (Request("joint", Q2), Request("workspace", X2), Request("position")):
+        assert s.submit(ref).ok
+        v = s.submit(Request("force_on", (2.0,)))
+        assert v == Verdict(
+            False, "force_on: a new reference is still queued; force control starts from a settled position"
+        )
+        with s._lock:
+            s._queue.clear()
+
+
+def test_force_off_is_refused_outside_force_mode(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, settle_cycles=1)
+    assert s.submit(Request("force_off")) == Verdict(False, "force_off: mode is idle, not force")
+    X = in_hold(s)
+    assert X and s.submit(Request("force_off")) == Verdict(False, "force_off: mode is hold, not force")
+
+
+def test_a_non_finite_value_is_refused_with_the_values(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    v = s.submit(Request("joint", (0.0, math.inf, 0.0)))
+    assert v == Verdict(False, "joint: [0.0, inf, 0.0] has a non-finite value; accepted: finite numbers")
+
+
+def test_requests_in_fault_name_the_fault_and_the_way_out(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    apply(s, Request("position"))
+    s.end_cycle(meas(s, force=45.0), TAU)
+    assert s.mode == Mode.FAULT
+    reason = "load-cell force 45.0 N above the collision threshold 30 N"
+    assert s.fault_reason == reason
+    for kind, values in [("position", ()), ("joint", Q2), ("workspace", X2), ("force_off", ())]:
+        v = s.submit(Request(kind, values))
+        assert v == Verdict(False, f"{kind}: the supervisor is in fault ({reason}); send fault_reset first")
+
+
+# --- the queue ------------------------------------------------------------------------------------
+
+
+def test_stop_is_accepted_and_applied_when_the_queue_is_full(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, request_queue=1)
+    apply(s, Request("position"))
+    assert s.submit(Request("joint", Q2)).ok
+    assert s.submit(Request("workspace", X2)).ok is False  # full
+    assert s.submit(Request("stop")) == Verdict(True, "")
+    assert s.queued == 0
+    refs = s.begin_cycle()
+    assert s.mode == Mode.STOPPED and refs == References(RefMode.JOINT, q=s.q0_ref)
+    assert s.end_cycle(meas(s), TAU) == ZERO
+
+
+def test_stop_empties_the_queue_so_nothing_queued_before_it_is_applied(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    apply(s, Request("position"))
+    assert s.submit(Request("joint", Q2)).ok
+    assert s.submit(Request("stop")).ok
+    assert s.queued == 0
+    cycle(s)
+    assert s.mode == Mode.STOPPED and s.refs.q == s.q0_ref
+    cycle(s, 5)
+    assert s.mode == Mode.STOPPED and s.dropped == 0
+
+
+class _LockHolder:
+    """Another thread holds the queue's lock until released (at most 2 s)."""
+
+    def __init__(self, s: Supervisor):
+        self._held, self._release = threading.Event(), threading.Event()
+        self._t = threading.Thread(target=self._run, args=(s,), daemon=True)
+
+    def _run(self, s: Supervisor) -> None:
+        with s._lock:
+            self._held.set()
+            self._release.wait(2.0)
+
+    def __enter__(self):
+        self._t.start()
+        assert self._held.wait(2.0)
+        return self
+
+    def __exit__(self, *exc):
+        self._release.set()
+        self._t.join(2.0)
+        assert not self._t.is_alive()
+
+
+def test_the_boundary_never_waits_for_the_lock_a_queued_request_waits_a_cycle(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    apply(s, Request("position"))
+    assert s.submit(Request("joint", Q2)).ok
+    with _LockHolder(s):
+        refs = s.begin_cycle()
+        assert refs == References(RefMode.JOINT, q=s.q0_ref) and s.queued == 1
+    assert s.begin_cycle() == References(RefMode.JOINT, q=Q2) and s.queued == 0
+
+
+def test_requests_queued_before_a_fault_are_discarded_at_the_next_boundary(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    apply(s, Request("position"))
+    s.end_cycle(meas(s), TAU)
+    before = s.refs
+    assert s.submit(Request("joint", Q2)).ok and s.submit(Request("workspace", X2)).ok
+    assert s.queued == 2
+    s.end_cycle(meas(s, force=45.0), TAU)  # same cycle: a collision
+    assert s.mode == Mode.FAULT
+    s.begin_cycle()
+    assert s.queued == 0 and s.dropped == 0  # discarded, not re-validated one by one
+    s.end_cycle(meas(s), TAU)
+    apply(s, Request("fault_reset"))
+    assert s.mode == Mode.IDLE
+    cycle(s, 5)
+    assert s.mode == Mode.IDLE and s.refs == before and s.dropped == 0
+
+
+def test_the_flush_waits_for_the_lock_and_only_empties_the_queue_once(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    apply(s, Request("position"))
+    assert s.submit(Request("joint", Q2)).ok and s.submit(Request("workspace", X2)).ok
+    s.end_cycle(meas(s, force=45.0), TAU)
+    with _LockHolder(s):
+        s.begin_cycle()
+        assert s.queued == 2  # the loop did not get the lock: the flush waits
+    s.end_cycle(meas(s), TAU)
+    s.begin_cycle()
+    assert s.queued == 0 and s.dropped == 0
+    s.end_cycle(meas(s), TAU)
+    # after the flush, a new request is applied again (the flush is not left on)
+    apply(s, Request("fault_reset"))
+    assert s.mode == Mode.IDLE
+    apply(s, Request("position"))
+    assert s.mode == Mode.POSITION
+
+
+# --- faults, reaction, reset ----------------------------------------------------------------------
+
+
+def test_fault_reset_clears_reason_kinds_and_reaction(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    apply(s, Request("position"))
+    s.end_cycle(meas(s, force=-45.0), TAU)  # |F| counts: a pull faults as well
+    assert s.mode == Mode.FAULT and s.reaction == "zero torque"
+    assert s.fault_kinds == frozenset({"collision"}) and s.cause_kinds == frozenset({"collision"})
+    assert s.causes == ["load-cell force -45.0 N above the collision threshold 30 N"]
+    cycle(s)
+    assert s.causes == [] and s.cause_kinds == frozenset()
+    assert s.mode == Mode.FAULT and s.fault_kinds == frozenset({"collision"})  # stays until reset
+    apply(s, Request("fault_reset"))
+    assert (s.mode, s.fault_reason, s.fault_kinds, s.reaction) == (Mode.IDLE, "", frozenset(), "")
+
+
+def test_a_second_fault_keeps_the_first_reason(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    apply(s, Request("position"))
+    s.end_cycle(meas(s, force=45.0), TAU)
+    cycle(s, 1, drive_fault=(False, True, False))
+    assert s.fault_reason == "load-cell force 45.0 N above the collision threshold 30 N"
+    assert s.fault_kinds == frozenset({"collision"})
+    assert s.causes == ["drive 2 in fault"] and s.cause_kinds == frozenset({"drive_fault"})
+
+
+def test_fault_reset_while_the_cause_is_present_names_it(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    apply(s, Request("position"))
+    s.end_cycle(meas(s, force=45.0, drive_fault=(True, False, False)), TAU)
+    v = s.submit(Request("fault_reset"))
+    assert v == Verdict(
+        False,
+        "fault_reset: the cause is still present "
+        "(drive 1 in fault; load-cell force 45.0 N above the collision threshold 30 N)",
+    )
+    assert s.fault_kinds == frozenset({"drive_fault", "collision"}) and s.reaction == "zero torque"
+
+
+def test_fault_reset_outside_fault_names_the_mode(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    apply(s, Request("position"))
+    assert s.submit(Request("fault_reset")) == Verdict(False, "fault_reset: mode is position, not fault")
+
+
+def _quick_stop(robot, ctrl_cfg) -> Supervisor:
+    s = make(
+        robot,
+        ctrl_cfg,
+        fault_reaction="quick_stop",
+        quick_stop_damping=(25.0, 15.0, 8.0),
+        quick_stop_time=0.5,
+    )
+    apply(s, Request("position"))
+    s.end_cycle(meas(s), TAU)
+    return s
+
+
+def test_the_quick_stop_at_rest_reports_not_braked_and_zero_torque(robot, ctrl_cfg):
+    s = _quick_stop(robot, ctrl_cfg)
+    s.begin_cycle()
+    out = s.end_cycle(meas(s, force=45.0, dq=(0.0, 0.4, 0.0)), TAU)
+    assert out == (0.0, -6.0, 0.0) and s.braked is True and s.braking is True
+    s.begin_cycle()
+    out = s.end_cycle(meas(s), TAU)  # at rest: the quick stop ends in this cycle
+    assert out == ZERO and s.braked is False and s.braking is False
+    assert s.submit(Request("fault_reset")) == Verdict(True, "")
+    s.begin_cycle()
+    assert s.mode == Mode.IDLE and s.reaction == ""
+
+
+def test_a_quick_stop_that_is_braking_refuses_fault_reset(robot, ctrl_cfg):
+    s = _quick_stop(robot, ctrl_cfg)
+    cycle(s, 1, force=45.0, dq=(0.0, 0.0, 1.0))
+    cycle(s, 1, dq=(0.0, 0.0, 1.0))  # the cause is gone, the arm still moves
+    assert s.braked is True and s.reaction == "quick stop"
+    v = s.submit(Request("fault_reset"))
+    assert v == Verdict(
+        False, "fault_reset: the quick stop is still braking the arm; wait until it is at rest"
+    )
+
+
+def test_the_zero_torque_reaction_never_brakes(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, quick_stop_damping=(25.0, 15.0, 8.0))
+    apply(s, Request("position"))
+    out = s.end_cycle(meas(s, force=45.0, dq=(0.0, 0.0, 1.0)), TAU)
+    assert out == ZERO and s.braked is False and s.reaction == "zero torque"

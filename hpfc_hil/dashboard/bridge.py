@@ -39,6 +39,8 @@ class BridgeCounters:
     gaps: int = 0
     rejected: int = 0
     batches: int = 0
+    #: status messages received (parsed or not)
+    statuses: int = 0
     #: per sample sent, when asked (``keep_times``): cycle, arrival and hand-over [ns, CLOCK_MONOTONIC]
     times: list[np.ndarray] = field(default_factory=list)
 
@@ -71,6 +73,7 @@ class Bridge:
         self.counters.received += 1
 
     def _on_status(self, sample: zenoh.Sample) -> None:
+        self.counters.statuses += 1
         try:
             st = json.loads(sample.payload.to_string())
         except ValueError:
