@@ -22,7 +22,7 @@ from hpfc_hil import commands
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference
 from hpfc_hil.rt_loop import LoopStats
-from hpfc_hil.supervisor import Mode, Request, Supervisor, SupervisorLimits
+from hpfc_hil.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
 
 #: the command names of the module docstring's table, in its order
 COMMANDS = ("status", "position", "ref", "ref_joint", "force_on", "force_off", "tref", "stop", "fault_reset")
@@ -38,6 +38,7 @@ def lp(robot, ctrl_cfg):
     submit = sup.submit
     sup.submit = lambda req: sent.append(req) or submit(req)
     return SimpleNamespace(
+        q0=q0,
         supervisor=sup,
         controller=make_controller("proposed", robot, ctrl_cfg),
         stats=LoopStats(cycles=1234),
@@ -67,11 +68,28 @@ def _accepted(lp, name: str, payload) -> Request:
     return lp.sent.pop()
 
 
-def _in_position(lp) -> None:
-    """Position mode, as after ``position`` and one cycle boundary."""
-    assert lp.supervisor.submit(Request("position")).ok
+def _cycle(lp, force: float = 0.0, drive_fault=(False, False, False)) -> None:
+    """One cycle of the supervisor with the arm at rest at q0_ref."""
     lp.supervisor.begin_cycle()
+    inp = CycleInput(q=lp.q0, dq=(0.0, 0.0, 0.0), force=force, fresh=(True,) * 4, drive_fault=drive_fault)
+    lp.supervisor.end_cycle(inp, (0.0, 0.0, 0.0))
+
+
+def _in_position(lp, settled: bool = False) -> None:
+    """Position mode, as after ``position`` and one cycle boundary (and, if ``settled``,
+    the settle cycles at rest at q0_ref)."""
+    assert lp.supervisor.submit(Request("position")).ok
+    for _ in range(100 if settled else 1):
+        _cycle(lp)
     assert lp.supervisor.mode == Mode.POSITION
+    lp.sent.clear()
+
+
+def _fault(lp, **cause) -> None:
+    """A fault with ``cause`` for one cycle, then a cycle with the cause gone."""
+    _cycle(lp, **cause)
+    assert lp.supervisor.mode == Mode.FAULT
+    _cycle(lp)
     lp.sent.clear()
 
 
@@ -185,7 +203,7 @@ def test_a_payload_of_exactly_max_payload_bytes_is_read_one_more_is_refused(lp):
         commands.parse("stop", b" " * 4097)
 
 
-def test_the_size_limit_comes_before_the_command_name_is_looked_at_only_after_it():
+def test_an_unknown_name_is_refused_before_the_size_is_read():
     with pytest.raises(ValueError, match=r"^unknown command 'x'"):
         commands.parse("x", b" " * 5000)  # an unknown name first: no size read
 
@@ -300,9 +318,10 @@ def test_ref_becomes_a_workspace_request_in_x_y_phi_order(lp):
 
 
 def test_force_on_carries_fx_and_the_supervisors_refusal_is_passed_on(lp):
-    assert _accepted(lp, "force_on", '{"fx": 2}') == Request("force_on", (2.0,))  # refused below: idle
+    _in_position(lp, settled=True)
+    assert _accepted(lp, "force_on", '{"fx": 2}') == Request("force_on", (2.0,))
     lp.supervisor.begin_cycle()
-    assert lp.supervisor.mode == Mode.IDLE and lp.supervisor.dropped == 1
+    assert lp.supervisor.mode == Mode.FORCE and lp.supervisor.refs.fx == 2.0
     reply = commands.handle(lp, "force_on", '{"fx": 0}')
     assert reply == {"ok": False, "error": "force_on: fx = 0; accepted: one value in (0, 20] N"}
     assert lp.sent == [Request("force_on", (0.0,))]
@@ -381,7 +400,7 @@ class _Slot:
 
 def test_fault_reset_after_a_bus_fault_goes_through_the_slot(lp):
     lp.fault_reset_slot = slot = _Slot()
-    lp.supervisor._fault("drive 2 in fault", frozenset({"drive_fault"}))  # as the loop would
+    _fault(lp, drive_fault=(False, True, False))
     assert commands.handle(lp, "fault_reset", None) == {"ok": True, "via": "slot"}
     assert slot.requests == 1 and lp.sent == []
     # other commands in that state still go to the supervisor, which refuses them
@@ -393,14 +412,14 @@ def test_fault_reset_after_a_bus_fault_goes_through_the_slot(lp):
 
 
 def test_fault_reset_without_a_bus_cause_or_without_a_slot_is_the_supervisors(lp):
-    lp.supervisor._fault("collision", frozenset({"collision"}))
+    _fault(lp, force=1000.0)  # a collision: no bus cause
     lp.fault_reset_slot = slot = _Slot()
     assert _accepted(lp, "fault_reset", None) == Request("fault_reset")  # no bus cause
     assert slot.requests == 0
     lp.supervisor.begin_cycle()
     assert lp.supervisor.mode == Mode.IDLE
 
-    lp.supervisor._fault("tpdo", frozenset({"tpdo_missing"}))
+    _fault(lp, drive_fault=(True, False, False))
     del lp.fault_reset_slot  # an in-process loop without the daemon's slot
     assert _accepted(lp, "fault_reset", None) == Request("fault_reset")
     lp.fault_reset_slot = None

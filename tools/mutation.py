@@ -155,6 +155,8 @@ class Result:
     survivors: list[tuple[str, str]] = field(default_factory=list)  # (file:line, mutation)
     seconds: float = 0.0
     stopped: bool = False
+    #: ``# pragma: no mutate`` lines in the module's files (not mutated, so not counted)
+    pragmas: list[str] = field(default_factory=list)
     error: str = ""
 
     @property
@@ -347,6 +349,10 @@ def collect(module: str, work: Path) -> Result:
                 lineno, desc = _mutant_line_and_diff(work, source, key, data.get("source_span_by_key", {}))
                 tag = "" if status == "survived" else " [no test covers it]"
                 res.survivors.append((f"{source}:{lineno}", f"{desc}{tag}  ({key.rsplit('.', 1)[-1]})"))
+    for source in files:
+        for i, text in enumerate((ROOT / source).read_text().splitlines(), 1):
+            if "# pragma: no mutate" in text:
+                res.pragmas.append(f"{source}:{i}: {text.split('# pragma: no mutate', 1)[1].strip(' :')}")
     res.survivors.sort(key=lambda s: (s[0].split(":")[0], int(s[0].split(":")[1])))
     return res
 
@@ -354,14 +360,15 @@ def collect(module: str, work: Path) -> Result:
 def report(results: list[Result], out=sys.stdout) -> None:
     w = out.write
     w("\n| module | killed / checked | score | timeout | suspicious | survived | no tests ")
-    w("| not checked | s |\n")
-    w("|---|---|---|---|---|---|---|---|---|\n")
+    w("| not checked | pragma | s |\n")
+    w("|---|---|---|---|---|---|---|---|---|---|\n")
     for r in results:
         c = r.counts
         w(
             f"| {r.module} | {r.killed} / {r.checked} | {r.score()} | {c.get('timeout', 0)} | "
             f"{c.get('suspicious', 0)} | {c.get('survived', 0)} | {c.get('no tests', 0)} | "
-            f"{c.get('not checked', 0)}{' (budget)' if r.stopped else ''} | {r.seconds:.0f} |\n"
+            f"{c.get('not checked', 0)}{' (budget)' if r.stopped else ''} | {len(r.pragmas)} | "
+            f"{r.seconds:.0f} |\n"
         )
     for r in results:
         if r.error:
@@ -370,6 +377,10 @@ def report(results: list[Result], out=sys.stdout) -> None:
             w(f"\n### {r.module}: {len(r.survivors)} surviving\n")
             for where, what in r.survivors:
                 w(f"- {where}: {what}\n")
+        if r.pragmas:
+            w(f"\n{r.module}: {len(r.pragmas)} line(s) marked `# pragma: no mutate`\n")
+            for line in r.pragmas:
+                w(f"- {line}\n")
 
 
 def main(argv: list[str] | None = None) -> int:
