@@ -90,11 +90,16 @@ def parse(name: str, payload: bytes | str | None) -> dict[str, Any]:
     """The payload as a dict with exactly the command's fields; ValueError says why not."""
     if name not in FIELDS:
         raise ValueError(f"unknown command {name!r}; accepted: {', '.join(FIELDS)}")
-    size = len(payload) if payload is not None else 0
+    if isinstance(payload, str):  # in-process callers: the limit is in UTF-8 bytes all the same
+        try:
+            payload = payload.encode()
+        except UnicodeEncodeError as e:
+            raise ValueError(f"{name}: the payload is not UTF-8 (character {e.start})") from None
+    size = len(payload) if payload is not None else 0  # pragma: no mutate (equivalent: 0 or 1 <= MAX_PAYLOAD)
     if size > MAX_PAYLOAD:
         raise ValueError(f"{name}: the payload is {size} bytes; accepted: at most {MAX_PAYLOAD}")
     try:
-        text = payload.decode() if isinstance(payload, bytes) else (payload or "")
+        text = payload.decode() if payload is not None else ""
     except UnicodeDecodeError as e:
         raise ValueError(f"{name}: the payload is not UTF-8 (byte {e.start})") from None
     try:
@@ -175,6 +180,7 @@ def status(loop) -> dict[str, Any]:
         "fault": sup.fault_reason,
         "causes": list(sup.causes),
         "reaction": sup.reaction,
+        "recovering": sup.recovering,
         "cycles": s.cycles,
         "overruns": s.overruns,
         "deadline_met_last_100": s.last100_met,

@@ -127,6 +127,11 @@ class _Watch:
     settled: int = 0
 
 
+#: Recovery after a workspace fault (see :meth:`Supervisor.recovering`): how much further out
+#: than the closest it has come back the tip may get before it faults again [m, m, rad].
+RECOVERY_MARGIN: Vec3 = (0.005, 0.005, 0.05)
+
+
 class Supervisor:
     def __init__(self, robot: RobotConfig, q0_ref: Vec3, limits: SupervisorLimits | None = None):
         self.robot = robot
@@ -136,12 +141,11 @@ class Supervisor:
         self.mode = Mode.IDLE
         self.refs = References(RefMode.JOINT, q=q0_ref)
         self.fault_reason = ""
-        self._cause_present = False
         self.causes: list[str] = []  #: fault causes seen in the last cycle
         self.cause_kinds: frozenset[str] = frozenset()  #: their kinds (tpdo_missing, collision, …)
         self.fault_kinds: frozenset[str] = frozenset()  #: the kinds that caused the present fault
         self.reaction = ""  #: "zero torque" or "quick stop": how the present fault was met
-        self._brake_cycles = 0
+        self._brake_cycles = 0  # pragma: no mutate (equivalent: only read in fault, and _fault sets it)
         self.braked = False  #: this cycle's torque came from the quick stop
         self._queue: deque[Request] = deque()
         self._lock = threading.Lock()  #: guards _queue; the loop only ever tries it
@@ -150,6 +154,11 @@ class Supervisor:
         self.dropped = 0  #: accepted requests dropped at their boundary (no longer valid)
         self._watch = _Watch()
         self._last_tau: Vec3 = (0.0, 0.0, 0.0)
+        self._excess: tuple[float, float, float] = (0.0, 0.0, 0.0)  #: of the tip, last cycle
+        self._at_rest = True  #: every |q̂̇_i| below settle_velocity in the last cycle
+        #: while recovering from a workspace fault: how far outside the box the tip has been at
+        #: the least, per coordinate (None: not recovering)
+        self._recovery: list[float] | None = None
         self.cycle = 0
 
     # --- requests -------------------------------------------------------------------------
@@ -163,6 +172,9 @@ class Supervisor:
                 self._queue.clear()
             return Verdict(True)
         with self._lock:
+            if self._flush:  # a fault the loop has not flushed for yet: what was queued before it
+                self._queue.clear()  # goes now, so that this request (after it) is not lost
+                self._flush = False
             err = self._validate(req)
             if not err and req.kind == "force_on" and any(r.kind in REFERENCES for r in self._queue):
                 err = (
@@ -200,12 +212,10 @@ class Supervisor:
         if req.kind == "fault_reset":
             if mode != Mode.FAULT:
                 return f"fault_reset: mode is {mode.value}, not fault"
-            if self._cause_present:
+            if self.causes and not self._recoverable():
                 return f"fault_reset: the cause is still present ({'; '.join(self.causes)})"
             if self.braking:
                 return "fault_reset: the quick stop is still braking the arm; wait until it is at rest"
-            return ""
-        if req.kind == "stop":
             return ""
         if mode == Mode.FAULT:
             return f"{req.kind}: the supervisor is in fault ({self.fault_reason}); send fault_reset first"
@@ -257,6 +267,28 @@ class Supervisor:
             if not lo <= val <= hi:
                 return f"{name} = {val:g}; accepted: [{lo:g}, {hi:g}]"
         return ""
+
+    def _excess_of(self, X: Vec3) -> tuple[float, float, float]:
+        """How far each coordinate of X lies outside the workspace box (0 inside)."""
+        wl = self.robot.workspace_limits
+        return tuple(  # type: ignore[return-value]
+            max(lo - v, v - hi, 0.0) for v, (lo, hi) in zip(X, (wl.x, wl.y, wl.phi), strict=True)
+        )
+
+    def _recoverable(self) -> bool:
+        """A fault whose only present cause is the tip outside the workspace box, with the arm
+        at rest: a reset may start a recovery (the arm coasted out at zero torque and
+        nothing else could bring it back)."""
+        return self.cause_kinds == {"workspace"} and self._at_rest
+
+    @property
+    def recovering(self) -> bool:
+        """Reset out of a workspace fault and not yet back inside the box. Meanwhile the
+        workspace check only faults when the tip gets more than ``RECOVERY_MARGIN`` further
+        out than the closest it has come back (so it can only move back in); every other
+        check is as always, and only ``position``/``joint`` references, whose targets lie
+        inside the box, can move it. Ends when the tip is inside the box."""
+        return self._recovery is not None
 
     def _workspace_error(self, X: Vec3) -> str:
         err = self._outside_limits(X)
@@ -316,9 +348,10 @@ class Supervisor:
             self._watch.settled = 0
         elif req.kind == "stop" and self.mode != Mode.FAULT:  # a fault stays until reset
             self.mode = Mode.STOPPED
-        elif req.kind == "fault_reset":  # validated: the cause is gone
+        elif req.kind == "fault_reset":  # validated: the cause is gone, or a recoverable one
             self.mode, self.fault_reason, self.fault_kinds, self.reaction = Mode.IDLE, "", frozenset(), ""
-            self._brake_cycles = 0
+            if self.cause_kinds == {"workspace"}:
+                self._recovery = list(self._excess)
 
     def _fault(self, reason: str, kinds: frozenset[str]) -> None:
         if self.mode != Mode.FAULT:
@@ -353,14 +386,27 @@ class Supervisor:
                 "collision",
                 f"load-cell force {inp.force:.1f} N above the collision threshold {lim.collision_force:g} N",
             )
-        X = None
+        X = None  # pragma: no mutate (equivalent: read only in hold, where a finite state has set it)
         if not all(math.isfinite(x) for x in (*inp.q, *inp.dq, *tau)):
             cause("non_finite", "a non-finite value in the state or the torque")
         else:
             X = self.arm.fk(inp.q)
-            if self._outside_limits(X):
-                where = f"({X[0]:.3f}, {X[1]:.3f}, {X[2]:.3f})"
-                cause("workspace", f"tip at {where} outside the workspace limits")
+            self._excess = self._excess_of(X)
+            where = f"({X[0]:.3f}, {X[1]:.3f}, {X[2]:.3f})"
+            rec = self._recovery
+            if rec is None:
+                if self._outside_limits(X):
+                    cause("workspace", f"tip at {where} outside the workspace limits")
+            elif not any(self._excess):
+                self._recovery = None  # back inside: the normal check from the next cycle on
+            else:
+                for i, e in enumerate(self._excess):
+                    if e > rec[i] + RECOVERY_MARGIN[i]:
+                        cause(
+                            "workspace", f"tip at {where} moved further out of the workspace while recovering"
+                        )
+                        break
+                    rec[i] = min(rec[i], e)
         w.overruns = w.overruns + 1 if inp.overrun else 0
         w.on_time = 0 if inp.overrun or inp.missed else w.on_time + 1
         if w.overruns >= lim.overrun_limit or inp.missed >= lim.missed_limit:
@@ -377,22 +423,21 @@ class Supervisor:
                 cause("overruns", f"loop not yet on time again ({left} more on-time cycles needed)")
         self.causes = causes
         self.cause_kinds = frozenset(kinds)
-        self._cause_present = bool(causes)
         if causes:
             if self.mode == Mode.FAULT and kinds & UNTRUSTED_STATE:
                 self._brake_cycles = 0  # a quick stop in progress ends once the state is not trusted
             self._fault("; ".join(causes), frozenset(kinds))
-        if self.mode == Mode.POSITION and self.refs.mode == RefMode.JOINT:
+        # settled gates force_on in position and hold only, and entering either restarts it
+        if self.mode == Mode.POSITION:  # position mode always follows a joint reference
             near = all(abs(inp.q[i] - self.refs.q[i]) < lim.settle_tolerance for i in range(3))
-            slow = all(abs(x) < lim.settle_velocity for x in inp.dq)
-            w.settled = w.settled + 1 if near and slow else 0
-        elif self.mode == Mode.HOLD and X is not None:
+        elif self.mode == Mode.HOLD:
             ref = self.refs.X
-            near = all(abs(X[i] - ref[i]) < lim.settle_tolerance for i in range(3))
-            slow = all(abs(x) < lim.settle_velocity for x in inp.dq)
-            w.settled = w.settled + 1 if near and slow else 0
+            near = X is not None and all(abs(X[i] - ref[i]) < lim.settle_tolerance for i in range(3))
         else:
-            w.settled = 0
+            near = False  # pragma: no mutate (equivalent: settled is not read outside position/hold)
+        slow = all(abs(x) < lim.settle_velocity for x in inp.dq)
+        self._at_rest = slow
+        w.settled = w.settled + 1 if near and slow else 0
         self.braked = self.mode == Mode.FAULT and self._brake_cycles > 0
         if self.braked:
             out = self._quick_stop(inp.dq)

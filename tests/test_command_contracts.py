@@ -171,7 +171,11 @@ def test_parse_returns_the_fields_as_sent():
         ("3", "status: the payload is int; accepted: a JSON object"),
         ("null", "status: the payload is NoneType; accepted: a JSON object"),
         ('{"a": }', "status: the payload is not JSON (Expecting value at character 6)"),
-        ("{", "status: the payload is not JSON (Expecting property name enclosed in double quotes at character 1)"),
+        (
+            "{",
+            "status: the payload is not JSON (Expecting property name enclosed in double quotes"
+            " at character 1)",
+        ),
         (b'{"a": "\xc3\x28"}', "status: the payload is not UTF-8 (byte 7)"),
         (b"  \xff", "status: the payload is not UTF-8 (byte 2)"),
         ("[" * 3000 + "]" * 1000, "status: the payload nests too deep; accepted: a flat JSON object"),
@@ -201,6 +205,24 @@ def test_a_payload_of_exactly_max_payload_bytes_is_read_one_more_is_refused(lp):
     assert commands.parse("stop", b" " * 4096) == {}
     with pytest.raises(ValueError, match=r"^stop: the payload is 4097 bytes; accepted: at most 4096$"):
         commands.parse("stop", b" " * 4097)
+
+
+def test_a_str_payload_is_measured_in_utf8_bytes_not_characters():
+    """'é' is 2 bytes in UTF-8: 2048 of them are exactly 4096 bytes, 2049 are 4098 bytes
+    (refused although only 2049 characters)."""
+    assert _refused_parse("stop", "é" * 2049) == "stop: the payload is 4098 bytes; accepted: at most 4096"
+    assert (
+        _refused_parse("stop", "é" * 2048) == "stop: the payload is not JSON (Expecting value at character 0)"
+    )
+    # a lone surrogate cannot be UTF-8: refused with the character's index, not a crash
+    assert _refused_parse("stop", " \ud800") == "stop: the payload is not UTF-8 (character 1)"
+    assert commands.parse("force_on", '{"fx": 2.5}') == {"fx": 2.5}
+
+
+def _refused_parse(name: str, payload: str) -> str:
+    with pytest.raises(ValueError) as e:
+        commands.parse(name, payload)
+    return str(e.value)
 
 
 def test_an_unknown_name_is_refused_before_the_size_is_read():
@@ -254,7 +276,10 @@ def test_each_coordinate_of_ref_is_checked_under_its_own_name(lp, payload, error
         ('{"q": []}', "q = []; accepted: a list of 3 finite numbers"),
         ('{"q": 0.9}', "q = 0.9; accepted: a list of 3 finite numbers"),
         ('{"q": "abc"}', "q = 'abc'; accepted: a list of 3 finite numbers"),
-        ('{"q": {"0": 1, "1": 2, "2": 3}}', "q = {'0': 1, '1': 2, '2': 3}; accepted: a list of 3 finite numbers"),
+        (
+            '{"q": {"0": 1, "1": 2, "2": 3}}',
+            "q = {'0': 1, '1': 2, '2': 3}; accepted: a list of 3 finite numbers",
+        ),
     ],
 )
 def test_a_joint_vector_is_refused_naming_the_element_and_what_is_accepted(lp, payload, error):
@@ -274,10 +299,14 @@ def test_integers_are_numbers_and_become_floats():
 
 
 def test_an_integer_too_large_for_a_float_is_refused_as_not_finite():
-    with pytest.raises(ValueError, match=r"^fx = 1" + "0" * 39 + r"… \(401 characters\); accepted: a finite number$"):
+    with pytest.raises(
+        ValueError, match=r"^fx = 1" + "0" * 39 + r"… \(401 characters\); accepted: a finite number$"
+    ):
         commands._number("fx", 10**400)
     # too long even to print (sys.set_int_max_str_digits): not repeated, not an exception
-    with pytest.raises(ValueError, match=r"^fx = an integer of more than 40 digits; accepted: a finite number$"):
+    with pytest.raises(
+        ValueError, match=r"^fx = an integer of more than 40 digits; accepted: a finite number$"
+    ):
         commands._number("fx", 10**5000)
 
 
@@ -292,7 +321,10 @@ def test_a_value_is_shown_in_full_up_to_40_characters_and_cut_after():
 
 def test_the_value_in_an_error_is_untruncated_at_exactly_the_limit(lp):
     exactly = "x" * 38
-    assert _refused(lp, "force_on", json.dumps({"fx": exactly})) == f"fx = '{exactly}'; accepted: a finite number"
+    assert (
+        _refused(lp, "force_on", json.dumps({"fx": exactly}))
+        == f"fx = '{exactly}'; accepted: a finite number"
+    )
     longer = "y" * 39
     assert _refused(lp, "force_on", json.dumps({"fx": longer})) == (
         "fx = '" + "y" * 39 + "… (41 characters); accepted: a finite number"
@@ -337,7 +369,10 @@ def test_the_commands_without_fields_become_their_request(lp, name, kind):
     if kind == "position":
         assert reply == {"ok": True, "cycle": 1234}
     else:  # idle: the supervisor refuses, and the reply carries its reason
-        assert reply == {"ok": False, "error": f"{kind}: mode is idle, not {'force' if kind == 'force_off' else 'fault'}"}
+        assert reply == {
+            "ok": False,
+            "error": f"{kind}: mode is idle, not {'force' if kind == 'force_off' else 'fault'}",
+        }
 
 
 def test_stop_becomes_a_stop_request_applied_at_the_next_boundary(lp):
@@ -428,7 +463,10 @@ def test_fault_reset_without_a_bus_cause_or_without_a_slot_is_the_supervisors(lp
 
 def test_a_slot_is_only_used_for_fault_reset_not_while_idle(lp):
     lp.fault_reset_slot = slot = _Slot()
-    assert commands.handle(lp, "fault_reset", None) == {"ok": False, "error": "fault_reset: mode is idle, not fault"}
+    assert commands.handle(lp, "fault_reset", None) == {
+        "ok": False,
+        "error": "fault_reset: mode is idle, not fault",
+    }
     assert slot.requests == 0
 
 
@@ -443,7 +481,10 @@ def test_an_internal_error_is_cut_to_200_characters_and_logged_with_its_tracebac
     with caplog.at_level(logging.ERROR, logger="hpfc_hil.commands"):
         reply = commands.handle(lp, "stop", None)
     text = str(KeyError("k" * 300))
-    assert reply == {"ok": False, "error": f"stop: internal error (KeyError: {text[:200]}); see the daemon's log"}
+    assert reply == {
+        "ok": False,
+        "error": f"stop: internal error (KeyError: {text[:200]}); see the daemon's log",
+    }
     assert len(text) > 200
     [rec] = [r for r in caplog.records if r.name == "hpfc_hil.commands"]
     assert rec.levelno == logging.ERROR and rec.getMessage() == "command 'stop': internal error"
@@ -461,6 +502,7 @@ def _status_loop(**extra):
         fault_reason="drive 2 in fault",
         causes=("drive 2 in fault", "TPDO missing 3 cycles"),
         reaction="quick stop",
+        recovering=True,
         queued=4,
         dropped=5,
     )
@@ -477,6 +519,7 @@ BASE_STATUS = {
     "fault": "drive 2 in fault",
     "causes": ["drive 2 in fault", "TPDO missing 3 cycles"],
     "reaction": "quick stop",
+    "recovering": True,
     "cycles": 1000,
     "overruns": 25,
     "deadline_met_last_100": 97,
@@ -491,10 +534,19 @@ BASE_STATUS = {
 }
 
 
+def _same(st: dict, want: dict) -> bool:
+    """``st == want``, the share (a quotient) to 1e-12."""
+    st, want = dict(st), dict(want)
+    return (
+        st.pop("deadline_met_share") == pytest.approx(want.pop("deadline_met_share"), abs=1e-12)
+        and st == want
+    )
+
+
 def test_status_has_every_key_with_its_own_counter():
     st = commands.status(_status_loop())
-    assert st == pytest.approx(BASE_STATUS, abs=1e-12)
     assert list(st) == list(BASE_STATUS)
+    assert _same(st, BASE_STATUS)
     assert type(st["causes"]) is list and all(type(p) is str for p in st["fault_files"])
     json.dumps(st)  # serialisable as it is
 
@@ -505,10 +557,8 @@ def test_status_adds_the_dump_failures_and_the_telemetry_counters_when_there_are
         telemetry=SimpleNamespace(queued=8, published=900, dropped=9),
     )
     st = commands.status(lp)
-    assert st == pytest.approx(
-        {**BASE_STATUS, "fault_dumps_failed": 6, "telemetry": {"queued": 8, "published": 900, "dropped": 9}},
-        abs=1e-12,
-    )
+    telemetry = {"queued": 8, "published": 900, "dropped": 9}
+    assert _same(st, {**BASE_STATUS, "fault_dumps_failed": 6, "telemetry": telemetry})
     lp.dumps = lp.telemetry = None  # the loop's attributes when not configured
     assert set(commands.status(lp)) == set(BASE_STATUS)
 
@@ -536,6 +586,7 @@ def test_status_of_the_running_loop(robot, ctrl_cfg):
         "fault": "",
         "causes": [],
         "reaction": "",
+        "recovering": False,
         "cycles": 50,
         "overruns": 0,
         "deadline_met_last_100": 100,

@@ -288,8 +288,8 @@ def test_force_on_while_a_reference_is_queued_is_refused(robot, ctrl_cfg):
 def test_force_off_is_refused_outside_force_mode(robot, ctrl_cfg):
     s = make(robot, ctrl_cfg, settle_cycles=1)
     assert s.submit(Request("force_off")) == Verdict(False, "force_off: mode is idle, not force")
-    X = in_hold(s)
-    assert X and s.submit(Request("force_off")) == Verdict(False, "force_off: mode is hold, not force")
+    in_hold(s)
+    assert s.submit(Request("force_off")) == Verdict(False, "force_off: mode is hold, not force")
 
 
 def test_a_non_finite_value_is_refused_with_the_values(robot, ctrl_cfg):
@@ -495,3 +495,290 @@ def test_the_zero_torque_reaction_never_brakes(robot, ctrl_cfg):
     apply(s, Request("position"))
     out = s.end_cycle(meas(s, force=45.0, dq=(0.0, 0.0, 1.0)), TAU)
     assert out == ZERO and s.braked is False and s.reaction == "zero torque"
+
+
+# --- a fresh supervisor, the cycle counter, the stop flag ------------------------------------------
+
+
+def test_a_fresh_supervisor_is_idle_with_nothing_to_report(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    assert s.mode == Mode.IDLE and s.refs == References(RefMode.JOINT, q=s.q0_ref)
+    assert s.refs.mode is RefMode.JOINT
+    assert (s.fault_reason, s.reaction, s.causes) == ("", "", [])
+    assert s.cause_kinds == frozenset() and s.fault_kinds == frozenset()
+    assert s.braked is False and s.braking is False
+    assert (s.queued, s.dropped, s.cycle) == (0, 0, 0)
+
+
+def test_cycle_counts_the_boundaries(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    for k in range(1, 4):
+        s.begin_cycle()
+        assert s.cycle == k
+        s.end_cycle(meas(s), TAU)
+    assert s.cycle == 3
+
+
+def test_a_stop_is_applied_once_a_new_position_leaves_stopped(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    apply(s, Request("position"))
+    apply(s, Request("stop"))
+    assert s.mode == Mode.STOPPED
+    apply(s, Request("position"))
+    assert s.mode == Mode.POSITION
+    assert cycle(s, 3) == TAU and s.mode == Mode.POSITION
+
+
+def test_each_dropped_request_is_counted_and_logged_with_its_reason(robot, ctrl_cfg, caplog):
+    s = make(robot, ctrl_cfg, settle_cycles=1)
+    in_position(s)
+    assert s.submit(Request("force_on", (2.0,))).ok
+    assert s.submit(Request("joint", Q2)).ok  # valid now (position), not once in force mode
+    start = s.cycle
+    with caplog.at_level("WARNING", logger="hpfc_hil.supervisor"):
+        s.begin_cycle()
+        assert s.mode == Mode.FORCE
+        s.begin_cycle()
+        assert s.dropped == 1 and s.refs.mode is RefMode.FORCE
+        assert s.submit(Request("force_off")).ok
+        assert s.submit(Request("force_on", (2.0,))).ok  # valid now (force), not in the new hold
+        s.begin_cycle()
+        assert s.mode == Mode.HOLD
+        s.begin_cycle()
+        assert s.dropped == 2 and s.mode == Mode.HOLD
+    assert [r.getMessage() for r in caplog.records] == [
+        f"request joint dropped at cycle {start + 2}: joint: not in force mode",
+        f"request force_on dropped at cycle {start + 4}: "
+        "force_on: the position has not settled yet; wait and try again",
+    ]
+
+
+def test_an_unknown_request_lists_the_accepted_ones(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg)
+    assert s.submit(Request("dance", (1.0,))) == Verdict(
+        False,
+        "unknown request 'dance'; accepted: position, joint, workspace, force_on, force_off, "
+        "stop, fault_reset",
+    )
+
+
+def test_force_on_before_the_position_settled_says_so(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, settle_cycles=2)
+    apply(s, Request("position"))
+    v = s.submit(Request("force_on", (2.0,)))
+    assert v == Verdict(False, "force_on: the position has not settled yet; wait and try again")
+
+
+# --- the causes: text and kind ----------------------------------------------------------------------
+
+
+def _fault_once(robot, ctrl_cfg, tau=TAU, limits=None, **kw) -> Supervisor:
+    s = make(robot, ctrl_cfg, **(limits or {}))
+    apply(s, Request("position"))
+    s.end_cycle(meas(s, **kw), tau)
+    assert s.mode == Mode.FAULT
+    return s
+
+
+def test_a_non_finite_force_is_its_own_kind_and_the_quick_stop_may_brake(robot, ctrl_cfg):
+    """A NaN load cell says nothing about q and q̇: the quick stop still brakes."""
+    s = _fault_once(
+        robot, ctrl_cfg, limits={"fault_reaction": "quick_stop"}, force=math.nan, dq=(0.0, 0.0, 1.0)
+    )
+    assert s.causes == ["load-cell force is not finite"] and s.fault_reason == "load-cell force is not finite"
+    assert s.cause_kinds == frozenset({"force_non_finite"}) == s.fault_kinds
+    assert s.reaction == "quick stop" and s.braked is True
+
+
+def test_a_collision_is_kind_collision(robot, ctrl_cfg):
+    s = _fault_once(robot, ctrl_cfg, force=30.5)
+    assert s.cause_kinds == frozenset({"collision"})
+    assert s.fault_reason == "load-cell force 30.5 N above the collision threshold 30 N"
+
+
+def test_a_non_finite_torque_is_kind_non_finite_and_no_workspace_check_runs(robot, ctrl_cfg):
+    s = _fault_once(robot, ctrl_cfg, tau=(0.0, math.inf, 0.0), q=(0.0, 0.0, 2.0))  # φ = 2 is outside too
+    assert s.causes == ["a non-finite value in the state or the torque"]
+    assert s.cause_kinds == frozenset({"non_finite"})
+
+
+def test_a_tip_outside_the_box_names_where_it_is(robot, ctrl_cfg):
+    """q = (0, 0, 2): x = 0.2 + 0.2 + 0.2 cos 2, y = 0.2 sin 2, φ = 2 > 1.5708."""
+    s = _fault_once(robot, ctrl_cfg, q=(0.0, 0.0, 2.0))
+    x, y = 0.4 + 0.2 * math.cos(2.0), 0.2 * math.sin(2.0)
+    assert (round(x, 3), round(y, 3)) == (0.317, 0.182)
+    assert s.causes == ["tip at (0.317, 0.182, 2.000) outside the workspace limits"]
+    assert s.cause_kinds == frozenset({"workspace"})
+
+
+def test_two_causes_in_one_cycle_are_joined_in_the_fault_reason(robot, ctrl_cfg):
+    s = _fault_once(robot, ctrl_cfg, force=45.0, drive_fault=(False, False, True))
+    assert s.fault_reason == "drive 3 in fault; load-cell force 45.0 N above the collision threshold 30 N"
+    assert s.fault_kinds == frozenset({"drive_fault", "collision"})
+
+
+def test_every_overrun_cause_is_kind_overruns(robot, ctrl_cfg):
+    s = make(robot, ctrl_cfg, overrun_limit=2, missed_limit=3, overrun_clear_cycles=4)
+    cycle(s, 1, missed=3)
+    assert s.causes == ["3 deadlines missed in one stall"] and s.cause_kinds == frozenset({"overruns"})
+    cycle(s, 1)
+    assert s.causes == ["loop not yet on time again (3 more on-time cycles needed)"]
+    assert s.cause_kinds == frozenset({"overruns"})
+    cycle(s, 3)
+    assert s.causes == [] and s.cause_kinds == frozenset()
+    cycle(s, 2, overrun=True)
+    assert s.causes == ["2 deadline overruns in a row"] and s.cause_kinds == frozenset({"overruns"})
+
+
+# --- settling in a hold ---------------------------------------------------------------------------
+
+
+def _hold_on(s: Supervisor, X) -> None:
+    in_position(s)
+    apply(s, Request("workspace", X))
+    assert s.mode == Mode.HOLD
+
+
+def test_a_hold_settles_with_the_tip_error_strictly_below_settle_tolerance(robot, ctrl_cfg):
+    """x_ref = fk(q0_ref)[0] + 2⁻⁹: both are in [0.25, 0.5), where 2⁻⁹ is a multiple of the
+    float spacing, so x − x_ref = −2⁻⁹ exactly — not below a tolerance of 2⁻⁹; x_ref one
+    float closer is."""
+    t = 2.0**-9
+    for closer, settled in [(False, False), (True, True)]:
+        s = make(robot, ctrl_cfg, settle_cycles=1, settle_tolerance=t)
+        a, b, c = s.arm.fk(s.q0_ref)
+        x_ref = math.nextafter(a + t, 0.0) if closer else a + t
+        _hold_on(s, (x_ref, b, c))
+        s.end_cycle(meas(s), TAU)
+        assert force_on_accepted(s) == settled, closer
+
+
+def test_a_hold_settles_only_with_every_joint_slower_than_settle_velocity(robot, ctrl_cfg):
+    v = 2.0**-6
+    for dq, settled in [(v, False), (math.nextafter(v, 0.0), True)]:
+        s = make(robot, ctrl_cfg, settle_cycles=1, settle_velocity=v)
+        _hold_on(s, s.arm.fk(s.q0_ref))
+        s.end_cycle(meas(s, dq=(0.0, 0.0, dq)), TAU)
+        assert force_on_accepted(s) == settled, dq
+
+
+def test_one_cycle_off_the_pose_restarts_the_hold_settle_count(robot, ctrl_cfg):
+    n = 3
+    s = make(robot, ctrl_cfg, settle_cycles=n)
+    X = s.arm.fk(s.q0_ref)
+    _hold_on(s, X)
+    s.end_cycle(meas(s), TAU)
+    cycle(s, n - 2)  # n − 1 settled
+    q = s.q0_ref
+    cycle(s, 1, q=(q[0] + 0.01, q[1], q[2]))  # the tip 4.5 mm off
+    assert s.mode == Mode.HOLD
+    cycle(s, n - 1)
+    assert not force_on_accepted(s)
+    cycle(s, 1)
+    assert force_on_accepted(s)
+
+
+def test_the_quick_stop_brakes_a_joint_exactly_at_settle_velocity(robot, ctrl_cfg):
+    """At rest means every joint strictly slower than settle_velocity (2⁻⁶ rad/s here)."""
+    v = 2.0**-6
+    s = make(
+        robot, ctrl_cfg, fault_reaction="quick_stop", settle_velocity=v, quick_stop_damping=(25.0, 15.0, 8.0)
+    )
+    apply(s, Request("position"))
+    s.end_cycle(meas(s, force=45.0, dq=(v, 0.0, 0.0)), TAU)
+    assert s.braked is True
+    assert cycle(s, 1, dq=(v, 0.0, 0.0)) == (-25.0 * v, 0.0, 0.0) and s.braked is True
+    assert cycle(s, 1, dq=(math.nextafter(v, 0.0), 0.0, 0.0)) == ZERO and s.braked is False
+
+
+# --- recovery from a workspace fault ---------------------------------------------------------
+
+
+def _recovery_setup(robot):
+    """A supervisor in POSITION; ``at(y)`` is one cycle with the tip at (0.1, y, 1.2), so it
+    leaves the box along +y (y limit 0.40 m from robot.yaml; x = 0.61 is beyond the reach)."""
+    from hpfc_hil.kinematics import PlanarArm3  # noqa: PLC0415
+    from hpfc_hil.supervisor import CycleInput, Request, Supervisor  # noqa: PLC0415
+
+    arm = PlanarArm3.from_lengths(robot.links.lengths)
+    x_hi = robot.workspace_limits.y[1]
+    assert x_hi == 0.40
+    sup = Supervisor(robot, arm.ik_closed_form((0.45, 0.0, 0.0), "up"))
+    assert sup.submit(Request("position")).ok
+    sup.begin_cycle()
+
+    def at(x: float, dq=(0.0, 0.0, 0.0)):
+        q = arm.ik_closed_form((0.1, x, 1.2), "up")
+        sup.begin_cycle()
+        return sup.end_cycle(CycleInput(q, dq, 0.0, (True,) * 4), (1.0, 1.0, 1.0))
+
+    return sup, at, x_hi, Request
+
+
+def test_a_workspace_fault_at_rest_resets_into_a_recovery_that_only_lets_the_tip_come_back(robot):
+    sup, at, x_hi, Request = _recovery_setup(robot)
+    at(x_hi + 0.010, dq=(0.5, 0.0, 0.0))  # coasting out: fault
+    assert sup.mode.value == "fault" and sup.cause_kinds == {"workspace"}
+    # still moving: no reset yet, the cause is named
+    v = sup.submit(Request("fault_reset"))
+    assert not v.ok and v.error.startswith("fault_reset: the cause is still present (tip at (0.100, 0.410")
+    at(x_hi + 0.010)  # at rest now, still outside
+    assert sup.submit(Request("fault_reset")).ok
+    at(x_hi + 0.010)
+    assert sup.mode.value == "idle" and sup.recovering and sup.causes == []
+    # a reference whose target is outside is refused as always; position is accepted
+    assert not sup.submit(Request("joint", (1.5707, 0.0, 0.0))).ok  # tip at y = 0.6
+    assert sup.submit(Request("position")).ok
+    at(x_hi + 0.008)
+    assert sup.mode.value == "position" and sup.recovering
+    # up to the margin (5 mm) further out than the closest (8 mm): no fault
+    assert at(x_hi + 0.0129) == (1.0, 1.0, 1.0) and sup.mode.value == "position"
+    # beyond it: a fault again
+    at(x_hi + 0.0131)
+    assert sup.mode.value == "fault" and sup.cause_kinds == {"workspace"}
+    assert "further out of the workspace while recovering" in sup.fault_reason
+
+
+def test_the_recovery_ends_inside_the_box_and_the_normal_check_is_back(robot):
+    sup, at, x_hi, Request = _recovery_setup(robot)
+    at(x_hi + 0.002)
+    assert sup.submit(Request("fault_reset")).ok
+    at(x_hi + 0.002)
+    assert sup.recovering
+    at(x_hi - 0.001)  # inside
+    assert not sup.recovering and sup.mode.value == "idle"
+    at(x_hi + 0.0005)  # out again by less than the margin: the normal check faults
+    assert sup.mode.value == "fault" and "outside the workspace limits" in sup.fault_reason
+
+
+def test_no_recovery_when_another_cause_is_present_too(robot):
+    from hpfc_hil.supervisor import CycleInput  # noqa: PLC0415
+
+    sup, at, x_hi, Request = _recovery_setup(robot)
+    at(x_hi + 0.002)
+    q = sup.arm.ik_closed_form((0.1, x_hi + 0.002, 1.2), "up")
+    sup.begin_cycle()
+    sup.end_cycle(CycleInput(q, (0.0,) * 3, 0.0, (True,) * 4, drive_fault=(False, True, False)), (0.0,) * 3)
+    assert sup.cause_kinds == {"workspace", "drive_fault"}
+    assert not sup.submit(Request("fault_reset")).ok
+    assert not sup.recovering
+
+
+def test_a_request_accepted_after_a_fault_is_not_flushed_with_those_queued_before_it(robot):
+    """The fault flushes the queue at the next boundary; a fault_reset accepted between the
+    fault and that boundary was once flushed with them (accepted, then lost)."""
+    from hpfc_hil.supervisor import CycleInput  # noqa: PLC0415
+
+    sup, at, x_hi, Request = _recovery_setup(robot)
+    at(x_hi - 0.1)  # inside the box, position mode
+    assert sup.mode.value == "position"
+    q_out = sup.arm.ik_closed_form((0.1, x_hi + 0.002, 1.2), "up")
+    sup.begin_cycle()
+    assert sup.submit(Request("joint", (0.1, 0.2, 0.3))).ok  # queued before the fault
+    sup.end_cycle(CycleInput(q_out, (0.0,) * 3, 0.0, (True,) * 4), (0.0,) * 3)  # the fault
+    assert sup.mode.value == "fault" and sup.queued == 1
+    assert sup.submit(Request("fault_reset")).ok  # after the fault: the joint request goes
+    assert sup.queued == 1
+    at(x_hi + 0.002)
+    assert sup.mode.value == "idle" and sup.recovering and sup.dropped == 0
+    assert sup.refs.q != (0.1, 0.2, 0.3)
