@@ -17,6 +17,9 @@ realtime:
 supervisor:
   missing_cycles: 3           # a node's TPDO missing this many cycles in a row -> fault
   collision_force: 30.0       # |F| above this -> fault [N]
+  tension_force: 1.0          # F below -this -> fault [N]: the tip only presses; a pull means the
+                              #   tip caught, or the cell is miswired or not tared
+  cell_stale_cycles: 3        # load-cell counter unchanged in this many fresh TPDOs -> fault
   max_force_reference: 20.0   # largest F_x^ref accepted [N]; below collision_force
   settle_tolerance: 2.0e-3    # |q - q_ref| for "settled" [rad]
   settle_velocity: 2.0e-2     # |dq| for "settled" (and "at rest" after a quick stop) [rad/s]

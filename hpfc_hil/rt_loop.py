@@ -56,6 +56,7 @@ import numpy as np
 
 from drivers import cia402 as ds
 from drivers.arm_io import ArmIO, ArmReading
+from drivers.pdo import CELL_FROZEN, CELL_OVERLOAD
 from hpfc_hil.config.service import RealtimeSettings
 from hpfc_hil.control import Controller, Measurement
 from hpfc_hil.fault_dumps import FaultDumpWriter, Snapshot, now_utc
@@ -311,7 +312,18 @@ class ControlLoop:
         it = cmd.internals
         # ``late``: the previous cycle's work ran past this cycle's deadline (the lateness
         # of the scheduler itself is in ``latency``, not here)
-        inp = CycleInput(it.q_hat, it.dq_hat, r.force, r.fresh, drive_fault, late, missed)  # type: ignore[arg-type]
+        inp = CycleInput(
+            it.q_hat,
+            it.dq_hat,
+            r.force,
+            r.fresh,
+            drive_fault,  # type: ignore[arg-type]
+            late,
+            missed,
+            cell_counter=r.cell_counter,
+            cell_frozen=bool(r.cell_status & CELL_FROZEN),
+            cell_overload=bool(r.cell_status & CELL_OVERLOAD),
+        )
         tau = sup.end_cycle(inp, cmd.tau)
         self.controller.torque_applied(tau)
         io.write(tau)

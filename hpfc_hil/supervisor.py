@@ -116,6 +116,10 @@ class CycleInput:
     drive_fault: tuple[bool, bool, bool] = (False, False, False)  #: statusword fault or EMCY
     overrun: bool = False  #: this cycle started late or its work ran past the period
     missed: int = 0  #: deadlines the clock skipped before this cycle (a stall)
+    #: the load cell's sample counter (0x2001); None: no counter (a plant without the bus)
+    cell_counter: int | None = None
+    cell_frozen: bool = False  #: the cell's status says its value is not updated
+    cell_overload: bool = False  #: the cell's status says the force is beyond its range
 
 
 @dataclass
@@ -125,6 +129,8 @@ class _Watch:
     on_time: int = 0  #: cycles in a row with no overrun and no missed deadline
     overrun_tripped: bool = False  #: an overrun cause is present until on_time reaches the clear count
     settled: int = 0
+    cell_counter: int | None = None  #: the counter of the last fresh load-cell TPDO
+    cell_same: int = 0  #: fresh load-cell TPDOs in a row with that counter unchanged
 
 
 #: Recovery after a workspace fault (see :meth:`Supervisor.recovering`): how much further out
@@ -386,6 +392,19 @@ class Supervisor:
                 "collision",
                 f"load-cell force {inp.force:.1f} N above the collision threshold {lim.collision_force:g} N",
             )
+        elif inp.force < -lim.tension_force:
+            cause(
+                "cell_tension",
+                f"load-cell force {inp.force:.2f} N: pulled, not pressed (limit -{lim.tension_force:g} N)",
+            )
+        if inp.fresh[3] and inp.cell_counter is not None:
+            w.cell_same = w.cell_same + 1 if inp.cell_counter == w.cell_counter else 0
+            w.cell_counter = inp.cell_counter
+        if inp.cell_frozen or w.cell_same >= lim.cell_stale_cycles:
+            why = "its status: not updated" if inp.cell_frozen else f"counter unchanged {w.cell_same} times"
+            cause("cell_stale", f"load cell frozen ({why})")
+        if inp.cell_overload:
+            cause("cell_overload", "load cell overloaded (its status: beyond its range)")
         X = None  # pragma: no mutate (equivalent: read only in hold, where a finite state has set it)
         if not all(math.isfinite(x) for x in (*inp.q, *inp.dq, *tau)):
             cause("non_finite", "a non-finite value in the state or the torque")

@@ -226,8 +226,9 @@ def test_an_overrun_fault_can_be_reset_after_exactly_overrun_clear_cycles_on_tim
 )
 def test_a_force_above_collision_force_faults_and_one_exactly_at_it_does_not(robot, ctrl_cfg, force, fault):
     """ "|F| above this → fault" (service.yaml): |F| = 30 N is not above. Catches ``>=``
-    for ``>`` and a one-sided check (−F not tested)."""
-    s = make_sup(robot, ctrl_cfg, collision_force=30.0)
+    for ``>`` and a one-sided check (−F not tested). The tension check (−F above
+    ``tension_force``) is set out of the way: it has its own boundary test."""
+    s = make_sup(robot, ctrl_cfg, collision_force=30.0, tension_force=1000.0)
     cycle(s, 1, force=force)
     assert (s.mode == Mode.FAULT) == fault
 

@@ -101,11 +101,9 @@ def test_a_drive_fault(procs, tmp_path):
 @needs_netns
 def test_a_frozen_load_cell(procs, tmp_path):
     r = _run("load_cell_frozen", procs, tmp_path)
-    frozen = CASES["load_cell_frozen"].length
-    if not r.expected_cause and (r.fault_cycle is None or r.detected_after >= frozen):
-        # the supervisor does not look at the load cell's counter or its stale bit
-        pytest.xfail(f"a load cell frozen for {frozen} cycles is not detected: {r.notes}")
     _detected_and_recovered(r)
+    assert "load cell frozen" in r.fault_text, r
+    assert r.detected_after <= 3, r  # the status bit of the first frozen sample, read that cycle or the next
 
 
 @needs_netns

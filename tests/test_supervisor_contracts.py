@@ -782,3 +782,87 @@ def test_a_request_accepted_after_a_fault_is_not_flushed_with_those_queued_befor
     at(x_hi + 0.002)
     assert sup.mode.value == "idle" and sup.recovering and sup.dropped == 0
     assert sup.refs.q != (0.1, 0.2, 0.3)
+
+
+# --- the load cell's health ------------------------------------------------------------------
+
+
+def _cell_sup(robot, **limits):
+    from hpfc_hil.config.service import SupervisorLimits  # noqa: PLC0415
+    from hpfc_hil.kinematics import PlanarArm3  # noqa: PLC0415
+    from hpfc_hil.supervisor import CycleInput, Supervisor  # noqa: PLC0415
+
+    arm = PlanarArm3.from_lengths(robot.links.lengths)
+    q = arm.ik_closed_form((0.45, 0.0, 0.0), "up")
+    sup = Supervisor(robot, q, SupervisorLimits(**limits))
+
+    def cycle(counter=None, force=0.0, fresh=True, **flags):
+        sup.begin_cycle()
+        sup.end_cycle(
+            CycleInput(q, (0.0,) * 3, force, (True, True, True, fresh), cell_counter=counter, **flags),
+            (0.0,) * 3,
+        )
+        return sup.cause_kinds
+
+    return sup, cycle
+
+
+def test_the_cell_counter_unchanged_in_cell_stale_cycles_fresh_tpdos_is_a_frozen_cell(robot):
+    from hpfc_hil.config.service import SupervisorLimits  # noqa: PLC0415
+
+    assert SupervisorLimits().cell_stale_cycles == 3  # the documented default
+    sup, cycle = _cell_sup(robot)
+    assert cycle(7) == frozenset()
+    assert cycle(7) == frozenset() and cycle(7) == frozenset()  # unchanged twice: inside
+    assert cycle(7) == {"cell_stale"}  # the third time: the limit
+    assert sup.mode.value == "fault" and sup.causes == ["load cell frozen (counter unchanged 3 times)"]
+    assert cycle(8) == frozenset()  # counting again: the cause is gone
+
+
+def test_a_cell_tpdo_that_did_not_arrive_does_not_count_as_unchanged(robot):
+    _sup, cycle = _cell_sup(robot, cell_stale_cycles=2, missing_cycles=10)
+    cycle(200)
+    for _ in range(5):
+        assert cycle(200, fresh=False) == frozenset()  # the missing count's business
+    assert cycle(200) == frozenset()  # one repeat of the fresh ones
+    assert cycle(200) == {"cell_stale"}
+
+
+def test_a_cell_that_wraps_its_counter_is_not_frozen(robot):
+    _sup, cycle = _cell_sup(robot, cell_stale_cycles=1)
+    for c in (254, 255, 0, 1):
+        assert cycle(c) == frozenset()
+
+
+def test_without_a_counter_only_the_status_says_frozen(robot):
+    sup, cycle = _cell_sup(robot, cell_stale_cycles=1)
+    for _ in range(5):
+        assert cycle(None) == frozenset()
+    assert cycle(None, cell_frozen=True) == {"cell_stale"}
+    assert sup.causes == ["load cell frozen (its status: not updated)"]
+
+
+def test_the_cell_status_bits_fault_in_the_same_cycle(robot):
+    sup, cycle = _cell_sup(robot)
+    assert cycle(1, cell_overload=True) == {"cell_overload"}
+    assert sup.causes == ["load cell overloaded (its status: beyond its range)"]
+    assert cycle(2) == frozenset()
+    assert cycle(3, cell_frozen=True) == {"cell_stale"}
+
+
+@pytest.mark.parametrize(
+    ("force", "fault"), [(-1.0, False), (-1.0 - 1e-9, True), (-0.999, False), (0.0, False)]
+)
+def test_a_pulled_cell_below_minus_tension_force_is_a_fault(robot, force, fault):
+    from hpfc_hil.config.service import SupervisorLimits  # noqa: PLC0415
+
+    assert SupervisorLimits().tension_force == 1.0
+    sup, cycle = _cell_sup(robot)
+    assert cycle(1, force=force) == ({"cell_tension"} if fault else frozenset())
+    if fault:
+        assert sup.causes == [f"load-cell force {force:.2f} N: pulled, not pressed (limit -1 N)"]
+
+
+def test_tension_beyond_the_collision_force_is_a_collision(robot):
+    _sup, cycle = _cell_sup(robot)
+    assert cycle(1, force=-30.5) == {"collision"}

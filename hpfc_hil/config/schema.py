@@ -267,6 +267,8 @@ def _describe_type(tp: Any, md: Mapping[str, Any]) -> str:
         return "one of " + ", ".join(repr(c) for c in md["choices"])
     if tp is bool:
         return "true or false"
+    if tp is str:
+        return "a string"
     return Bounds(**{**dataclasses.asdict(bounds), "integer": tp is int}).describe()
 
 
@@ -320,7 +322,7 @@ def endpoint_problem(text: str) -> str | None:
     protocol, slash, rest = text.partition("/")
     if not slash:
         return "is not of the form PROTOCOL/ADDRESS"
-    address = re.split(r"[?#]", rest, maxsplit=1)[0]
+    address = re.split(r"[?#]", rest)[0]  # what comes before the first ? or #
     if protocol == "unixsock-stream":
         return None if address.strip() else "has no socket path"
     if protocol not in _HOST_PORT_PROTOCOLS:
@@ -353,9 +355,9 @@ def read_text(path: str | Path, what: str = "a readable UTF-8 text file") -> str
     except OSError as e:
         raise ConfigError(str(p), NO_VALUE, what, f"cannot be read ({e.strerror or e})") from None
     try:
-        return data.decode("utf-8")
+        return data.decode()  # UTF-8: the default of bytes.decode
     except UnicodeDecodeError as e:
-        line = data.count(b"\n", 0, e.start) + 1
+        line = data[: e.start].count(b"\n") + 1
         raise ConfigError(
             str(p),
             NO_VALUE,

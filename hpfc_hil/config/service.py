@@ -43,6 +43,12 @@ class SupervisorLimits:
 
     missing_cycles: int = number(ge=1, le=1000, default=3, doc="a TPDO missing this many cycles → fault")
     collision_force: float = number(gt=0.0, le=1000.0, default=30.0, doc="|F| above this → fault [N]")
+    tension_force: float = number(
+        gt=0.0, le=1000.0, default=1.0, doc="F below −this (the cell pulled, not pressed) → fault [N]"
+    )
+    cell_stale_cycles: int = number(
+        ge=1, le=1000, default=3, doc="load-cell counter unchanged in this many fresh TPDOs → fault"
+    )
     max_force_reference: float = number(gt=0.0, le=1000.0, default=20.0, doc="largest F_x^ref [N]")
     settle_tolerance: float = number(gt=0.0, le=0.5, default=2e-3, doc="|q - q_ref| for settled [rad]")
     settle_velocity: float = number(gt=0.0, le=10.0, default=2e-2, doc="|q̇| for settled [rad/s]")
