@@ -36,6 +36,7 @@ from hpfc_hil.config import (
 from hpfc_hil.config.controller import IdobConfig
 from hpfc_hil.config.robot import JointLimitConfig, WorkspaceLimitConfig
 from hpfc_hil.config.schema import (
+    ENDPOINT_FORMS,
     NO_VALUE,
     Bounds,
     _yaml_problem,
@@ -794,13 +795,24 @@ def test_the_service_accepts_each_zenoh_protocol(endpoint):
     )
 
 
-@pytest.mark.parametrize("endpoint", ["127.0.0.1:7447", "http/h:80", "tcp/", "tcp/a b", "xtcp/h:1"])
-def test_the_service_refuses_a_listen_address_that_is_no_endpoint(endpoint):
+@pytest.mark.parametrize(
+    ("endpoint", "problem"),
+    [
+        ("127.0.0.1:7447", "is not of the form PROTOCOL/ADDRESS"),
+        ("http/h:80", "has an unknown protocol ('http')"),
+        ("tcp/", "has no HOST:PORT address"),
+        ("tcp/a b", "has no HOST:PORT address"),
+        ("xtcp/h:1", "has an unknown protocol ('xtcp')"),
+        ("tcp/127.0.0.1", "has no HOST:PORT address"),  # once accepted: Zenoh failed on open
+        ("udp/h:99999", "has a port out of range (99999)"),
+        ("tcp/h:0", "has a port out of range (0)"),
+    ],
+)
+def test_the_service_refuses_a_listen_address_that_is_no_endpoint(endpoint, problem):
+    """The same check as the CLI's --listen/--connect (schema.endpoint_problem)."""
     with pytest.raises(ConfigError) as ei:
         build(ServiceConfig, {"zenoh_listen": ["tcp/127.0.0.1:7447", endpoint]})
-    assert str(ei.value) == (
-        f"zenoh_listen[1] = {endpoint!r} is not an endpoint; accepted: an endpoint such as tcp/127.0.0.1:7447"
-    )
+    assert str(ei.value) == f"zenoh_listen[1] = {endpoint!r} {problem}; accepted: {ENDPOINT_FORMS}"
 
 
 def test_load_service_reads_the_given_file_or_the_config_dirs(monkeypatch, tmp_path: Path):

@@ -40,7 +40,10 @@ def test_the_shipped_file_is_the_documented_default():
             "supervisor: {quick_stop_damping: [1, 2]}",
             "supervisor.quick_stop_damping = [1, 2] has the wrong length (2)",
         ),
-        ("zenoh_listen: ['127.0.0.1:7447']", "zenoh_listen[0] = '127.0.0.1:7447' is not an endpoint"),
+        (
+            "zenoh_listen: ['127.0.0.1:7447']",
+            "zenoh_listen[0] = '127.0.0.1:7447' is not of the form PROTOCOL/ADDRESS",
+        ),
         ("controler: hpfc", "controler = 'hpfc' is an unknown key"),
     ],
 )

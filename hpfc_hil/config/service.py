@@ -9,14 +9,21 @@ daemon`` override single values of the file.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hpfc_hil.config.schema import ConfigError, choice, load_yaml, number, text, vector
+from hpfc_hil.config.schema import (
+    ENDPOINT_FORMS,
+    ConfigError,
+    choice,
+    endpoint_problem,
+    load_yaml,
+    number,
+    text,
+    vector,
+)
 
 CONTROLLERS = ("proposed", "hpfc", "drac")
-_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream)/\S+$")
 
 
 @dataclass(frozen=True)
@@ -97,11 +104,10 @@ class ServiceConfig:
     supervisor: SupervisorLimits = field(default_factory=SupervisorLimits)
 
     def __post_init__(self) -> None:
-        for i, e in enumerate(self.zenoh_listen):
-            if not _ENDPOINT.match(e):
-                raise ConfigError(
-                    f"zenoh_listen[{i}]", e, "an endpoint such as tcp/127.0.0.1:7447", "is not an endpoint"
-                )
+        for i, e in enumerate(self.zenoh_listen):  # the same check as the CLI's --listen/--connect
+            problem = endpoint_problem(e)
+            if problem:
+                raise ConfigError(f"zenoh_listen[{i}]", e, ENDPOINT_FORMS, problem)
 
 
 def load_service(path: str | Path | None = None) -> ServiceConfig:
