@@ -67,15 +67,17 @@ def _comm_and_mapping(comm: int, mapping: int, cob_id: int, entries: list[int], 
 class PdoChannel:
     """One PDO's communication and mapping parameters, and the codec they imply."""
 
+    _struct: struct.Struct  #: set by _rebuild, from __init__ on
+    objects: tuple[tuple[int, int], ...]  #: the mapped objects, dummies left out
+
     def __init__(self, store: ObjectStore, comm: int, mapping: int):
         self.store, self.comm, self.mapping = store, comm, mapping
-        self._struct: struct.Struct | None = None
-        self.objects: tuple[tuple[int, int], ...] = ()
+        self.receives = comm < 0x1800  #: an RPDO (0x1400-0x15FF), not a TPDO (0x1800-0x19FF)
         store.on_write(comm, 1, self._on_cob_id)
         store.on_write(mapping, 0, self._on_count)
         for i in range(1, 9):
             store.on_write(mapping, i, self._on_entry)
-        self._rebuild(store[mapping, 0])
+        self._rebuild(self._entries(store[mapping, 0]))
 
     @property
     def cob_id(self) -> int:
@@ -98,20 +100,24 @@ class PdoChannel:
                 raise SdoAbortedError(ABORT_CANNOT_MAP)
         elif not self.store.has(index, sub) or self.store.bits(index, sub) != bits:
             raise SdoAbortedError(ABORT_CANNOT_MAP)
+        elif self.receives and not self.store.object_dictionary.get_variable(index, sub).writable:
+            raise SdoAbortedError(ABORT_CANNOT_MAP)  # an RPDO writes its objects: read-only ones refused
 
     def _on_count(self, n: int) -> None:
         if self.enabled:
             raise SdoAbortedError(ABORT_STATE)
         if n > 8:
             raise SdoAbortedError(ABORT_RANGE)
-        entries = [self.store[self.mapping, i + 1] for i in range(n)]
+        entries = self._entries(n)
         if sum(e & 0xFF for e in entries) > 64:
             raise SdoAbortedError(ABORT_PDO_LENGTH)
-        self._rebuild(n, entries)
+        self._rebuild(entries)
 
-    def _rebuild(self, n: int, entries: list[int] | None = None) -> None:
-        if entries is None:
-            entries = [self.store[self.mapping, i + 1] for i in range(n)]
+    def _entries(self, n: int) -> list[int]:
+        """The first ``n`` mapping entries (sub-indices 1 … n)."""
+        return [self.store[self.mapping, i + 1] for i in range(n)]
+
+    def _rebuild(self, entries: list[int]) -> None:
         fmt, objs = "<", []
         for e in entries:
             index, sub, bits = e >> 16, (e >> 8) & 0xFF, e & 0xFF
@@ -126,17 +132,14 @@ class PdoChannel:
 
     @property
     def size(self) -> int:
-        assert self._struct is not None
         return self._struct.size
 
     def pack(self) -> bytes:
-        assert self._struct is not None
         v = self.store.values
         return self._struct.pack(*[v[o] for o in self.objects])
 
     def unpack_into_store(self, data: bytes) -> bool:
         """Write an RPDO's values into the mapped objects; False if the length is wrong."""
-        assert self._struct is not None
         if len(data) != self._struct.size:
             return False
         values = self.store.values
@@ -170,21 +173,21 @@ class EmulatedDrive:
         entries = [
             Entry(ds.DEVICE_TYPE, 0, "device type", UNSIGNED32, "const", DRIVE_DEVICE_TYPE),
             *_identity(DRIVE_PRODUCT, serial),
-            Entry(ds.PRODUCER_HEARTBEAT, 0, "producer heartbeat time", UNSIGNED16, "rw", 0),
+            Entry(ds.PRODUCER_HEARTBEAT, 0, "producer heartbeat time", UNSIGNED16, "rw"),
             Entry(ds.CONSUMER_HEARTBEAT, 0, "consumer heartbeat count", UNSIGNED8, "const", 1),
-            Entry(ds.CONSUMER_HEARTBEAT, 1, "consumer heartbeat time", UNSIGNED32, "rw", 0),
+            Entry(ds.CONSUMER_HEARTBEAT, 1, "consumer heartbeat time", UNSIGNED32, "rw"),
             *_comm_and_mapping(0x1400, 0x1600, 0x200 + n, [0x60400010, 0x60710010], "RPDO1"),
             *_comm_and_mapping(0x1800, 0x1A00, 0x180 + n, [0x60410010, 0x60640020], "TPDO1"),
-            Entry(ds.CONTROLWORD, 0, "controlword", UNSIGNED16, "rw", 0),
-            Entry(ds.STATUSWORD, 0, "statusword", UNSIGNED16, "ro", 0),
-            Entry(ds.ERROR_CODE, 0, "error code", UNSIGNED16, "ro", 0),  # CiA 402: the active fault's code
-            Entry(ds.MODES_OF_OPERATION, 0, "modes of operation", INTEGER8, "rw", 0),
-            Entry(ds.MODES_DISPLAY, 0, "modes of operation display", INTEGER8, "ro", 0),
-            Entry(ds.POSITION_ACTUAL, 0, "position actual value", INTEGER32, "ro", 0),
-            Entry(ds.TARGET_TORQUE, 0, "target torque", INTEGER16, "rw", 0),
+            Entry(ds.CONTROLWORD, 0, "controlword", UNSIGNED16, "rw"),
+            Entry(ds.STATUSWORD, 0, "statusword", UNSIGNED16, "ro"),
+            Entry(ds.ERROR_CODE, 0, "error code", UNSIGNED16, "ro"),  # CiA 402: the active fault's code
+            Entry(ds.MODES_OF_OPERATION, 0, "modes of operation", INTEGER8, "rw"),
+            Entry(ds.MODES_DISPLAY, 0, "modes of operation display", INTEGER8, "ro"),
+            Entry(ds.POSITION_ACTUAL, 0, "position actual value", INTEGER32, "ro"),
+            Entry(ds.TARGET_TORQUE, 0, "target torque", INTEGER16, "rw"),
             Entry(ds.MAX_TORQUE, 0, "max torque", UNSIGNED16, "rw", 1000),
             Entry(ds.RATED_TORQUE, 0, "motor rated torque", UNSIGNED32, "ro", rated_mnm),
-            Entry(ds.TORQUE_ACTUAL, 0, "torque actual value", INTEGER16, "ro", 0),
+            Entry(ds.TORQUE_ACTUAL, 0, "torque actual value", INTEGER16, "ro"),
         ]
         self.store = ObjectStore(n, entries)
         self.rpdo = PdoChannel(self.store, 0x1400, 0x1600)
@@ -254,11 +257,11 @@ class EmulatedLoadCell:
         entries = [
             Entry(ds.DEVICE_TYPE, 0, "device type", UNSIGNED32, "const", LOAD_CELL_DEVICE_TYPE),
             *_identity(LOAD_CELL_PRODUCT, serial),
-            Entry(ds.PRODUCER_HEARTBEAT, 0, "producer heartbeat time", UNSIGNED16, "rw", 0),
+            Entry(ds.PRODUCER_HEARTBEAT, 0, "producer heartbeat time", UNSIGNED16, "rw"),
             *_comm_and_mapping(0x1800, 0x1A00, 0x180 + cfg.node_id, [0x20000020], "TPDO1"),
-            Entry(0x2000, 0, "force", INTEGER32, "ro", 0),
-            Entry(0x2001, 0, "counter", UNSIGNED8, "ro", 0),
-            Entry(0x2002, 0, "status", UNSIGNED8, "ro", 0),
+            Entry(0x2000, 0, "force", INTEGER32, "ro"),
+            Entry(0x2001, 0, "counter", UNSIGNED8, "ro"),
+            Entry(0x2002, 0, "status", UNSIGNED8, "ro"),
         ]
         self.store = ObjectStore(cfg.node_id, entries)
         self.tpdo = PdoChannel(self.store, 0x1800, 0x1A00)

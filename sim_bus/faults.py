@@ -85,7 +85,7 @@ class FaultInjector:
             bit = self._rng.randrange(8 * len(data))
             data = bytes(b ^ (1 << (bit % 8)) if i == bit // 8 else b for i, b in enumerate(data))
             self.corrupted += 1
-        delay = dict(p.delay).get(node_id, 0)
+        delay = dict(p.delay).get(node_id)  # None: not delayed
         if delay:
             self._delayed.append((cycle + delay, cob, data))
             return []
