@@ -866,3 +866,27 @@ def test_a_pulled_cell_below_minus_tension_force_is_a_fault(robot, force, fault)
 def test_tension_beyond_the_collision_force_is_a_collision(robot):
     _sup, cycle = _cell_sup(robot)
     assert cycle(1, force=-30.5) == {"collision"}
+
+
+def test_the_recovery_bound_holds_on_the_lower_side_of_the_box_too(robot):
+    """The tip below y = -0.40 m (mirror of the +y case): the excess is lo - y there."""
+    from hpfc_hil.kinematics import PlanarArm3  # noqa: PLC0415
+    from hpfc_hil.supervisor import CycleInput, Request, Supervisor  # noqa: PLC0415
+
+    arm = PlanarArm3.from_lengths(robot.links.lengths)
+    sup = Supervisor(robot, arm.ik_closed_form((0.45, 0.0, 0.0), "up"))
+
+    def at(y: float) -> None:
+        sup.begin_cycle()
+        q = arm.ik_closed_form((0.1, y, -1.2), "down")
+        sup.end_cycle(CycleInput(q, (0.0,) * 3, 0.0, (True,) * 4), (0.0,) * 3)
+
+    at(-0.41)
+    assert sup.mode.value == "fault"
+    assert sup.submit(Request("fault_reset")).ok
+    at(-0.41)
+    assert sup.recovering and sup.mode.value == "idle"
+    at(-0.414)  # 4 mm further out than the 10 mm it was at: inside the margin
+    assert sup.mode.value == "idle"
+    at(-0.416)  # 6 mm further: a fault
+    assert sup.mode.value == "fault" and "while recovering" in sup.fault_reason
