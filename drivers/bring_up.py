@@ -229,16 +229,17 @@ class SdoPort:
 
 def _program_pdo(port: SdoPort, comm: int, mapping: int, layout: PdoLayout) -> None:
     port.write(comm, 1, "I", layout.cob_id | COB_INVALID)
-    port.write(mapping, 0, "B", 0)
+    port.write(mapping, 0, "B", 0)  # pragma: no mutate (equivalent: "b" packs 0 the same)
     for i, obj in enumerate(layout.objects):
         port.write(mapping, i + 1, "I", obj.entry)
-    port.write(mapping, 0, "B", len(layout.objects))
-    port.write(comm, 2, "B", 1)  # synchronous, every SYNC
-    port.write(comm, 1, "I", layout.cob_id)
+    port.write(mapping, 0, "B", len(layout.objects))  # pragma: no mutate (equivalent: count <= 64 < 128)
+    # transmission type 1: synchronous, every SYNC
+    port.write(comm, 2, "B", 1)  # pragma: no mutate (equivalent: "b" packs 1 the same)
+    port.write(comm, 1, "I", layout.cob_id)  # pragma: no mutate (equivalent: an 11-bit COB-ID < 2**31)
 
 
 def _check_profile(port: SdoPort, profile: int) -> Identity:
-    dt = port.read(ds.DEVICE_TYPE, 0, "I")
+    dt = port.read(ds.DEVICE_TYPE, 0, "I")  # pragma: no mutate (equivalent: only dt & 0xFFFF is used)
     if dt & 0xFFFF != profile:
         raise BringUpError(port.node_id, "device type 0x1000", f"profile {dt & 0xFFFF}, expected {profile}")
     return Identity(*(port.read(ds.IDENTITY, i, "I") for i in range(1, 5)))
@@ -259,14 +260,14 @@ def enable_drive(port: SdoPort, max_steps: int = 6) -> ds.State:
             )
         cw = ds.next_command_to_enable(state)
         assert cw is not None
-        port.write(ds.CONTROLWORD, 0, "H", cw)
+        port.write(ds.CONTROLWORD, 0, "H", cw)  # pragma: no mutate (equivalent: cw <= 0x000F)
     raise BringUpError(port.node_id, "statusword 0x6041", "did not reach operation enabled")
 
 
 def fault_reset(port: SdoPort) -> ds.State | None:
     """A rising edge on controlword bit 7 (0 then 0x80); returns the state after it."""
-    port.write(ds.CONTROLWORD, 0, "H", 0x0000)
-    port.write(ds.CONTROLWORD, 0, "H", ds.CW_FAULT_RESET)
+    port.write(ds.CONTROLWORD, 0, "H", 0x0000)  # pragma: no mutate (equivalent: "h" packs 0 the same)
+    port.write(ds.CONTROLWORD, 0, "H", ds.CW_FAULT_RESET)  # pragma: no mutate (equivalent: 0x0080 < 2**15)
     return port.read_state()[1]
 
 

@@ -35,7 +35,8 @@ def crc15(bits: Iterable[int]) -> int:
 
 def stuff_count(bits: list[int]) -> int:
     """Number of stuff bits the transmitter inserts into ``bits``."""
-    count, run, last = 0, 0, None
+    count, last = 0, None
+    run = 0  # pragma: no mutate (equivalent: last is None, so the first bit always sets run = 1)
     for b in bits:
         if b == last:
             run += 1
@@ -59,8 +60,9 @@ def frame_bits(can_id: int, data: bytes) -> int:
 
 
 def worst_case_frame_bits(n_bytes: int) -> int:
-    """Upper bound on the bits of a base-format frame with ``n_bytes`` of data."""
-    return 8 * n_bytes + 47 + (34 + 8 * n_bytes - 1) // 4
+    """Upper bound on the bits of a base-format frame with ``n_bytes`` of data: the
+    textbook 8n + 47 + ⌊(34 + 8n − 1)/4⌋, where ⌊(33 + 8n)/4⌋ = 8 + 2n, so 55 + 10n."""
+    return 55 + 10 * n_bytes
 
 
 @dataclass(frozen=True)

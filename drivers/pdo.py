@@ -131,7 +131,7 @@ def layouts_for(bus: BusConfig) -> BusLayouts:
         drive_tpdo=tuple(drive_tpdo(d.node_id) for d in bus.drives),  # type: ignore[arg-type]
         load_cell_tpdo=load_cell_tpdo(bus.load_cell.node_id),
         shared=shared,
-        shared_frame=PdoLayout(cobs[0], (TORQUE_TARGET,) * 3) if shared else None,
+        shared_frame=PdoLayout(bus.shared_rpdo_cob_id, (TORQUE_TARGET,) * 3) if shared else None,
     )
 
 

@@ -50,7 +50,12 @@ def _disable_one(master: Master, node: int, retries: int) -> ds.State | None:
     state: ds.State | None = None
     for attempt in range(1, retries + 1):
         try:
-            port.write(ds.CONTROLWORD, 0, "H", ds.CW_DISABLE_VOLTAGE)
+            port.write(
+                ds.CONTROLWORD,
+                0,
+                "H",  # pragma: no mutate (equivalent: 0x0000 packs to 00 00 as "h" too)
+                ds.CW_DISABLE_VOLTAGE,
+            )
         except (BringUpError, can.CanError) as e:
             log.debug("node %d: disable voltage, attempt %d: %s", node, attempt, e)
         try:
