@@ -31,3 +31,4 @@ drives:                       # joint order q1, q2, q3; TPDO1 at 0x180 + node id
 load_cell:
   node_id: 10                 # TPDO1 at 0x180 + node id: force INTEGER32, counter UNSIGNED8, status UNSIGNED8
   newton_per_count: 1.0e-4    # force resolution [N]
+  rated_force: 50.0           # beyond |F| = this the cell reports overload (status bit 0x01) [N]

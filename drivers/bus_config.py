@@ -53,6 +53,9 @@ class DriveConfig:
 class LoadCellConfig:
     node_id: int = number(ge=1, le=127)
     newton_per_count: float = number(gt=0.0, le=1.0)
+    rated_force: float = number(
+        gt=0.0, le=1e5, default=50.0, doc="|F| beyond this: the cell's status says overload (bit 0x01) [N]"
+    )
 
     @property
     def tpdo_cob_id(self) -> int:

@@ -275,4 +275,4 @@ class EmulatedLoadCell:
         counts = round(force / self.cfg.newton_per_count)
         v[0x2000, 0] = max(-(2**31), min(2**31 - 1, counts))
         v[0x2001, 0] = (v[0x2001, 0] + 1) & 0xFF
-        v[0x2002, 0] = 0
+        v[0x2002, 0] = 0x01 if abs(force) > self.cfg.rated_force else 0  # overload (docs/bus.md)

@@ -1279,3 +1279,16 @@ def test_a_pdo_mapping_record_has_exactly_8_entries():
     assert _u32(drive, 0x1600, 8) == 0 and _u32(drive, 0x1A00, 8) == 0
     assert _abort_code(_upload, drive, 0x1600, 9) == ABORT_SUBINDEX
     assert _abort_code(_upload, drive, 0x1A00, 9) == ABORT_SUBINDEX
+
+
+@pytest.mark.parametrize(
+    ("force", "status"), [(50.0, 0x00), (50.0001, 0x01), (-50.0, 0x00), (-50.0001, 0x01), (0.0, 0x00)]
+)
+def test_the_load_cell_reports_overload_beyond_its_rated_force(force, status):
+    """Status bit 0x01 (docs/bus.md) when |F| exceeds rated_force (default 50 N); the value
+    itself is still sent."""
+    cell = EmulatedLoadCell(CELL, serial=1)
+    assert CELL.rated_force == 50.0
+    cell.sample(force)
+    assert cell.store.values[0x2002, 0] == status
+    assert cell.store.values[0x2000, 0] == round(force / 0.01)

@@ -12,7 +12,7 @@ from drivers import cia402 as ds
 from drivers.arm_io import ArmIO
 from drivers.bring_up import Master, enable_drive, fault_reset
 from drivers.bus_config import load_bus
-from drivers.pdo import CELL_FROZEN
+from drivers.pdo import CELL_FROZEN, CELL_OVERLOAD
 from hpfc_hil.config import ConfigError, default_config_dir
 from hpfc_hil.experiments.scenario import load_experiment
 from sim_bus.faults import DriveFault, FaultInjector, FaultPlan, NodeWindow, Window
@@ -20,10 +20,11 @@ from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 from sim_bus.scenario import load_emulator_scenario
 
 
-def _readings(robot, plan, cycles=60):
+def _readings(robot, plan, cycles=60, wall_x=0.59):
     cfg = load_bus()
     with buses(2) as (mbus, ebus):
-        plant = RigidArmPlant(robot, PlantOptions(wall_x=0.5))  # stretched arm: the cell reads force
+        # the stretched arm (x = 0.6) 1 cm into a 1 kN/m wall: the cell reads 10 N
+        plant = RigidArmPlant(robot, PlantOptions(wall_x=wall_x))
         emu = emulator(ebus, cfg, plant, plan)
         bring_up(mbus, emu, cfg)
         io = ArmIO(mbus, cfg)
@@ -55,6 +56,15 @@ def test_frozen_load_cell_reports_it_and_stops_counting(robot):
     assert r[25].cell_counter == r[20].cell_counter == r[19].cell_counter
     assert r[25].force == r[19].force
     assert r[30].cell_status == 0 and r[30].cell_counter == (r[19].cell_counter + 1) & 0xFF
+
+
+def test_a_force_beyond_the_cells_rated_force_is_reported_as_overload(robot):
+    """10 cm into the 1 kN/m wall: 100 N, beyond bus.yaml's rated_force of 50 N."""
+    assert load_bus().load_cell.rated_force == 50.0
+    r = _readings(robot, FaultPlan(), cycles=5, wall_x=0.5)
+    assert r[4].force == pytest.approx(100.0, rel=1e-3) and r[4].cell_status == CELL_OVERLOAD
+    r = _readings(robot, FaultPlan(), cycles=5)
+    assert r[4].force == pytest.approx(10.0, rel=1e-3) and r[4].cell_status == 0
 
 
 def test_corruption_and_random_drops_are_seeded():
