@@ -8,7 +8,7 @@ sync_cob_id: 0x080
 heartbeat_period_ms: 100      # master and drive heartbeat period
 heartbeat_misses: 3           # a node silent for this many periods is lost
 rpdo_timeout_cycles: 10       # a drive that gets no RPDO for this many SYNCs disables itself
-tpdo_timeout_cycles: 3        # the master faults when a TPDO is missing this many cycles
+                              # (a TPDO missing at the master: service.yaml supervisor.missing_cycles)
 rpdo_layout: shared           # shared: one RPDO with all three torques (drives need dummy mapping)
                               # per_drive: one RPDO per drive at 0x200 + node id
 shared_rpdo_cob_id: 0x200     # COB-ID of the shared RPDO

@@ -72,7 +72,6 @@ class BusConfig:
     heartbeat_period_ms: int = number(ge=1, le=65535)
     heartbeat_misses: int = number(ge=1, le=100)
     rpdo_timeout_cycles: int = number(ge=1, le=10_000)
-    tpdo_timeout_cycles: int = number(ge=1, le=10_000)
     rpdo_layout: str = choice("shared", "per_drive")
     shared_rpdo_cob_id: int = number(ge=1, le=0x7FF)
     drives: tuple[DriveConfig, ...] = vector(3, doc="q1, q2, q3")

@@ -943,7 +943,7 @@ def test_before_any_tpdo_the_reading_is_all_zero_and_nothing_fresh(cfg):
     assert (r.q, r.torque_actual, r.force) == ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
     assert (r.statusword, r.cell_counter, r.cell_status, r.emcy) == ((0, 0, 0), 0, 0, ())
     assert r.fresh == (False, False, False, False) and not r.complete and r.cycle == 1
-    # never received: older than any timeout bus.yaml accepts (tpdo_timeout_cycles <= 10 000)
+    # never received: older than any missing_cycles service.yaml accepts (<= 1000)
     assert min(r.age) > 10_000
 
 
