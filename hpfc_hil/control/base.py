@@ -36,8 +36,6 @@ class IdobAccelerationController:
     name = "base"
 
     def __init__(self, robot: RobotConfig, cfg: ControllerConfig):
-        self.robot = robot
-        self.cfg = cfg
         self.Ts = robot.sample_time
         self.arm = PlanarArm3.from_lengths(robot.links.lengths)
         jn = robot.nominal_inertia
@@ -51,7 +49,7 @@ class IdobAccelerationController:
 
     def reset(self, q0: Vec3) -> None:
         self.observer.reset(q0)
-        self.lowpass.reset(0.0)
+        self.lowpass.reset()
         self._last_tau: Vec3 = (0.0, 0.0, 0.0)
 
     def torque_applied(self, tau: Vec3) -> None:

@@ -47,7 +47,8 @@ class HpfcController(IdobAccelerationController):
         J_pinv = np.linalg.pinv(J, rcond=self.rcond)
         ddq = J_pinv @ (self.k_phx * S * (X_ref - X_hat) - self.k_dhx * dX)
         if refs.mode == RefMode.FORCE:
-            dF = (1.0 - S) * np.array([refs.fx - f_filt, 0.0, 0.0])
+            # (I - S)(F^ref - F) with I - S = diag(1, 0, 0): the load cell measures F_x only
+            dF = np.array([refs.fx - f_filt, 0.0, 0.0])
             ddq = ddq + self.k_phf * (J.T @ dF)
         a: Vec3 = (float(ddq[0]), float(ddq[1]), float(ddq[2]))
         X_used: Vec3 = (float(X_ref[0]), float(X_ref[1]), float(X_ref[2]))

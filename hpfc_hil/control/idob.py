@@ -66,7 +66,7 @@ def design_joint_observer(j_n: float, Ts: float, poles: tuple[float, float, floa
     C = np.array([1.0, 0.0, 0.0])
     Cp = C @ Ad  # output map of the current-estimator form
     obsv = np.vstack([Cp, Cp @ Ad, Cp @ Ad @ Ad])
-    z = np.exp(np.asarray(poles, dtype=float) * Ts)
+    z = np.exp(np.asarray(poles) * Ts)
     coeffs = np.poly(z)  # z³ + a2 z² + a1 z + a0
     phi = np.linalg.matrix_power(Ad, 3) + coeffs[1] * Ad @ Ad + coeffs[2] * Ad + coeffs[3] * np.eye(3)
     L = phi @ np.linalg.solve(obsv, np.array([0.0, 0.0, 1.0]))

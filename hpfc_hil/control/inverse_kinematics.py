@@ -71,20 +71,21 @@ class LevenbergMarquardtIK:
         e0, e1, e2 = X_ref[0] - X[0], X_ref[1] - X[1], X_ref[2] - X[2]
         w0, w1, w2 = self.w
         d = 0.5 * (w0 * e0 * e0 + w1 * e1 * e1 + w2 * e2 * e2) + self.lam  # E_k + λ
-        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = J
+        # the φ row of J_aco is (1, 1, 1) (φ = q1 + q2 + q3), so its terms are w2 and f2
+        (j00, j01, j02), (j10, j11, j12), _ = J
         # A = J^T W_e J + (E_k + λ) I (symmetric)
-        a00 = w0 * j00 * j00 + w1 * j10 * j10 + w2 * j20 * j20 + d
-        a01 = w0 * j00 * j01 + w1 * j10 * j11 + w2 * j20 * j21
-        a02 = w0 * j00 * j02 + w1 * j10 * j12 + w2 * j20 * j22
-        a11 = w0 * j01 * j01 + w1 * j11 * j11 + w2 * j21 * j21 + d
-        a12 = w0 * j01 * j02 + w1 * j11 * j12 + w2 * j21 * j22
-        a22 = w0 * j02 * j02 + w1 * j12 * j12 + w2 * j22 * j22 + d
+        a00 = w0 * j00 * j00 + w1 * j10 * j10 + w2 + d
+        a01 = w0 * j00 * j01 + w1 * j10 * j11 + w2
+        a02 = w0 * j00 * j02 + w1 * j10 * j12 + w2
+        a11 = w0 * j01 * j01 + w1 * j11 * j11 + w2 + d
+        a12 = w0 * j01 * j02 + w1 * j11 * j12 + w2
+        a22 = w0 * j02 * j02 + w1 * j12 * j12 + w2 + d
         # M = J^T W_e X_e + β X_e
         f0, f1, f2 = w0 * e0, w1 * e1, w2 * e2
         b = self.bias
-        m0 = j00 * f0 + j10 * f1 + j20 * f2 + b * e0
-        m1 = j01 * f0 + j11 * f1 + j21 * f2 + b * e1
-        m2 = j02 * f0 + j12 * f1 + j22 * f2 + b * e2
+        m0 = j00 * f0 + j10 * f1 + f2 + b * e0
+        m1 = j01 * f0 + j11 * f1 + f2 + b * e1
+        m2 = j02 * f0 + j12 * f1 + f2 + b * e2
         # H M via the adjugate of the symmetric positive-definite A
         c00 = a11 * a22 - a12 * a12
         c01 = a02 * a12 - a01 * a22
@@ -125,13 +126,3 @@ def lm_step_numpy(
     if big > max_step:
         dq = dq * (max_step / big)
     return q + dq
-
-
-def solve_ik(ik: LevenbergMarquardtIK, X_ref: Vec3, max_iter: int = 100_000, tol: float = 1e-10) -> Vec3:
-    """Iterate :meth:`LevenbergMarquardtIK.step` until ||X_e||_∞ < tol (offline use)."""
-    for _ in range(max_iter):
-        q = ik.step(X_ref)
-        X = ik.arm.fk(q)
-        if max(abs(X_ref[i] - X[i]) for i in range(3)) < tol:
-            return q
-    raise RuntimeError(f"IK did not converge to X_ref = {X_ref!r} in {max_iter} iterations")

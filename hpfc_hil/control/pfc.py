@@ -104,7 +104,7 @@ def design_pfc(T_ref: float, Ts: float, n: int = 3) -> PfcDesign:
     f_fo = np.linalg.solve(G, Yb)[0]
     r_fi = np.array([1.0 - alpha**hj for hj in h])
     kp = float(f_fo @ r_fi)
-    kd = float(f_fo @ (np.array(h, dtype=float) * Ts))
+    kd = float(f_fo @ (np.array(h) * Ts))
     return PfcDesign(T_ref, Ts, n, alpha, h, Yb, f_fo, r_fi, kp, kd)
 
 
@@ -119,10 +119,6 @@ class JointPfc:
         self.design = design_pfc(T_ref, Ts, n)
         self.kp = self.design.kp
         self.kd = self.design.kd
-
-    def unconstrained(self, q_hat: float, dq_hat: float, s: float) -> float:
-        """μ_1 of (33) = k_p (s - q̂) - k_d q̇̂ (39)."""
-        return self.kp * (s - q_hat) - self.kd * dq_hat
 
     def update(self, q_hat: float, dq_hat: float, tau_d_hat: float, s: float) -> tuple[float, float, bool]:
         """Return (q̈^ref, unconstrained q̈^ref, constraint active) under (37)."""

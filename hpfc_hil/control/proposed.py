@@ -55,8 +55,10 @@ class ProposedController(IdobAccelerationController):
 
     def use_designs(self, designs: tuple[PfcDesign, PfcDesign, PfcDesign]) -> None:
         """Switch the three PFCs to designs made by :meth:`design_t_ref` (no computing: the
-        loop calls this at a cycle boundary)."""
-        for p, d in zip(self.pfc, designs, strict=True):
+        loop calls this at a cycle boundary). All or nothing: a count other than three
+        raises ValueError before any joint changes."""
+        pairs = list(zip(self.pfc, designs, strict=True))
+        for p, d in pairs:
             p.design, p.kp, p.kd = d, d.kp, d.kd
 
     def set_t_ref(self, t_ref: Vec3) -> None:
