@@ -336,7 +336,20 @@ class Master:
         """Inside ``with master``: the notifier dispatches SDO responses (and EMCYs)."""
         return self._notifier is not None
 
+    #: frames already waiting on the bus that ``__enter__`` dispatches itself, at most
+    BACKLOG_LIMIT = 10_000
+
     def __enter__(self) -> Master:
+        # Frames that arrived before this master started (an EMCY of a drive that faulted
+        # meanwhile, a late SDO answer to a previous master) are dispatched here, before the
+        # first request: left to the notifier thread, a stale SDO answer could land after
+        # canopen empties its response queue for a request, and be taken as its answer.
+        for _ in range(self.BACKLOG_LIMIT):
+            msg = self.bus.recv(0.0)
+            if msg is None:
+                break
+            for listener in self.network.listeners:
+                listener.on_message_received(msg)
         self._notifier = can.Notifier(self.bus, self.network.listeners, timeout=0.01)
         return self
 

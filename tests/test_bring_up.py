@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import struct
+import threading
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 
@@ -417,3 +418,37 @@ def test_a_drive_still_in_fault_reaction_is_refused(robot, cfg):
         "node 1: statusword 0x6041: 0x020F (fault reaction active): the drive is still reacting "
         "to a fault; try again once it is in fault"
     )
+
+
+def test_frames_waiting_before_the_master_starts_are_dispatched_before_it_returns(cfg):
+    """An EMCY and a stale SDO answer (of a previous master) wait on the new master's bus:
+    ``with Master`` dispatches both before its first request, in the calling thread, so the
+    EMCY is known at once and the stale answer cannot be taken for a later request's (the
+    race behind a rare 'Node returned a value for 0x6041:00 instead' at bring-up)."""
+    with channel_buses() as (ch, stack):
+        other, new = open_on(ch, stack), open_on(ch, stack)
+        other.send(
+            can.Message(
+                arbitration_id=0x082, data=bytes([0x50, 0x82, 0x11, 0, 0, 0, 0, 0]), is_extended_id=False
+            )
+        )
+        other.send(
+            can.Message(
+                arbitration_id=0x581,
+                data=bytes([0x4B, 0x41, 0x60, 0x00, 0x37, 0x02, 0, 0]),
+                is_extended_id=False,
+            )
+        )
+        m = Master(new, cfg, sdo_timeout=SDO_TIMEOUT)
+        seen: list[tuple[int, str]] = []
+
+        class Spy(can.Listener):
+            def on_message_received(self, msg: can.Message) -> None:
+                seen.append((msg.arbitration_id, threading.current_thread().name))
+
+        m.network.listeners.append(Spy())
+        with m:
+            active = m.ports[2].node.emcy.active
+            assert [e.code for e in active] == [0x8250]
+            me = threading.current_thread().name
+            assert seen == [(0x082, me), (0x581, me)]  # in this thread, before __enter__ returned

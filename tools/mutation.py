@@ -54,28 +54,31 @@ def _t(*names: str) -> tuple[str, ...]:
 
 #: module -> (files mutated, fast test files that exercise them). Read from the tests'
 #: imports and what they assert; only in-process tests (python-can ``virtual`` bus, no
-#: processes, no vcan/netns/zenoh).
+#: processes, no vcan/netns/zenoh). ``test_controllers`` (closed loops of several simulated
+#: seconds) is not in the control rows: mutmut does not run the fastest test first, and a
+#: mutant that met a closed loop first cost 10 s; the contract tests check one cycle of
+#: each law against its equation instead.
 MODULES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "control/saturation": (
         ("hpfc_hil/control/saturation.py",),
-        _t("control_contracts", "controllers", "supervisor"),
+        _t("control_contracts", "supervisor"),
     ),
     "control/force_law": (
         ("hpfc_hil/control/force_law.py",),
-        _t("control_contracts", "controllers", "oracles"),
+        _t("control_contracts", "oracles"),
     ),
-    "control/drac": (("hpfc_hil/control/drac.py",), _t("control_contracts", "controllers", "config")),
-    "control/hpfc": (("hpfc_hil/control/hpfc.py",), _t("control_contracts", "controllers")),
-    "control/proposed": (("hpfc_hil/control/proposed.py",), _t("control_contracts", "controllers")),
+    "control/drac": (("hpfc_hil/control/drac.py",), _t("control_contracts", "config")),
+    "control/hpfc": (("hpfc_hil/control/hpfc.py",), _t("control_contracts")),
+    "control/proposed": (("hpfc_hil/control/proposed.py",), _t("control_contracts")),
     "control/base": (
         ("hpfc_hil/control/base.py", "hpfc_hil/control/types.py", "hpfc_hil/control/__init__.py"),
-        _t("control_contracts", "controllers", "supervisor"),
+        _t("control_contracts", "supervisor"),
     ),
     "control/pfc": (
         ("hpfc_hil/control/pfc.py",),
-        _t("control_contracts", "pfc", "oracles", "boundaries", "controllers"),
+        _t("control_contracts", "pfc", "oracles", "boundaries"),
     ),
-    "control/idob": (("hpfc_hil/control/idob.py",), _t("control_contracts", "idob", "controllers")),
+    "control/idob": (("hpfc_hil/control/idob.py",), _t("control_contracts", "idob")),
     "control/inverse_kinematics": (
         ("hpfc_hil/control/inverse_kinematics.py",),
         _t("control_contracts", "ik"),
