@@ -95,3 +95,26 @@ def lockstep_telemetry(robot, ctrl_cfg, cycles: int, force_at: int | None = None
     chunks: list[bytes] = []
     loop.telemetry.drain(chunks.append, limit=10**9)
     return b"".join(chunks)
+
+
+@contextmanager
+def brought_up(robot, cfg, plan=None, sdo_timeout: float = 0.1):
+    """(master, emulator, sniffer): brought up on a virtual bus, then one cycle of the loop
+    (the emulator at SYNC 1), the master's notifier stopped as the daemon leaves it while
+    the loop runs, the sniffer drained. ``plan``: a :class:`sim_bus.faults.FaultPlan`."""
+    from drivers.bring_up import Master  # noqa: PLC0415 - bus_helpers is imported widely
+
+    with buses(3) as (mbus, ebus, sniff):
+        emu = emulator(ebus, cfg, RigidArmPlant(robot, PlantOptions(wall_x=None)), plan)
+        emu.power_on()
+        master = Master(mbus, cfg, sdo_timeout=sdo_timeout)
+        with emu.serving(), master:
+            master.bring_up()
+        io = ArmIO(mbus, cfg)
+        io.sync()
+        emu.service()
+        io.write((0.0, 0.0, 0.0))
+        emu.service()
+        while sniff.recv(0) is not None:
+            pass
+        yield master, emu, sniff

@@ -16,7 +16,7 @@ from contextlib import contextmanager
 
 import can
 import pytest
-from bus_helpers import buses, emulator
+from bus_helpers import brought_up, buses, emulator
 from canopen.sdo.exceptions import SdoAbortedError
 
 from drivers.arm_io import ArmIO
@@ -160,26 +160,6 @@ def test_per_drive_packing_with_a_torque_count_other_than_three_raises(cfg, perm
 
 def _plant(robot) -> RigidArmPlant:
     return RigidArmPlant(robot, PlantOptions(wall_x=None))
-
-
-@contextmanager
-def brought_up(robot, cfg, plan: FaultPlan | None = None, sdo_timeout: float = 0.1):
-    """(master, emulator, sniffer) after a bring-up and one loop cycle (emulator at SYNC 1),
-    the master's notifier stopped, the sniffer drained."""
-    with buses(3) as (mbus, ebus, sniff):
-        emu = emulator(ebus, cfg, _plant(robot), plan)
-        emu.power_on()
-        master = Master(mbus, cfg, sdo_timeout=sdo_timeout)
-        with emu.serving(), master:
-            master.bring_up()
-        io = ArmIO(mbus, cfg)
-        io.sync()
-        emu.service()
-        io.write((0.0, 0.0, 0.0))
-        emu.service()
-        while sniff.recv(0) is not None:
-            pass
-        yield master, emu, sniff
 
 
 def _frames(sniff: can.BusABC) -> list[tuple[int, bytes]]:

@@ -7,22 +7,19 @@ from __future__ import annotations
 
 import logging
 import struct
-from contextlib import contextmanager
 
 import can
 import pytest
-from bus_helpers import buses, emulator
+from bus_helpers import brought_up, buses
 from canopen.sdo.exceptions import SdoAbortedError
 
 from drivers import cia402 as ds
-from drivers.arm_io import ArmIO
 from drivers.bring_up import Master
 from drivers.bus_config import load_bus
 from drivers.shutdown import disable_drives
 from sim_bus.emulator import NMT_STOPPED
 from sim_bus.faults import FaultPlan, NodeWindow, Window
 from sim_bus.object_store import ABORT_STATE
-from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 DISABLE = struct.pack("<BHBH2x", 0x2B, 0x6040, 0, ds.CW_DISABLE_VOLTAGE)  # expedited, 2 bytes
 READ_SW = struct.pack("<BHB4x", 0x40, 0x6041, 0)
@@ -31,26 +28,6 @@ READ_SW = struct.pack("<BHB4x", 0x40, 0x6041, 0)
 @pytest.fixture
 def cfg():
     return load_bus()
-
-
-@contextmanager
-def brought_up(robot, cfg, plan: FaultPlan | None = None, sdo_timeout: float = 0.1):
-    """(master, emulator, sniffer): brought up, then one cycle of the loop (the emulator at
-    SYNC 1), the master's notifier stopped as the daemon leaves it while the loop runs."""
-    with buses(3) as (mbus, ebus, sniff):
-        emu = emulator(ebus, cfg, RigidArmPlant(robot, PlantOptions(wall_x=None)), plan)
-        emu.power_on()
-        master = Master(mbus, cfg, sdo_timeout=sdo_timeout)
-        with emu.serving(), master:
-            master.bring_up()
-        io = ArmIO(mbus, cfg)
-        io.sync()
-        emu.service()
-        io.write((0.0, 0.0, 0.0))
-        emu.service()
-        while sniff.recv(0) is not None:
-            pass
-        yield master, emu, sniff
 
 
 def sdo_frames(sniff: can.BusABC, node: int) -> list[bytes]:
