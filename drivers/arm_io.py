@@ -25,7 +25,7 @@ import can
 
 from drivers.bus_config import EMCY_BASE, HEARTBEAT_BASE, BusConfig
 from drivers.bus_open import OutgoingFrames
-from drivers.pdo import BusLayouts, encode_torques, layouts_for
+from drivers.pdo import CELL_FROZEN, CELL_OVERLOAD, BusLayouts, encode_torques, layouts_for
 from hpfc_hil.kinematics import Vec3
 
 
@@ -53,6 +53,16 @@ class ArmReading:
     @property
     def complete(self) -> bool:
         return all(self.fresh)
+
+    @property
+    def cell_frozen(self) -> bool:
+        """The load cell's status says its value is not updated (docs/bus.md)."""
+        return bool(self.cell_status & CELL_FROZEN)
+
+    @property
+    def cell_overload(self) -> bool:
+        """The load cell's status says the force is beyond its range (docs/bus.md)."""
+        return bool(self.cell_status & CELL_OVERLOAD)
 
 
 @dataclass

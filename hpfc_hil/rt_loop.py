@@ -56,7 +56,6 @@ import numpy as np
 
 from drivers import cia402 as ds
 from drivers.arm_io import ArmIO, ArmReading
-from drivers.pdo import CELL_FROZEN, CELL_OVERLOAD
 from hpfc_hil.config.service import RealtimeSettings
 from hpfc_hil.control import Controller, Measurement
 from hpfc_hil.fault_dumps import FaultDumpWriter, Snapshot, now_utc
@@ -321,8 +320,8 @@ class ControlLoop:
             late,
             missed,
             cell_counter=r.cell_counter,
-            cell_frozen=bool(r.cell_status & CELL_FROZEN),
-            cell_overload=bool(r.cell_status & CELL_OVERLOAD),
+            cell_frozen=r.cell_frozen,
+            cell_overload=r.cell_overload,
         )
         tau = sup.end_cycle(inp, cmd.tau)
         self.controller.torque_applied(tau)

@@ -138,6 +138,10 @@ class _Watch:
 RECOVERY_MARGIN: Vec3 = (0.005, 0.005, 0.05)
 
 
+def _where(X: Vec3) -> str:
+    return f"({X[0]:.3f}, {X[1]:.3f}, {X[2]:.3f})"
+
+
 class Supervisor:
     def __init__(self, robot: RobotConfig, q0_ref: Vec3, limits: SupervisorLimits | None = None):
         self.robot = robot
@@ -410,20 +414,17 @@ class Supervisor:
             cause("non_finite", "a non-finite value in the state or the torque")
         else:
             X = self.arm.fk(inp.q)
-            self._excess = self._excess_of(X)
-            where = f"({X[0]:.3f}, {X[1]:.3f}, {X[2]:.3f})"
+            excess = self._excess = self._excess_of(X)
             rec = self._recovery
-            if rec is None:
-                if self._outside_limits(X):
-                    cause("workspace", f"tip at {where} outside the workspace limits")
-            elif not any(self._excess):
-                self._recovery = None  # back inside: the normal check from the next cycle on
+            if not any(excess):
+                self._recovery = None  # inside (a recovery ends: the normal check from now on)
+            elif rec is None:
+                cause("workspace", f"tip at {_where(X)} outside the workspace limits")
             else:
-                for i, e in enumerate(self._excess):
+                for i, e in enumerate(excess):
                     if e > rec[i] + RECOVERY_MARGIN[i]:
-                        cause(
-                            "workspace", f"tip at {where} moved further out of the workspace while recovering"
-                        )
+                        why = "moved further out of the workspace while recovering"
+                        cause("workspace", f"tip at {_where(X)} {why}")
                         break
                     rec[i] = min(rec[i], e)
         w.overruns = w.overruns + 1 if inp.overrun else 0

@@ -53,6 +53,7 @@ def test_silenced_node_goes_stale_and_its_heartbeat_stops(robot):
 def test_frozen_load_cell_reports_it_and_stops_counting(robot):
     r = _readings(robot, FaultPlan(freeze_load_cell=(Window(20, 30),)))
     assert r[19].cell_status == 0 and r[20].cell_status & CELL_FROZEN
+    assert (r[19].cell_frozen, r[20].cell_frozen, r[20].cell_overload) == (False, True, False)
     assert r[25].cell_counter == r[20].cell_counter == r[19].cell_counter
     assert r[25].force == r[19].force
     assert r[30].cell_status == 0 and r[30].cell_counter == (r[19].cell_counter + 1) & 0xFF
@@ -63,6 +64,7 @@ def test_a_force_beyond_the_cells_rated_force_is_reported_as_overload(robot):
     assert load_bus().load_cell.rated_force == 50.0
     r = _readings(robot, FaultPlan(), cycles=5, wall_x=0.5)
     assert r[4].force == pytest.approx(100.0, rel=1e-3) and r[4].cell_status == CELL_OVERLOAD
+    assert r[4].cell_overload and not r[4].cell_frozen
     r = _readings(robot, FaultPlan(), cycles=5)
     assert r[4].force == pytest.approx(10.0, rel=1e-3) and r[4].cell_status == 0
 
