@@ -741,16 +741,22 @@ def reference_idob(robot, ctrl_cfg, q, dq, td):
     return obs
 
 
+def _next_estimate_and_reference(ctrl, robot3, ctrl_cfg, sent):
+    """The controller's next internals after measuring y, and the reference observer's
+    estimate for the same y when ``sent`` was the torque applied (from Q, DQ, TD)."""
+    ref = reference_idob(robot3, ctrl_cfg, Q, DQ, TD)
+    ref.predict(sent)
+    y = (0.31, -1.19, 0.905)
+    got = ctrl.update(Measurement(y), References(RefMode.JOINT, q=Q)).internals
+    return got, ref.correct(y)
+
+
 @pytest.mark.parametrize("name", CONTROLLER_NAMES)
 def test_the_observer_is_fed_the_saturated_torque_of_the_cycle(robot3, ctrl_cfg, name):
     ctrl = primed(make_controller(name, robot3, ctrl_cfg), Q, DQ, TD)
     cmd = ctrl.update(Measurement(Q), References(RefMode.JOINT, q=(2.3, -1.2, 0.9)))
     assert cmd.internals.saturated[0] and abs(cmd.tau[0]) == 20.0
-    ref = reference_idob(robot3, ctrl_cfg, Q, DQ, TD)
-    ref.predict(cmd.tau)
-    y = (0.31, -1.19, 0.905)
-    got = ctrl.update(Measurement(y), References(RefMode.JOINT, q=Q)).internals
-    want = ref.correct(y)
+    got, want = _next_estimate_and_reference(ctrl, robot3, ctrl_cfg, cmd.tau)
     assert got.q_hat == pytest.approx(want.q, abs=1e-12)
     assert got.dq_hat == pytest.approx(want.dq, abs=1e-12)
     assert got.tau_d_hat == pytest.approx(want.tau_d, abs=1e-9)
@@ -764,11 +770,7 @@ def test_torque_applied_tells_the_observer_the_difference_once(robot3, ctrl_cfg)
     sent = (1.0, -2.0, 0.5)
     ctrl.torque_applied(sent)
     ctrl.torque_applied(sent)  # the same torque again: no second correction
-    ref = reference_idob(robot3, ctrl_cfg, Q, DQ, TD)
-    ref.predict(sent)
-    y = (0.31, -1.19, 0.905)
-    got = ctrl.update(Measurement(y), References(RefMode.JOINT, q=Q)).internals
-    want = ref.correct(y)
+    got, want = _next_estimate_and_reference(ctrl, robot3, ctrl_cfg, sent)
     assert got.q_hat == pytest.approx(want.q, abs=1e-12)
     assert got.dq_hat == pytest.approx(want.dq, abs=1e-12)
     assert got.tau_d_hat == pytest.approx(want.tau_d, abs=1e-9)
@@ -781,11 +783,7 @@ def test_torque_applied_corrects_a_difference_on_a_single_joint(robot3, ctrl_cfg
     ctrl.update(Measurement(Q), References(RefMode.JOINT, q=(0.4, -1.3, 1.0)))
     ctrl.torque_applied((0.0, 0.0, 0.0))
     ctrl.torque_applied(unit)
-    ref = reference_idob(robot3, ctrl_cfg, Q, DQ, TD)
-    ref.predict(unit)
-    y = (0.31, -1.19, 0.905)
-    got = ctrl.update(Measurement(y), References(RefMode.JOINT, q=Q)).internals
-    want = ref.correct(y)
+    got, want = _next_estimate_and_reference(ctrl, robot3, ctrl_cfg, unit)
     assert got.q_hat == pytest.approx(want.q, abs=1e-12)
     assert got.dq_hat == pytest.approx(want.dq, abs=1e-12)
 
