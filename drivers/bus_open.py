@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import socket
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -75,13 +76,20 @@ class BusTap(can.BusABC):
         self.drop_ids = drop_ids
         self.dropped_own = 0
         self.writer = can.CanutilsLogWriter(str(record), channel="can0") if record else None
+        #: the writer is one text file: sends (the caller's thread) and receives (a notifier
+        #: thread) must not write into it at the same time
+        self._write_lock = threading.Lock()
         self.channel_info = f"tap({inner.channel_info})"
         super().__init__(channel=getattr(inner, "channel", None))
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.inner.send(msg, timeout)
-        if self.writer is not None:
-            self.writer.on_message_received(msg)
+        self._record(msg)
+
+    def _record(self, msg: can.Message) -> None:
+        with self._write_lock:
+            if self.writer is not None:
+                self.writer.on_message_received(msg)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         while True:
@@ -92,14 +100,14 @@ class BusTap(can.BusABC):
                 self.dropped_own += 1
                 timeout = 0.0 if timeout is not None else None
                 continue
-            if self.writer is not None:
-                self.writer.on_message_received(msg)
+            self._record(msg)
             return msg, False
 
     def shutdown(self) -> None:
-        if self.writer is not None:
-            self.writer.stop()
-            self.writer = None
+        with self._write_lock:
+            if self.writer is not None:
+                self.writer.stop()
+                self.writer = None
         self.inner.shutdown()
         super().shutdown()
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import can
 import numpy as np
 from bus_helpers import bring_up, buses, channel, emulator
@@ -64,3 +66,52 @@ def test_record_then_replay_gives_the_same_rpdos(robot, ctrl_cfg, tmp_path):
         rbus.shutdown()
     assert np.array_equal(first.permille, second.permille)
     assert np.array_equal(first.trace.q, second.trace.q)
+
+
+def test_a_tap_recording_sends_and_receives_from_two_threads_keeps_every_line_whole(tmp_path):
+    """The daemon's tap is written by the loop (sends) and by a notifier thread (receives)
+    at once: every frame is one whole candump line (the suite once read a torn log here)."""
+    import threading  # noqa: PLC0415
+
+    log = tmp_path / "two.log"
+    with buses(2) as (a, b):
+        tap = BusTap(a, record=log)
+        n = 3000
+        sent = [
+            can.Message(arbitration_id=0x600 + k % 8, data=bytes([k & 0xFF] * 8), is_extended_id=False)
+            for k in range(n)
+        ]
+
+        def peer() -> None:
+            for m in sent:
+                b.send(
+                    can.Message(
+                        arbitration_id=0x580 + (m.arbitration_id & 7), data=m.data, is_extended_id=False
+                    )
+                )
+
+        def reader(out: list) -> None:
+            while len(out) < n:
+                msg = tap.recv(5.0)
+                if msg is None:
+                    return
+                out.append(msg)
+
+        got: list = []
+        threads = [threading.Thread(target=peer), threading.Thread(target=reader, args=(got,))]
+        for t in threads:
+            t.start()
+        for m in sent:
+            tap.send(m)
+        for t in threads:
+            t.join(30)
+        tap.shutdown()
+    assert len(got) == n
+    lines = log.read_text().splitlines()  # raises on a torn multi-byte sequence
+    assert len(lines) == 2 * n
+    bad = [
+        line
+        for line in lines
+        if not re.fullmatch(r"\(\d+\.\d{6}\) \S+ [0-9A-F]{3}#[0-9A-F]{16}( [RT])?", line)
+    ]
+    assert bad == []
