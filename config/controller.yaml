@@ -27,7 +27,7 @@ force:
   # (approach at most approach_speed) and k_p K_e_hat / G* (force loop damped at
   # damping_ratio for the contact stiffness estimated online), bounded and rate limited.
   law: adaptive
-  approach_speed: 0.01            # v_a [m/s]
+  approach_speed: 0.002           # v_a [m/s]
   damping_ratio: 0.7              # zeta of the force loop in contact
   gain_max: 1.0e6                 # K_f never above [N/m]
   contact_fraction: 0.2           # in contact at F >= this * F_x^ref (the K_e_hat fit's samples)

@@ -146,8 +146,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument(
         "--force-seconds",
         type=_positive("--force-seconds", 600.0),
-        default=8.0,
-        help="force control [s] (default 8: the adaptive K_f approaches the wall 3 cm away at 10 mm/s)",
+        default=30.0,
+        help="force control [s] (default 30: the adaptive K_f approaches the wall 3 cm away at "
+        "force.approach_speed, 2 mm/s as shipped, and touches after about 16 s)",
     )
     d.add_argument("--json", action="store_true", help="print the figures as JSON")
     d.add_argument(

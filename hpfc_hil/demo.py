@@ -61,7 +61,7 @@ def demo(
     controller_name: str = "proposed",
     fx_ref: float = 2.0,
     t_position: float = 4.0,
-    t_force: float = 8.0,
+    t_force: float = 30.0,
 ) -> dict[str, float]:
     """Run the short IV-B sequence and return a few figures."""
     q0 = q0_reference(robot, cfg.ik.elbow)
@@ -97,7 +97,7 @@ def demo_over_bus(
     controller_name: str = "proposed",
     fx_ref: float = 2.0,
     t_position: float = 4.0,
-    t_force: float = 8.0,
+    t_force: float = 30.0,
     record: str | None = None,
 ) -> dict[str, float]:
     """The same sequence through the whole CAN stack: ArmIO ⇄ virtual bus ⇄ emulated

@@ -59,7 +59,7 @@ def adaptive(ctrl_cfg, t_ref=None):
 def test_the_configuration_is_the_one_these_expectations_assume(robot, ctrl_cfg):
     f = ctrl_cfg.force
     assert (f.lowpass_time_constant, f.damping_ratio, f.gain_per_newton) == (T_F, ZETA, 10.0)
-    assert (f.approach_speed, f.gain_max, f.contact_fraction, f.min_deflection) == (0.01, 1e6, 0.2, 1e-5)
+    assert (f.approach_speed, f.gain_max, f.contact_fraction, f.min_deflection) == (0.002, 1e6, 0.2, 1e-5)
     assert robot.sample_time == 1e-3 and ctrl_cfg.pfc.t_ref == (1.0, 1.0, 1.0)
     d = design_pfc(1.0, robot.sample_time, ctrl_cfg.pfc.coincidence_points)
     assert d.kd == pytest.approx(12.0, rel=2e-3)  # "k_d = 12 for T_ref = 1 s"
@@ -128,8 +128,8 @@ def test_the_free_space_gain_caps_the_approach_speed(robot, ctrl_cfg, fx):
     # free space: x̃ = F_ref / K_f, and the joint loop drives the tip at k_p x̃ / k_d
     assert d.kp / d.kd * fx / k_free <= v_a * (1 + 1e-12)
     assert k_free >= ctrl_cfg.force.gain_per_newton * fx
-    # with T_ref = 1 s the speed cap binds: k_p / (k_d v_a) = 27.297 / (12.012 · 0.01) ≈ 227 N/m per N
-    assert k_free == pytest.approx(27.29690981954165 / (12.012012012023876 * 0.01) * fx, rel=1e-9)
+    # with T_ref = 1 s the speed cap binds: k_p / (k_d v_a) = 27.297 / (12.012 · 0.002) ≈ 1136 N/m per N
+    assert k_free == pytest.approx(27.29690981954165 / (12.012012012023876 * 0.002) * fx, rel=1e-9)
     assert law.free_space_gain(-fx) == k_free
 
 
@@ -268,10 +268,10 @@ def test_first_contact_changes_the_x_reference_smoothly(robot, ctrl_cfg, k_e, fx
         prev = (xk, ff, k, x_ref)
     assert max(jumps) < fx / k_free  # never a jump as large as the free-space offset
     # not vacuous: the contact was seen, K_f settled on the law's target, and against the
-    # stiffer walls that is well above the free-space gain
+    # walls stiff enough for it that is well above the free-space gain
     assert law.k_e_hat > 0.0
     assert law.k_f == pytest.approx(max(k_free, law.contact_gain(law.k_e_hat)), rel=1e-9)
-    if k_e >= 1e4:
+    if law.contact_gain(k_e) > 2.5 * k_free:
         assert law.k_f > 2 * k_free
 
 
@@ -366,8 +366,8 @@ def test_the_controller_uses_the_law_in_force_mode_and_resets_it_after(robot, ct
     law = ctrl.gain_law
     assert isinstance(law, AdaptiveForceGain)
     force_cycles(ctrl, q0, 1, 0.0)
-    # first cycle, no force: the free-space gain k_p F_ref / (k_d v_a) = 27.297 · 2 / (12.012 · 0.01)
-    assert ctrl.k_f == pytest.approx(27.29690981954165 * 2.0 / (12.012012012023876 * 0.01), rel=1e-9)
+    # first cycle, no force: the free-space gain k_p F_ref / (k_d v_a) = 27.297 · 2 / (12.012 · 0.002)
+    assert ctrl.k_f == pytest.approx(27.29690981954165 * 2.0 / (12.012012012023876 * 0.002), rel=1e-9)
     for f in (0.5, 2.0, 5.0):  # pressing harder with the arm held: no deflection seen
         force_cycles(ctrl, q0, 50, f)
     assert law.k_e_hat > 0.0 and law.k_f > 0.0

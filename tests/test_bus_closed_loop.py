@@ -49,9 +49,9 @@ def _run(robot, ctrl_cfg, cfg, phases, plan=None, wall_from=T_POS, readings=None
 
 
 @pytest.fixture(scope="module")
-def force_run(robot, ctrl_cfg, cfg):
-    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
-    return _run(robot, ctrl_cfg, cfg, standard_phases(q0, 2.0, T_POS, T_FORCE))
+def force_run(robot, soft_cfg, cfg):
+    q0 = q0_reference(robot, soft_cfg.ik.elbow)
+    return _run(robot, soft_cfg, cfg, standard_phases(q0, 2.0, T_POS, T_FORCE))
 
 
 def test_moves_from_the_singular_pose_and_holds_2n_over_the_bus(force_run):

@@ -31,7 +31,8 @@ from hpfc_hil.config.schema import endpoint_problem, field_bounds
 
 
 def test_demo_prints_json_figures(capsys):
-    rc = main(["demo", "--fx", "2", "--position-seconds", "3", "--force-seconds", "8", "--json"])
+    # the shipped approach, 2 mm/s: the wall 3 cm away is met 15.8 s after force on
+    rc = main(["demo", "--fx", "2", "--position-seconds", "3", "--force-seconds", "25", "--json"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert out["controller"] == "proposed"

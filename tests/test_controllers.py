@@ -20,16 +20,16 @@ from hpfc_hil.control.pfc import design_pfc
 from hpfc_hil.demo import X0_REF, Phase, q0_reference, run_closed_loop, standard_phases
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
-T_POS, T_FORCE = 3.0, 10.0  # the adaptive K_f approaches 3 cm at 10 mm/s
+T_POS, T_FORCE = 3.0, 10.0  # the adaptive K_f approaches the soft wall 3 cm away at 10 mm/s
 
 
 @pytest.fixture(scope="module")
-def runs(robot, ctrl_cfg):
-    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+def runs(robot, soft_cfg):
+    q0 = q0_reference(robot, soft_cfg.ik.elbow)
     out = {}
     for name in ("proposed", "hpfc", "drac"):
         for fx in (2.0, 5.0):
-            ctrl = make_controller(name, robot, ctrl_cfg, "5N" if fx > 3 else "2N")
+            ctrl = make_controller(name, robot, soft_cfg, "5N" if fx > 3 else "2N")
             plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_from=T_POS))
             out[name, fx] = run_closed_loop(
                 ctrl, plant, standard_phases(q0, fx, T_POS, T_FORCE), q_observer0=q0

@@ -35,9 +35,9 @@ def test_udp_multicast_is_refused_outside_a_private_namespace(monkeypatch):
 
 
 @in_private_netns
-def test_closed_loop_with_the_emulator_in_another_process(robot, ctrl_cfg, procs):
+def test_closed_loop_with_the_emulator_in_another_process(robot, soft_cfg, procs):
     cfg = load_bus()
-    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    q0 = q0_reference(robot, soft_cfg.ik.elbow)
     # soft: force control settled within the 10 s (see test_end_to_end._start_sim)
     emu = procs.hpfc("sim", "--interface", "udp_multicast", "--profile", "soft", "--mount-from", "3.0")
     assert emu.wait_for_line("emulator ready", 60), emu.log()
@@ -46,7 +46,7 @@ def test_closed_loop_with_the_emulator_in_another_process(robot, ctrl_cfg, procs
         with Master(bus, cfg) as m:
             m.bring_up()
         io = ArmIO(bus, cfg)
-        ctrl = make_controller("proposed", robot, ctrl_cfg)
+        ctrl = make_controller("proposed", robot, soft_cfg)  # 10 mm/s against the soft contact
         arm = PlanarArm3.from_lengths(robot.links.lengths)
         run = run_over_bus(
             # force control 10 s: the adaptive K_f touches the mount 2.5 cm away after 2.7 s

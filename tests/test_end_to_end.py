@@ -45,14 +45,16 @@ def _start_sim(procs, cwd, *args: str) -> Proc:
     return sim
 
 
-def _start_daemon(procs, cwd, endpoint: str) -> Proc:
+def _start_daemon(procs, cwd, endpoint: str, config_dir=None) -> Proc:
     """`hpfc daemon` on the same bus, answering on ``endpoint``; returns once it does.
 
     These tests are about the force experiment and bus recovery, not the timing policy
     (tests/test_daemon_failsafe.py, test_rt_loop.py, the fault campaign): late cycles,
     stalls and late frames of a loaded machine must not fault them. The emulator's time is
-    counted in SYNCs, so a stall of the daemon stalls the plant too."""
+    counted in SYNCs, so a stall of the daemon stalls the plant too. ``config_dir``:
+    ``hpfc --config-dir`` (default: the shipped config)."""
     daemon = procs.hpfc(
+        *(("--config-dir", str(config_dir)) if config_dir else ()),
         "daemon",
         "--interface",
         "udp_multicast",
@@ -88,12 +90,12 @@ def _force_on_once_settled(endpoint: str, fx: str = "2") -> None:
     wait_until(accepted, 60, interval=0.5, what="force control to be accepted (the joint move to settle)")
 
 
-def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path, procs):
+def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path, procs, soft_config_dir):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     # the mount appears 2 s (of the emulator's SYNC time) in, once the joint move has taken
     # the tip back from the stretched start pose
     sim = _start_sim(procs, tmp_path, "--mount-from", "2.0")
-    daemon = _start_daemon(procs, tmp_path, endpoint)
+    daemon = _start_daemon(procs, tmp_path, endpoint, soft_config_dir)  # 10 mm/s, soft contact
     rrd = tmp_path / "dashboard.rrd"  # the dashboard, a process of its own, records the run
     dashboard = procs.hpfc(
         "dashboard", "--connect", endpoint, "--save", str(rrd), "--record-raw", str(tmp_path / "raw.bin")

@@ -238,9 +238,11 @@ def test_the_adaptive_force_loop_settles_on_a_stiff_undamped_contact_through_the
     robot, ctrl_cfg, q0, fx
 ):
     """50 kN/m with 2 N s/m (rigid joints, inertia 0.3 × J_n), the mount 1 cm in front of
-    X0_ref, through frames: the proposed method with the adaptive K_f touches at most at
-    the approach speed, never loses contact after the first touch, and holds F_x^ref
-    within 5 % over the last second. With the constant K_f = 10 F_x^ref the same contact
+    X0_ref, through frames, 20 s of force control: the proposed method with the adaptive
+    K_f touches at most at the approach speed (2 mm/s: about 5 s after force on), never
+    loses contact after the first touch, and holds F_x^ref within 5 % over the last second
+    (10 s of force control were too few: the impact leaves 2.75 N, held by the rotors'
+    stiction, and the IDOB works it off within seconds). With the constant K_f = 10 F_x^ref the same contact
     bounces (the regression this guards)."""
     cfg = load_bus()
     laws = {}
@@ -263,7 +265,7 @@ def test_the_adaptive_force_loop_settles_on_a_stiff_undamped_contact_through_the
             run = run_over_bus(
                 ctrl,
                 io,
-                standard_phases(q0, fx, 3.0, 10.0),
+                standard_phases(q0, fx, 3.0, 20.0),
                 plant.arm,
                 robot.sample_time,
                 q0,

@@ -98,7 +98,7 @@ def test_friction_is_seen_by_the_observer(robot, ctrl_cfg, q0, friction):
     p.close()
 
 
-def test_closed_loop_through_the_can_stack_on_pybullet(robot, ctrl_cfg, q0):
+def test_closed_loop_through_the_can_stack_on_pybullet(robot, soft_cfg, q0):
     """Singular start pose → joint move to X0_ref → 2 N against the mount (the soft plant,
     the adaptive K_f: the touch 2.7 s after force on), every value through frames:
     emulated drives, virtual bus, ArmIO. Measured: force error over the last second of
@@ -109,7 +109,7 @@ def test_closed_loop_through_the_can_stack_on_pybullet(robot, ctrl_cfg, q0):
         emu = emulator(ebus, cfg, plant)
         bring_up(mbus, emu, cfg)
         io = ArmIO(mbus, cfg)
-        ctrl = make_controller("proposed", robot, ctrl_cfg)
+        ctrl = make_controller("proposed", robot, soft_cfg)  # 10 mm/s against the soft contact
         run = run_over_bus(
             ctrl, io, standard_phases(q0, 2.0, 3.0, 10.0), plant.arm, robot.sample_time, q0, pump=emu.service
         )

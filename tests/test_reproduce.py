@@ -1,7 +1,8 @@
 """The IV-B and IV-C scenarios' short variants through the whole CAN stack, on the
-`paper-hardware` emulator profile (IV-B: 14 s, joint move, force control from 4 s, the
-proposed method with the adaptive K_f). The assertions are what the emulator showed when
-measured (`hpfc reproduce --short`); each states its margin."""
+`paper-hardware` emulator profile (IV-B: 38 s, joint move, force control from 4 s, the
+proposed method with the adaptive K_f approaching at 2 mm/s: the touch 23.7 s later).
+The assertions are what the emulator showed when measured (`hpfc reproduce --short`);
+each states its margin."""
 
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ def test_proposed_never_commands_torque_beyond_the_limits(results):
     "the paper claims a lower peak than DRAC, not by how much; measured ratios 0.13 and 0.10"
 )
 def test_proposed_peak_force_is_below_dracs(results):
-    # measured: 14.8 N vs 112.8 N at 2 N; 15.3 N vs 155.4 N at 5 N
+    # measured: 2.7 N vs 112.8 N at 2 N; 4.4 N vs 155.4 N at 5 N
     assert results["proposed-2N"].metrics.max_force_N < 0.3 * results["drac-2N"].metrics.max_force_N
     assert results["proposed-5N"].metrics.max_force_N < 0.3 * results["drac-5N"].metrics.max_force_N
 
@@ -44,7 +45,7 @@ def test_proposed_peak_force_is_below_dracs(results):
 def test_the_adaptive_law_caps_the_approach_speed(results, ctrl_cfg):
     """4.5 cm from X0_ref to the mount (face 0.50 m, tip radius 5 mm) at no more than
     approach_speed: the touch cannot come before 4.5 cm / v_a after force on (measured
-    4.81 s at 10 mm/s; the tip needs a moment to reach v_a). DRAC, with K_f = 10 F_x^ref,
+    23.68 s at 2 mm/s; the tip needs a moment to reach v_a). DRAC, with K_f = 10 F_x^ref,
     arrives within 0.4 s."""
     v_a = ctrl_cfg.force.approach_speed
     for f in ("2N", "5N"):
@@ -53,12 +54,14 @@ def test_the_adaptive_law_caps_the_approach_speed(results, ctrl_cfg):
 
 
 @pytest.mark.regression_pin(
-    "the emulator's stiff contact: a constant-gain force loop bounces; measured 9 and 13 losses"
+    "the emulator's stiff contact: a constant-gain force loop bounces; measured 29 and 45 losses"
 )
-def test_drac_bounces_on_the_stiff_mount_and_the_proposed_does_not_saturate(results):
+def test_drac_bounces_on_the_stiff_mount_and_the_proposed_holds_it_unsaturated(results):
     for f in ("2N", "5N"):
         assert results[f"drac-{f}"].metrics.contact_losses >= 5
-        # the adaptive K_f keeps the proposed method's torques far from the limits (0.13)
+        # the adaptive K_f with the 2 mm/s approach: no contact loss after the touch, and
+        # torques far from the limits (measured 0.03 and 0.04)
+        assert results[f"proposed-{f}"].metrics.contact_losses == 0
         assert max(results[f"proposed-{f}"].metrics.peak_tau_ratio) < 0.3
 
 
@@ -66,7 +69,7 @@ def test_drac_bounces_on_the_stiff_mount_and_the_proposed_does_not_saturate(resu
     "the paper shows tighter y and φ than DRAC, no number; measured y ratios 0.06 and 0.01"
 )
 def test_proposed_holds_y_and_phi_tighter_than_drac(results):
-    # measured rms y 0.40 / 0.42 mm (proposed) against 6.5 / 39.8 mm (DRAC)
+    # measured rms y 0.09 / 0.10 mm (proposed) against 6.9 / 40.6 mm (DRAC)
     for f in ("2N", "5N"):
         p, d = results[f"proposed-{f}"].metrics, results[f"drac-{f}"].metrics
         assert p.rms_y_mm < 0.3 * d.rms_y_mm and p.rms_phi_mrad < 0.3 * d.rms_phi_mrad
@@ -75,7 +78,7 @@ def test_proposed_holds_y_and_phi_tighter_than_drac(results):
 def test_outputs_are_written(results):
     r = results["proposed-2N"]
     data = np.genfromtxt(r.csv, delimiter=",", names=True)
-    assert len(data) == 14000 and set(np.unique(data["mode"])) == {int(RefMode.JOINT), int(RefMode.FORCE)}
+    assert len(data) == 38000 and set(np.unique(data["mode"])) == {int(RefMode.JOINT), int(RefMode.FORCE)}
     table = format_table(list(results.values()))
     assert "iv_b proposed-2N" in table and "5.015" in table  # the paper's number beside ours
 

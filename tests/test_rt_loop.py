@@ -30,9 +30,9 @@ def _loop(robot, ctrl_cfg, mbus, ebus, plan=None, fault_dir=None, wall_from=3.0)
     return supervised_lockstep(robot, ctrl_cfg, mbus, ebus, plant, limits, plan, fault_dir)
 
 
-def test_supervised_sequence_position_then_force(robot, ctrl_cfg):
+def test_supervised_sequence_position_then_force(robot, soft_cfg):
     with buses(2) as (mbus, ebus):
-        loop, sup, _ = _loop(robot, ctrl_cfg, mbus, ebus)
+        loop, sup, _ = _loop(robot, soft_cfg, mbus, ebus)
         loop.run(10)
         assert sup.mode == Mode.IDLE
         assert sup.submit(Request("position")).ok
@@ -40,7 +40,7 @@ def test_supervised_sequence_position_then_force(robot, ctrl_cfg):
         assert sup.mode == Mode.POSITION
         assert sup.submit(Request("force_on", (2.0,))).ok
         forces = []
-        loop.run(  # the adaptive K_f approaches the wall, 3 cm away, at 10 mm/s
+        loop.run(  # the adaptive K_f approaches the soft wall, 3 cm away, at 10 mm/s
             8000,
             on_cycle=lambda lp: forces.append(lp.ring.last("force")),
         )

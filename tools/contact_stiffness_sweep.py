@@ -4,11 +4,12 @@
 Per case (joints rigid or flexible, contact stiffness, contact damping, F_x^ref) and per
 controller (proposed with the adaptive K_f, proposed with K_f = 10 F_x^ref, HPFC, DRAC):
 the arm starts at rest at q0_ref (X0_ref = [0.45, 0, 0]), the mount's face at x = 0.50 m
-(as in IV-B: 4.5 cm to go, then the tip radius), and force control runs for
-``--seconds``. Printed: the peak contact force, the contact losses after the first
-touch (the force falling below 5 % of F_x^ref), the time from force on until the
-low-passed force stays within ±5 % of F_x^ref, and the mean and
-σ of the low-passed force over the last second.
+(as in IV-B: 4.5 cm to go, then the tip radius), and force control runs. Printed: the
+peak contact force, the contact losses after the first touch (the force falling below
+5 % of F_x^ref), the time from force on until the low-passed force stays within ±5 % of
+F_x^ref, and the mean and σ of the low-passed force over the last second. A run lasts ``--seconds`` after the
+touch it can make at the earliest: 4.5 cm / v_a for the adaptive law (which caps the
+approach at v_a), at once for the others (they arrive within 0.5 s).
 
 The loop here is the plant without the bus: what the bus adds is one cycle of torque
 delay (the drive latches the RPDO at the next SYNC) and the encoder's quantisation, and
@@ -103,15 +104,16 @@ def main() -> None:
     ap.add_argument("--flexible", type=float, nargs="*", default=[1e3, 1e5, 1e6], help="stiffness, flexible")
     ap.add_argument("--damping", type=float, nargs="+", default=[0.0, 5.0], help="contact damping [N s/m]")
     ap.add_argument("--fx", type=float, nargs="+", default=[2.0, 5.0], help="F_x^ref [N]")
-    ap.add_argument("--seconds", type=float, default=15.0, help="force control per case [s]")
+    ap.add_argument(
+        "--seconds", type=float, default=12.0, help="force control after the earliest touch, per case [s]"
+    )
     ap.add_argument("--controllers", nargs="+", default=[c[0] for c in CONTROLLERS])
     ap.add_argument(
         "--approach",
         type=float,
         nargs="+",
         default=None,
-        help="approach speeds v_a [m/s] for the adaptive law, one row each; its runs last "
-        "0.045 m / v_a + --seconds - 4.5 s, so that each has the same time after the touch",
+        help="approach speeds v_a [m/s] for the adaptive law, one row each (default: controller.yaml's)",
     )
     args = ap.parse_args()
     robot, cfg = load_robot(), load_controller()
@@ -127,7 +129,7 @@ def main() -> None:
     base = plant_options(args.profile, reference_pose=q0, mount_x=0.50, **extra)
     print(
         f"profile {args.profile}, inertia {base.inertia_scale:g} x J_n, mount face at x = 0.50 m, "
-        f"{args.seconds:g} s of force control per case; "
+        f"force control until {args.seconds:g} s after the earliest touch; "
         "losses: force below 5 % of F^ref after the first touch"
     )
     print(
@@ -148,7 +150,8 @@ def main() -> None:
                     if isinstance(spec, tuple):
                         law, v = spec
                         run_cfg = cfg.with_force(approach_speed=v)
-                        seconds = 0.045 / v + args.seconds - 4.5
+                    if law == "adaptive":
+                        seconds += 0.045 / run_cfg.force.approach_speed
                     o = run_case(robot, run_cfg, name, law, opts, fx, seconds)
                     print(
                         f"| {joints} | {k:.0e} | {c:g} | {fx:g} | {label} | {o.touch:.2f} | {o.peak:.1f} "

@@ -4,8 +4,9 @@
 # -> force control F_x^ref with y = 0, phi = 0 held from 30 s to 100 s.
 name: iv_b
 description: Hybrid position/force control against the steel mount (paper Figs. 8, 9)
-timing: {duration: 100.0, force_from: 30.0, window: [50.0, 100.0]}
-short: {duration: 14.0, force_from: 4.0, window: [12.0, 14.0]}   # adaptive K_f: touch at ~8.8 s
+timing: {duration: 100.0, force_from: 30.0, window: [70.0, 100.0]}
+short: {duration: 38.0, force_from: 4.0, window: [36.0, 38.0]}   # adaptive K_f: touch at ~27.7 s
+# (the window of the full run starts at 70 s: the touch is at ~53.7 s)
 plant:
   # profile: paper-hardware (the default): flexible joints, a 50 N load cell on a steel
   # mount (0.99e6 N/m, 2 N s/m), the arm's inertia 0.3 x J_n (sim_bus/plant_profiles.py)
@@ -17,7 +18,7 @@ plant:
 # was tried: the joint move from the singular pose then cannot get through the
 # harmonic-drive friction (the proposed method never reaches the mount, DRAC diverges), so
 # the limits stay as the paper gives them. See README "Results".
-# The proposed method with the adaptive K_f (docs/method.md; it approaches at 10 mm/s), the
+# The proposed method with the adaptive K_f (docs/method.md; it approaches at 2 mm/s), the
 # baselines with the paper's gains (DRAC's K_f = 10 F_x^ref).
 runs:
   - {label: proposed-2N, controller: proposed, fx: 2.0, gain_set: 2N, force_law: adaptive, paper: IV-B 2N proposed}

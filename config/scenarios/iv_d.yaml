@@ -2,8 +2,8 @@
 # T_ref = (1.0, 1.0, 0.7) s at 2 N, (1.2, 0.5, 0.7) s at 5 N; otherwise as IV-B.
 name: iv_d
 description: Modified T_ref per joint (paper Fig. 13)
-timing: {duration: 100.0, force_from: 30.0, window: [50.0, 100.0]}
-short: {duration: 14.0, force_from: 4.0, window: [12.0, 14.0]}
+timing: {duration: 100.0, force_from: 30.0, window: [70.0, 100.0]}
+short: {duration: 38.0, force_from: 4.0, window: [36.0, 38.0]}
 plant: {mount_x: 0.50}   # paper-hardware, as iv_b.yaml
 runs:
   - {label: proposed-2N-tref, controller: proposed, fx: 2.0, gain_set: 2N, force_law: adaptive, t_ref: [1.0, 1.0, 0.7],

@@ -66,7 +66,7 @@ class ForceConfig:
     #: the proposed method's K_f: "adaptive" (docs/method.md) or "constant" (K_f = 10 F_x^ref);
     #: DRAC always uses the constant one (the paper's gains)
     law: str = choice("adaptive", "constant", default="adaptive", doc="the proposed method's K_f law")
-    approach_speed: float = number(gt=0.0, le=1.0, default=0.01, doc="adaptive: fastest contact speed [m/s]")
+    approach_speed: float = number(gt=0.0, le=1.0, default=0.002, doc="adaptive: fastest contact speed [m/s]")
     damping_ratio: float = number(gt=0.0, lt=1.0, default=0.7, doc="adaptive: ζ of the force loop in contact")
     gain_max: float = number(gt=0.0, le=1e9, default=1e6, doc="adaptive: upper bound on K_f [N/m]")
     contact_fraction: float = number(
