@@ -1,5 +1,6 @@
-"""The emulated arm on an in-process python-can ``virtual`` bus, brought up and ready for
-a lockstep run: what ``hpfc demo --bus`` and the bus tests stand on."""
+"""The emulated arm on an in-process python-can bus (the direct pair of
+:mod:`drivers.direct_bus`, or python-can's ``virtual``), brought up and ready for a
+lockstep run: what ``hpfc reproduce``, ``hpfc demo --bus`` and the bus tests stand on."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from drivers.arm_io import ArmIO
 from drivers.bring_up import BringUpReport, Master
 from drivers.bus_config import BusConfig
 from drivers.bus_open import BusTap
+from drivers.direct_bus import direct_pair
 from sim_bus.emulator import ArmEmulator, Plant
 from sim_bus.faults import FaultPlan
 
@@ -42,15 +44,28 @@ def bring_up_in_process(
 
 @contextmanager
 def in_process_arm(
-    cfg: BusConfig, plant: Plant, faults: FaultPlan | None = None, record: str | Path | None = None
+    cfg: BusConfig,
+    plant: Plant,
+    faults: FaultPlan | None = None,
+    record: str | Path | None = None,
+    transport: str = "direct",
 ) -> Iterator[InProcessArm]:
-    """Master and emulator on a fresh virtual channel, brought up; buses shut on exit.
+    """Master and emulator on a fresh in-process link, brought up; buses shut on exit.
+    ``transport``: ``"direct"`` (:func:`drivers.direct_bus.direct_pair`, point to point,
+    the fast one) or ``"virtual"`` (python-can's virtual bus, a channel others may join).
     ``record``: write the master's traffic (bring-up included) to a candump log."""
     channel = f"hpfc-in-process-{next(_channels)}"
-    mbus: can.BusABC = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    mbus: can.BusABC
+    ebus: can.BusABC
+    if transport == "direct":
+        mbus, ebus = direct_pair(channel)
+    elif transport == "virtual":
+        mbus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        ebus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    else:
+        raise ValueError(f"transport = {transport!r}; accepted: 'direct', 'virtual'")
     if record:
         mbus = BusTap(mbus, record=Path(record))
-    ebus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     try:
         emu = ArmEmulator(ebus, cfg, plant, faults)
         report = bring_up_in_process(mbus, emu, cfg)

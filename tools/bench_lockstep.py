@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""Lockstep closed loop over the in-process virtual bus: real-time factor and where the
-time goes, and the bus load of the frames actually sent.
+"""Lockstep closed loop over an in-process bus: real-time factor and where the time goes,
+and the bus load of the frames actually sent.
 
-Runs the proposed controller through the whole CAN stack (ArmIO ⇄ python-can virtual
+Runs the proposed controller through the whole CAN stack (ArmIO ⇄ in-process python-can
 bus ⇄ emulated drives ⇄ PyBullet) for the short IV-B sequence, timing the controller's
 ``update()``, the plant's ``step()`` (physics) and the rest (frame encode/decode, bus
 transport, emulated devices). A sniffer on the same channel records every frame of the
@@ -11,9 +11,13 @@ stuffing, and with the worst case.
 
 Both emulator profiles run in one invocation, side by side: ``soft`` (rigid joints, one
 physics step per cycle) and ``paper-hardware`` (flexible joints, the physics substeps
-the highest resonance needs); the proposed controller with the shipped config.
+the highest resonance needs); the proposed controller with the shipped config. Each over
+both transports, side by side: python-can's ``virtual`` bus and the direct pair
+(``drivers.direct_bus``, what ``hpfc reproduce``, ``hpfc demo --bus`` and
+``sim_bus.in_process`` use).
 
     python tools/bench_lockstep.py [--seconds 8] [--profiles soft paper-hardware]
+        [--transports virtual direct]
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from drivers.arm_io import ArmIO
 from drivers.bring_up import Master
 from drivers.bus_config import load_bus
 from drivers.bus_load import frame_bits, worst_case_frame_bits
+from drivers.direct_bus import direct_pair
 from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.config import load_controller, load_robot
 from hpfc_hil.control import make_controller
@@ -52,13 +57,18 @@ class Timed:
         return out
 
 
-def run(seconds: float, sniffer: bool, profile: str = "soft"):
+def run(seconds: float, sniffer: bool, profile: str = "soft", transport: str = "virtual"):
     robot, ctrl_cfg, cfg = load_robot(), load_controller(), load_bus()
     q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
     half = seconds / 2
-    buses = [
-        can.Bus(interface="virtual", channel="bench", receive_own_messages=False) for _ in range(2 + sniffer)
-    ]
+    if transport == "direct":  # point to point: no sniffer
+        assert not sniffer
+        buses: list[can.BusABC] = list(direct_pair("bench"))
+    else:
+        buses = [
+            can.Bus(interface="virtual", channel="bench", receive_own_messages=False)
+            for _ in range(2 + sniffer)
+        ]
     mbus, ebus = buses[:2]
     plant = PybulletArmPlant(robot, plant_options(profile, reference_pose=q0, mount_from=half))
     emu = ArmEmulator(ebus, cfg, plant)
@@ -97,27 +107,37 @@ def main() -> None:
         "--seconds", type=float, default=8.0, help="simulated seconds (half joint move, half force)"
     )
     ap.add_argument("--profiles", nargs="+", choices=sorted(PROFILES), default=["soft", "paper-hardware"])
+    ap.add_argument("--transports", nargs="+", choices=("virtual", "direct"), default=["virtual", "direct"])
     args = ap.parse_args()
     factors = {}
     for profile in args.profiles:
-        cfg, sim_s, total, ctrl_ns, phys_ns, _, substeps = run(args.seconds, sniffer=False, profile=profile)
-        n = round(sim_s / 1e-3)
-        factors[profile] = sim_s / (total / 1e9)
-        print(f"profile {profile}: {substeps} physics step(s) per cycle")
-        print(f"  lockstep, {n} cycles ({sim_s:g} s simulated) in {total / 1e9:.3f} s wall")
-        print(f"  real-time factor        {factors[profile]:6.2f} x   (target >= 5 x)")
-        print(f"  per cycle               {total / n / 1e3:7.1f} µs")
-        split = (
-            ("controller update()", ctrl_ns),
-            ("physics (PyBullet)", phys_ns),
-            ("frames + transport + devices", total - ctrl_ns - phys_ns),
-        )
-        for name, ns in split:
-            print(f"    {name:28s} {ns / n / 1e3:7.1f} µs  {100 * ns / total:5.1f} %")
-    if len(factors) > 1:
+        for transport in args.transports:
+            cfg, sim_s, total, ctrl_ns, phys_ns, _, substeps = run(
+                args.seconds, sniffer=False, profile=profile, transport=transport
+            )
+            n = round(sim_s / 1e-3)
+            f = factors[profile, transport] = sim_s / (total / 1e9)
+            print(f"profile {profile}, transport {transport}: {substeps} physics step(s) per cycle")
+            print(f"  lockstep, {n} cycles ({sim_s:g} s simulated) in {total / 1e9:.3f} s wall")
+            print(f"  real-time factor        {f:6.2f} x   (targets: >= 5 x, >= 10 x on the direct pair)")
+            print(f"  per cycle               {total / n / 1e3:7.1f} µs")
+            split = (
+                ("controller update()", ctrl_ns),
+                ("physics (PyBullet)", phys_ns),
+                ("frames + transport + devices", total - ctrl_ns - phys_ns),
+            )
+            for name, ns in split:
+                print(f"    {name:28s} {ns / n / 1e3:7.1f} µs  {100 * ns / total:5.1f} %")
+    for profile in args.profiles:
+        if {"virtual", "direct"} <= set(args.transports):
+            ratio = factors[profile, "direct"] / factors[profile, "virtual"]
+            print(f"real-time factor {profile}, direct / virtual: {ratio:.2f}")
+    if len(args.profiles) > 1:
         first = args.profiles[0]
         for profile in args.profiles[1:]:
-            print(f"real-time factor {profile} / {first}: {factors[profile] / factors[first]:.2f}")
+            for t in args.transports:
+                ratio = factors[profile, t] / factors[first, t]
+                print(f"real-time factor {profile} / {first}, {t}: {ratio:.2f}")
 
     # second run with a sniffer on the channel (it costs transport time, so not timed)
     cfg, *_, frames, _ = run(args.seconds, sniffer=True)
