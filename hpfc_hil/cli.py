@@ -97,6 +97,24 @@ def _bounded(name: str, b: Bounds, unit: str = ""):
     return _number(name, lo, hi, lo_open=b.gt is not None, hi_open=b.lt is not None, unit=unit)
 
 
+def _positive_int(name: str, hi: int):
+    """argparse type: a whole number in [1, hi]; the error names the value and the range."""
+    accepted = f"a whole number in [1, {hi}]"
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} = {text!r} is not a whole number; accepted: {accepted}"
+            ) from None
+        if not 1 <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name} = {text!r} is out of range; accepted: {accepted}")
+        return v
+
+    return parse
+
+
 def _finite(name: str):
     """argparse type: any finite number (the daemon checks the range it accepts)."""
     return _number(name, -math.inf, math.inf, lo_open=True, hi_open=True)
@@ -204,6 +222,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--short", action="store_true", help="the short variant of each scenario (seconds)")
     r.add_argument("--only", nargs="+", default=None, help="run only these run labels")
     r.add_argument("--out", type=Path, default=Path("runs"), help="output directory (default: runs/)")
+    r.add_argument(
+        "--jobs",
+        type=_positive_int("--jobs", 64),
+        default=None,
+        help="runs at once, each in a process of its own (default: the CPUs this process may use)",
+    )
     dm = sub.add_parser("daemon", help="run the 1 kHz control daemon (bring-up, loop, Zenoh, systemd notify)")
     dm.add_argument(
         "--sim", action="store_true", help="the emulated arm in this process instead of bus.yaml's bus"
@@ -695,7 +719,12 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
 def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
     from drivers.bus_config import load_bus  # noqa: PLC0415 - PyBullet loads only here
     from hpfc_hil.experiments.figures import write_figures  # noqa: PLC0415 - matplotlib loads only here
-    from hpfc_hil.experiments.reproduce import format_push_table, format_table, run_one  # noqa: PLC0415
+    from hpfc_hil.experiments.reproduce import (  # noqa: PLC0415
+        default_jobs,
+        format_push_table,
+        format_table,
+        run_many,
+    )
     from hpfc_hil.experiments.scenario import load_experiment  # noqa: PLC0415
 
     if args.out.exists() and not args.out.is_dir():
@@ -711,10 +740,19 @@ def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
     if not runs:
         print(f"hpfc reproduce: no run matches --only {' '.join(args.only or [])}", file=sys.stderr)
         return EXIT_USAGE
-    results = []
-    for i, (exp, run) in enumerate(runs, 1):
-        print(f"[{i}/{len(runs)}] {exp.name} {run.label} ...", file=sys.stderr, flush=True)
-        results.append(run_one(exp, run, robot, cfg, bus, short=args.short, out_dir=args.out))
+    jobs = args.jobs or default_jobs()
+    print(f"{len(runs)} run(s), {min(jobs, len(runs))} at a time", file=sys.stderr, flush=True)
+    done = [0]
+
+    def progress(i, exp, run, result) -> None:
+        done[0] += 1
+        print(
+            f"[{done[0]}/{len(runs)}] {exp.name} {run.label}: {result.wall_s:.1f} s",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    results = run_many(runs, robot, cfg, bus, args.short, args.out, jobs, progress)
     table = format_table(results)
     for exp in experiments:
         pushed = [r for r in results if r.experiment == exp.name and r.run.pushes]

@@ -325,6 +325,33 @@ def test_reproduce_out_must_be_a_directory(tmp_path, capsys):
     assert "--out" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(("value", "problem"), [("0", "is out of range"), ("two", "is not a whole number")])
+def test_reproduce_jobs_names_the_accepted_range(capsys, value, problem):
+    with pytest.raises(SystemExit) as e:
+        main(["reproduce", "--jobs", value])
+    assert e.value.code == EXIT_USAGE
+    assert f"--jobs = {value!r} {problem}; accepted: a whole number in [1, 64]" in capsys.readouterr().err
+
+
+def test_reproduce_in_two_processes_writes_what_one_process_writes(tmp_path, procs):
+    """Each run is seeded and has its own plant and bus: the worker processes change
+    nothing but the time (the full reproduction took 105 s with 2, 183 s with 1 here).
+    As a process of its own, as a user runs it: the workers are forked from a process
+    with no other thread (a pytest process may have some)."""
+    outs = {}
+    for jobs in ("1", "2"):
+        out = tmp_path / f"jobs{jobs}"
+        argv = ["reproduce", "--short", "iv_c", "--only", "proposed-l1", "drac-l1", "--jobs", jobs]
+        p = procs.hpfc(*argv, "--out", str(out))
+        assert p.wait(300) == EXIT_OK, p.log()
+        assert any(f"2 run(s), {jobs} at a time" in line for line in p.err_lines), p.log()
+        outs[jobs] = out
+    for name in ("iv_c-proposed-l1.csv", "iv_c-drac-l1.csv", "table.txt"):
+        assert (outs["1"] / name).read_bytes() == (outs["2"] / name).read_bytes(), name
+    one = json.loads((outs["1"] / "metrics.json").read_text())
+    assert list(one) == ["iv_c/proposed-l1", "iv_c/drac-l1"]  # the order of the runs, not of finishing
+
+
 def test_the_daemons_zenoh_config_must_be_utf8(tmp_path, capsys):
     d = _config_dir(tmp_path, zenoh_json5=b"{ } // \xff\n")
     assert main(["--config-dir", str(d), "daemon", "--sim", "--seconds", "1"]) == EXIT_CONFIG

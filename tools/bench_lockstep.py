@@ -110,6 +110,7 @@ def main() -> None:
     ap.add_argument("--transports", nargs="+", choices=("virtual", "direct"), default=["virtual", "direct"])
     args = ap.parse_args()
     factors = {}
+    run(1.0, sniffer=False, profile=args.profiles[0], transport=args.transports[0])  # warm-up, not timed
     for profile in args.profiles:
         for transport in args.transports:
             cfg, sim_s, total, ctrl_ns, phys_ns, _, substeps = run(

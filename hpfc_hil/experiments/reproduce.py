@@ -12,9 +12,13 @@ Each run writes ``<label>.csv`` (full rate) and returns its :class:`RunMetrics`.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import logging
+import multiprocessing
+import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -158,6 +162,66 @@ def run_one(
         write_csv(csv, tr)
     log.info("%s %s: %.0f s simulated in %.1f s", exp.name, run.label, timing.duration, wall)
     return RunResult(exp.name, run, metrics, tuple(robot_r.torque_limits), csv, wall, tr)  # type: ignore[arg-type]
+
+
+def default_jobs() -> int:
+    """The CPUs this process may run on (its affinity), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+#: what the worker processes of :func:`run_many` run: set before they are forked, so that
+#: they inherit it (the configs hold read-only mappings, which do not pickle)
+_WORK: dict[str, tuple] = {}
+
+
+def _run_index(i: int) -> RunResult:
+    runs, robot, ctrl_cfg, bus, short, out_dir = _WORK["runs"]
+    exp, run = runs[i]
+    return run_one(exp, run, robot, ctrl_cfg, bus, short=short, out_dir=out_dir)
+
+
+def run_many(
+    runs: list[tuple[ExperimentCfg, RunCfg]],
+    robot: RobotConfig,
+    ctrl_cfg: ControllerConfig,
+    bus: BusConfig,
+    short: bool = False,
+    out_dir: Path | None = None,
+    jobs: int = 1,
+    progress: Callable[[int, ExperimentCfg, RunCfg, RunResult], None] | None = None,
+) -> list[RunResult]:
+    """:func:`run_one` for each run, in ``jobs`` worker processes (1, or a platform
+    without ``fork``: in this one); the results in the order of ``runs``. Each run is its
+    own plant, bus and controller and is seeded, so where it runs changes nothing but the
+    wall time. ``progress`` is called in this process as each run finishes (its position
+    in ``runs`` from 1). The workers are forked: call it where this process has no
+    PyBullet client open and runs no other thread (``hpfc reproduce`` does; a thread
+    holding a lock at the fork would leave a worker stuck)."""
+    if jobs <= 1 or len(runs) <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+        out = []
+        for i, (exp, run) in enumerate(runs, 1):
+            r = run_one(exp, run, robot, ctrl_cfg, bus, short=short, out_dir=out_dir)
+            if progress is not None:
+                progress(i, exp, run, r)
+            out.append(r)
+        return out
+    _WORK["runs"] = (runs, robot, ctrl_cfg, bus, short, out_dir)
+    results: list[RunResult | None] = [None] * len(runs)
+    try:
+        ctx = multiprocessing.get_context("fork")
+        with concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, len(runs)), mp_context=ctx) as pool:
+            futures = {pool.submit(_run_index, i): i for i in range(len(runs))}
+            for fut in concurrent.futures.as_completed(futures):
+                i = futures[fut]
+                results[i] = r = fut.result()
+                if progress is not None:
+                    progress(i + 1, *runs[i], r)
+    finally:
+        _WORK.clear()
+    return [r for r in results if r is not None]
 
 
 def format_table(results: list[RunResult]) -> str:
