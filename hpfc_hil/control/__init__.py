@@ -10,6 +10,9 @@
 | the proposed controller (composition)  | ``proposed``            | Fig. 2    |
 | conventional HPFC                      | ``hpfc``                | (41)-(44) |
 | DRAC                                   | ``drac``                | (45)-(46) |
+
+``inertia_margin`` is no block of Fig. 2: the linearised joint loop (IDOB + PFC) on an
+arm whose inertia differs from J_n, for commissioning (how far below J_n the arm may be).
 """
 
 from __future__ import annotations
