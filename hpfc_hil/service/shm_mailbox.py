@@ -1,0 +1,174 @@
+"""The command mailbox between the service process (Zenoh, parsing, validation) and the
+loop's process: requests in, verdicts out, matched by sequence number, and a stop that
+never waits behind anything.
+
+* Requests: a lossless :class:`~hpfc_hil.service.shm_ring.ShmRing` the service writes and
+  the loop reads at a cycle boundary. Each carries the service's sequence number, the
+  request's kind and up to six numbers (:data:`REQUEST`). A full ring refuses the request
+  (the service answers "busy"); nothing is dropped.
+* Verdicts: a lossless ring the loop writes, one per request taken, carrying the request's
+  sequence number, ok, and the message (UTF-8, at most :data:`MESSAGE_BYTES` bytes, cut at
+  a character boundary). The loop takes no more requests than it has room to answer, so
+  requests wait in their ring while the service is slow to collect; a verdict posted
+  beyond that (``answer`` on its own) is counted in ``verdicts_unsent`` and the loop goes
+  on: it never blocks.
+* Stop: a counter of its own in the status block's neighbour, the *control word*
+  (a one-record :class:`~hpfc_hil.service.shm_ring.ShmBlock`): the service increments it,
+  the loop compares it with the last value it acted on at every cycle boundary, before it
+  looks at the requests. So a stop reaches the loop within one cycle whatever is queued.
+
+Both ends are plain objects over the segments; :func:`create_mailbox` makes the segments
+(the loop's process owns them: they outlive a restarted service process, which attaches
+again with :meth:`MailboxClient.attach`).
+"""
+
+from __future__ import annotations
+
+import struct
+import time
+from dataclasses import dataclass
+
+from hpfc_hil.service.shm_ring import ShmBlock, ShmRing
+
+#: request kinds on the wire (index = code); "stop" travels as the control word, not here
+KINDS = ("position", "joint", "workspace", "force_on", "force_off", "fault_reset", "tref", "stop")
+MAX_VALUES = 6
+REQUEST = struct.Struct("<QBB6x6d")  # seq, kind code, number of values, values
+MESSAGE_BYTES = 240
+VERDICT = struct.Struct(f"<QBxH4x{MESSAGE_BYTES}s")  # seq, ok, message length, message
+CONTROL = struct.Struct("<Q")  # stops requested (a counter)
+
+
+@dataclass(frozen=True)
+class WireRequest:
+    seq: int
+    kind: str
+    values: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class WireVerdict:
+    seq: int
+    ok: bool
+    message: str
+
+
+def _cut_utf8(text: str, limit: int) -> bytes:
+    raw = text.encode("utf-8")
+    if len(raw) <= limit:
+        return raw
+    return raw[:limit].decode("utf-8", errors="ignore").encode("utf-8")
+
+
+@dataclass(frozen=True)
+class MailboxNames:
+    requests: str
+    verdicts: str
+    control: str
+
+    @classmethod
+    def for_prefix(cls, prefix: str) -> MailboxNames:
+        return cls(f"{prefix}-req", f"{prefix}-verdict", f"{prefix}-control")
+
+
+class MailboxServer:
+    """The loop's end: takes requests, posts verdicts, sees stops. Owns the segments."""
+
+    def __init__(self, names: MailboxNames, capacity: int = 16):
+        self.names = names
+        self.requests = ShmRing.create(names.requests, REQUEST.size, capacity, lossless=True)
+        self.verdicts = ShmRing.create(names.verdicts, VERDICT.size, capacity, lossless=True)
+        self.control = ShmBlock.create(names.control, CONTROL.size)
+        self.control.write_packed(CONTROL, 0)
+        self._stops_seen = 0
+        self.verdicts_unsent = 0
+
+    def stop_requested(self) -> bool:
+        """True once per stop the service has asked for since the last call."""
+        raw = self.control.read()
+        if raw is None:  # a write under way for 1000 reads: look again next cycle
+            return False
+        (n,) = CONTROL.unpack(raw)
+        if n != self._stops_seen:
+            self._stops_seen = n
+            return True
+        return False
+
+    def take(self, limit: int = 4) -> list[WireRequest]:
+        """Up to ``limit`` requests, oldest first, and never more than there is room for
+        their verdicts (a request taken is a request answered); a record that does not
+        decode is answered at once and skipped."""
+        out: list[WireRequest] = []
+        while len(out) < min(limit, self.verdicts.free) and (raw := self.requests.pop()) is not None:
+            seq, code, n, *values = REQUEST.unpack(raw)
+            if code >= len(KINDS) or n > MAX_VALUES:
+                self.answer(seq, False, f"request {seq}: kind code {code}, {n} values; not a request")
+                continue
+            out.append(WireRequest(seq, KINDS[code], tuple(values[:n])))
+        return out
+
+    def answer(self, seq: int, ok: bool, message: str = "") -> bool:
+        raw = _cut_utf8(message, MESSAGE_BYTES)
+        if not self.verdicts.push_packed(VERDICT, seq, int(ok), len(raw), raw):
+            self.verdicts_unsent += 1
+            return False
+        return True
+
+    def close(self) -> None:
+        for seg in (self.requests, self.verdicts, self.control):
+            seg.close()
+
+
+class MailboxClient:
+    """The service's end: submits requests, collects verdicts, asks for stops."""
+
+    def __init__(self, requests: ShmRing, verdicts: ShmRing, control: ShmBlock):
+        self.requests, self.verdicts, self.control = requests, verdicts, control
+        #: sequence numbers start at a base of this attach's own (the clock's low 32 bits
+        #: above 24 free bits), so a verdict the loop posts late for a previous service
+        #: process's request cannot be taken for one of this one's
+        self._seq = (time.time_ns() & 0xFFFFFFFF) << 24
+        self.stops_sent = 0
+
+    @classmethod
+    def attach(cls, names: MailboxNames) -> MailboxClient:
+        client = cls(
+            ShmRing.attach(names.requests), ShmRing.attach(names.verdicts), ShmBlock.attach(names.control)
+        )
+        raw = client.control.read()
+        if raw is not None:  # a re-attaching service continues the count
+            (client.stops_sent,) = CONTROL.unpack(raw)
+        return client
+
+    def submit(self, kind: str, values: tuple[float, ...] = ()) -> int | None:
+        """The request's sequence number, or None if the mailbox is full (try again)."""
+        if kind not in KINDS or kind == "stop":
+            raise ValueError(f"kind = {kind!r}; accepted: {', '.join(k for k in KINDS if k != 'stop')}")
+        if len(values) > MAX_VALUES:
+            raise ValueError(f"{len(values)} values; accepted: at most {MAX_VALUES}")
+        seq = self._seq + 1
+        padded = (*values, *(0.0,) * (MAX_VALUES - len(values)))
+        if not self.requests.push_packed(REQUEST, seq, KINDS.index(kind), len(values), *padded):
+            return None
+        self._seq = seq
+        return seq
+
+    def stop(self) -> None:
+        """Ask for a stop: seen by the loop at its next cycle boundary, ahead of any request."""
+        self.stops_sent += 1
+        self.control.write_packed(CONTROL, self.stops_sent)
+
+    def collect(self) -> list[WireVerdict]:
+        out = []
+        while (raw := self.verdicts.pop()) is not None:
+            seq, ok, n, msg = VERDICT.unpack(raw)
+            out.append(WireVerdict(seq, bool(ok), msg[:n].decode("utf-8")))
+        return out
+
+    def close(self) -> None:
+        for seg in (self.requests, self.verdicts, self.control):
+            seg.close()
+
+
+def create_mailbox(prefix: str, capacity: int = 16) -> MailboxServer:
+    return MailboxServer(MailboxNames.for_prefix(prefix), capacity)
