@@ -1,9 +1,19 @@
 """The closed loop through the CAN stack in lockstep: SYNC → TPDOs → controller → RPDO.
 
-The loop owns time: here simulated time, the next SYNC as soon as the plant has
-answered. With the emulator in the same process, ``pump`` hands it the frames just sent
-(single-threaded and deterministic); with the emulator elsewhere, ``read_timeout`` waits
-for its TPDOs.
+One loop for everything: :func:`run_over_bus` runs the daemon's own cycle code
+(:class:`hpfc_hil.rt_loop.ControlLoop`) on the lockstep clock, with
+:class:`ScriptedSupervisor` in the supervisor's seat. The loop owns time: here simulated
+time, the next SYNC as soon as the plant has answered. With the emulator in the same
+process, ``pump`` hands it the frames just sent (single-threaded and deterministic); with
+the emulator elsewhere, ``read_timeout`` waits for its TPDOs.
+
+The scripted supervisor is a pass-through: each cycle's references come from the run's
+phases, the controller's torque goes to the drives unchanged (the controller saturates
+it, the driver clamps it at 0x6072), and nothing faults. That is what the paper's
+experiments need — the baselines are run as the paper ran them, past the daemon's
+collision threshold (DRAC peaks above 100 N on the stiff mount) — and what the bus
+tests assert against. The daemon's supervisor (modes, requests, faults) is tested on the
+same loop with the real :class:`~hpfc_hil.supervisor.Supervisor` (tests/test_rt_loop.py).
 """
 
 from __future__ import annotations
@@ -14,9 +24,38 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.arm_io import ArmIO, ArmReading
-from hpfc_hil.control import Controller, Measurement
+from hpfc_hil.control import Controller, References, RefMode
 from hpfc_hil.kinematics import PlanarArm3, Vec3
+from hpfc_hil.rt_loop import ControlLoop, LockstepClock
+from hpfc_hil.supervisor import CycleInput, Mode
 from hpfc_hil.trace import Phase, Trace, TraceRecorder, cycles, references_per_cycle
+
+
+@dataclass(frozen=True)
+class ScriptedLimits:
+    """The supervisor limits the loop reads: a lockstep clock never skips a deadline."""
+
+    missed_limit: int = 1 << 62
+
+
+class ScriptedSupervisor:
+    """The supervisor's seat for a scripted run: the phases' references cycle by cycle,
+    the torque passed through. ``mode`` says which phase runs (``position`` for joint
+    and workspace phases, ``force`` for force control), for the loop's fault ring."""
+
+    def __init__(self, phases: list[Phase], Ts: float):
+        self._refs = references_per_cycle(phases, Ts)
+        self.limits = ScriptedLimits()
+        self.mode = Mode.POSITION
+        self.fault_reason = ""
+
+    def begin_cycle(self) -> References:
+        refs = next(self._refs)
+        self.mode = Mode.FORCE if refs.mode == RefMode.FORCE else Mode.POSITION
+        return refs
+
+    def end_cycle(self, inp: CycleInput, tau: Vec3) -> Vec3:
+        return tau
 
 
 @dataclass
@@ -37,23 +76,26 @@ def run_over_bus(
     read_timeout: float = 0.0,
     on_reading: Callable[[ArmReading], None] | None = None,
 ) -> BusRun:
-    controller.reset(q_observer0)
     n = cycles(phases, Ts)
     rec = TraceRecorder(n, Ts, arm)
     sent = np.zeros((n, 3), dtype=np.int32)
-    incomplete = 0
-    io.heartbeat()
-    for k, refs in enumerate(references_per_cycle(phases, Ts)):
-        io.sync()
-        if pump is not None:
-            pump()
-        r = io.read(read_timeout)
-        incomplete += not r.complete
+    loop = ControlLoop(
+        io,
+        controller,
+        ScriptedSupervisor(phases, Ts),  # type: ignore[arg-type]  # the supervisor's interface
+        LockstepClock(pump, read_timeout),
+        ring=2,  # nothing reads the fault ring of a scripted run
+        period=Ts,
+    )
+
+    def record(lp: ControlLoop) -> None:
+        k = lp.stats.cycles - 1
+        meas, cmd, refs = lp.last_cycle  # type: ignore[misc]
+        sent[k] = lp.last_permille
         if on_reading is not None:
-            on_reading(r)
-        meas = Measurement(r.q, r.force)
-        cmd = controller.update(meas, refs)
-        sent[k] = io.write(cmd.tau)
-        io.heartbeat_if_due(Ts)
+            on_reading(lp.last_reading)  # type: ignore[arg-type]
         rec.add(meas, cmd, refs)
-    return BusRun(rec.trace(), incomplete, sent)
+
+    loop.start(q_observer0, freeze_gc=False)
+    loop.run(n, on_cycle=record)
+    return BusRun(rec.trace(), loop.stats.incomplete_reads, sent)

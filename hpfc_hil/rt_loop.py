@@ -57,7 +57,7 @@ import numpy as np
 from drivers import cia402 as ds
 from drivers.arm_io import ArmIO, ArmReading
 from hpfc_hil.config.service import RealtimeSettings
-from hpfc_hil.control import Controller, Measurement
+from hpfc_hil.control import Command, Controller, Measurement, References
 from hpfc_hil.fault_dumps import FaultDumpWriter, Snapshot, now_utc
 from hpfc_hil.supervisor import CycleInput, Mode, Supervisor
 from hpfc_hil.telemetry import TelemetryQueue, TelemetrySample, encode
@@ -65,6 +65,10 @@ from hpfc_hil.telemetry import TelemetryQueue, TelemetrySample, encode
 log = logging.getLogger(__name__)
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
+#: statusword bit 3, set in *fault* and *fault reaction active* (CiA 402) and in neither
+#: other state: a cycle whose three statuswords have it clear and no EMCY has no drive fault
+_FAULT_BIT = 0x0008
+_NO_DRIVE_FAULT = (False, False, False)
 
 
 def apply_realtime(s: RealtimeSettings) -> list[str]:
@@ -160,24 +164,43 @@ class RealTimeClock:
 
 
 class FaultRing:
-    """Pre-allocated record of the last ``n`` cycles, written to a file on a fault."""
+    """Pre-allocated record of the last ``n`` cycles, written to a file on a fault. One
+    row per cycle of one array (a single store per cycle); ``vec`` and ``scalar`` are
+    views of its columns by name."""
+
+    VEC = ("q", "dq", "tau_d", "q_ref", "X_ref", "tau")
+    SCALAR = ("fx_ref", "force", "latency", "compute")
 
     def __init__(self, n: int = 500):
         self.n = n
         self.k = 0
         self.cycle = np.zeros(n, dtype=np.int64)
         self.mode = np.zeros(n, dtype="U8")
-        self.vec = {f: np.zeros((n, 3)) for f in ("q", "dq", "tau_d", "q_ref", "X_ref", "tau")}
-        self.scalar = {f: np.zeros(n) for f in ("fx_ref", "force", "latency", "compute")}
+        self._rows = np.zeros((n, 3 * len(self.VEC) + len(self.SCALAR)))
+        self.vec = {f: self._rows[:, 3 * j : 3 * j + 3] for j, f in enumerate(self.VEC)}
+        base = 3 * len(self.VEC)
+        self.scalar = {f: self._rows[:, base + j] for j, f in enumerate(self.SCALAR)}
 
-    def record(self, cycle: int, mode: str, vec: dict[str, tuple], scalar: dict[str, float]) -> None:
+    def record(
+        self,
+        cycle: int,
+        mode: str,
+        q: tuple,
+        dq: tuple,
+        tau_d: tuple,
+        q_ref: tuple,
+        X_ref: tuple,
+        tau: tuple,
+        fx_ref: float,
+        force: float,
+        latency: float,
+        compute: float,
+    ) -> None:
+        """One cycle: the vectors in :attr:`VEC`'s order, then the scalars in :attr:`SCALAR`'s."""
         i = self.k % self.n
         self.cycle[i] = cycle
         self.mode[i] = mode
-        for f, v in vec.items():
-            self.vec[f][i] = v
-        for f, v in scalar.items():
-            self.scalar[f][i] = v
+        self._rows[i] = (*q, *dq, *tau_d, *q_ref, *X_ref, *tau, fx_ref, force, latency, compute)
         self.k += 1
 
     def last(self, name: str):
@@ -220,19 +243,25 @@ class ControlLoop:
         fault_dir: Path | None = None,
         ring: int = 500,
         fault_dumps_keep: int = 20,
+        period: float | None = None,
     ):
         self.io, self.controller, self.supervisor, self.clock = io, controller, supervisor, clock
         self.ring = FaultRing(ring)
         self.dumps = FaultDumpWriter(fault_dir, fault_dumps_keep) if fault_dir is not None else None
         self.stats = LoopStats()
-        self._met = np.ones(100, dtype=bool)
-        self.period = supervisor.robot.sample_time
+        self._met = [True] * 100  #: the last 100 cycles: deadline met
+        self._met_count = 100
+        self.period = supervisor.robot.sample_time if period is None else period
         #: PFC designs made by the ``tref`` command, swapped in at the next cycle boundary
         self.pending_pfc: tuple | None = None
         #: where each cycle's telemetry sample goes (None: nowhere)
         self.telemetry: TelemetryQueue | None = None
         #: the last cycle's reading (statusword, freshness) for the command thread
         self.last_reading: ArmReading | None = None
+        #: the last cycle's measurement, command and references (a recorder's, after step)
+        self.last_cycle: tuple[Measurement, Command, References] | None = None
+        #: what the last cycle's RPDO(s) carried [per mille of rated torque]
+        self.last_permille: tuple[int, int, int] = (0, 0, 0)
         #: set by the daemon: fault resets that need the bus brought up again
         self.fault_reset_slot = None
 
@@ -246,13 +275,15 @@ class ControlLoop:
         if self.dumps is not None:
             self.dumps.close()
 
-    def start(self, q0: tuple[float, float, float]) -> None:
+    def start(self, q0: tuple[float, float, float], freeze_gc: bool = True) -> None:
         """Reset the controller to ``q0``, collect and freeze the heap (tens of ms with
-        PyBullet and Zenoh loaded: before the clock starts, not inside its first period),
-        then start the clock."""
+        PyBullet and Zenoh loaded: before the clock starts, not inside its first period;
+        ``freeze_gc=False`` for a lockstep run, which has no deadline to keep and may be one
+        of many in a process), then start the clock."""
         self.controller.reset(q0)
-        gc.collect()
-        gc.freeze()
+        if freeze_gc:
+            gc.collect()
+            gc.freeze()
         self.io.heartbeat()
         self.clock.start(self.period)
 
@@ -302,12 +333,17 @@ class ControlLoop:
         r = self.last_reading = io.read(self.clock.read_timeout)
         if too_long:  # the supervisor faults this cycle; start the observer from here
             self.controller.reset(r.q)
-        cmd = self.controller.update(Measurement(r.q, r.force), refs)
-        drive_fault = tuple(
-            ds.decode_statusword(sw) in (ds.State.FAULT, ds.State.FAULT_REACTION_ACTIVE)
-            or any(e.node_id == d.node_id and e.code != 0x0000 for e in r.emcy)  # 0: error reset
-            for sw, d in zip(r.statusword, io.cfg.drives, strict=True)
-        )
+        meas = Measurement(r.q, r.force)
+        cmd = self.controller.update(meas, refs)
+        sw = r.statusword
+        if not r.emcy and not (sw[0] | sw[1] | sw[2]) & _FAULT_BIT:
+            drive_fault = _NO_DRIVE_FAULT  # the usual cycle: no EMCY, no statusword in fault
+        else:
+            drive_fault = tuple(
+                ds.decode_statusword(w) in (ds.State.FAULT, ds.State.FAULT_REACTION_ACTIVE)
+                or any(e.node_id == d.node_id and e.code != 0x0000 for e in r.emcy)  # 0: error reset
+                for w, d in zip(sw, io.cfg.drives, strict=True)
+            )
         it = cmd.internals
         # ``late``: the previous cycle's work ran past this cycle's deadline (the lateness
         # of the scheduler itself is in ``latency``, not here)
@@ -325,7 +361,8 @@ class ControlLoop:
         )
         tau = sup.end_cycle(inp, cmd.tau)
         self.controller.torque_applied(tau)
-        io.write(tau)
+        self.last_permille = io.write(tau)
+        self.last_cycle = (meas, cmd, refs)
         io.heartbeat_if_due(self.period)
         compute = self.clock.done()  # wake-up → RPDO sent: the cycle's work, TPDO wait included
         overrun = late or compute > self.period  # a skip (missed > 0) is always late too
@@ -334,20 +371,24 @@ class ControlLoop:
         s.incomplete_reads += not r.complete
         s.max_latency_s = max(s.max_latency_s, latency)
         s.max_compute_s = max(s.max_compute_s, compute)
-        self._met[s.cycles % 100] = not overrun
-        s.last100_met = int(self._met.sum())
+        i = s.cycles % 100
+        met = not overrun
+        self._met_count += met - self._met[i]
+        self._met[i] = met
+        s.last100_met = self._met_count
         self.ring.record(
             s.cycles,
             sup.mode.value,
-            {
-                "q": r.q,
-                "dq": it.dq_hat,
-                "tau_d": it.tau_d_hat,
-                "q_ref": it.q_ref,
-                "X_ref": it.X_ref,
-                "tau": tau,
-            },
-            {"fx_ref": refs.fx, "force": r.force, "latency": latency, "compute": compute},
+            r.q,
+            it.dq_hat,
+            it.tau_d_hat,
+            it.q_ref,
+            it.X_ref,
+            tau,
+            refs.fx,
+            r.force,
+            latency,
+            compute,
         )
         if self.telemetry is not None:
             self.telemetry.push(

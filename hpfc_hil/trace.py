@@ -48,40 +48,44 @@ class Trace:
 
 
 class TraceRecorder:
-    """Pre-allocated arrays filled one cycle at a time."""
+    """Pre-allocated, filled one cycle at a time: one row of one array per cycle (a single
+    store), split into the trace's arrays at the end."""
+
+    VEC = ("q", "tau", "X", "X_ref", "tau_d_hat", "saturated", "q_ref")
+    SCALAR = ("fx_ref", "force", "force_filtered", "mode")
 
     def __init__(self, n: int, Ts: float, arm: PlanarArm3):
         self.arm = arm
         self.k = 0
-        self._v = {k: np.zeros((n, 3)) for k in ("q", "tau", "X", "X_ref", "tau_d_hat", "saturated", "q_ref")}
         self._t = np.arange(n) * Ts
-        self._force = np.zeros(n)
-        self._force_f = np.zeros(n)
-        self._fx_ref = np.zeros(n)
-        self._mode = np.zeros(n, dtype=np.int8)
+        self._rows = np.zeros((n, 3 * len(self.VEC) + len(self.SCALAR)))
 
     def add(self, meas: Measurement, cmd: Command, refs: References) -> None:
-        k, v, it = self.k, self._v, cmd.internals
-        v["q"][k] = meas.q
-        v["tau"][k] = cmd.tau
-        v["X"][k] = self.arm.fk(meas.q)
-        v["X_ref"][k] = it.X_ref
-        v["tau_d_hat"][k] = it.tau_d_hat
-        v["saturated"][k] = it.saturated
-        v["q_ref"][k] = it.q_ref
-        self._fx_ref[k] = refs.fx
-        self._force[k] = meas.force
-        self._force_f[k] = it.force_filtered
-        self._mode[k] = int(refs.mode)
+        it = cmd.internals
+        self._rows[self.k] = (
+            *meas.q,
+            *cmd.tau,
+            *self.arm.fk(meas.q),
+            *it.X_ref,
+            *it.tau_d_hat,
+            *it.saturated,
+            *it.q_ref,
+            refs.fx,
+            meas.force,
+            it.force_filtered,
+            int(refs.mode),
+        )
         self.k += 1
 
     def trace(self) -> Trace:
-        n = self.k
+        n, rows = self.k, self._rows
+        vec = {f: np.ascontiguousarray(rows[:n, 3 * j : 3 * j + 3]) for j, f in enumerate(self.VEC)}
+        base = 3 * len(self.VEC)
         return Trace(
             t=self._t[:n],
-            force=self._force[:n],
-            force_filtered=self._force_f[:n],
-            fx_ref=self._fx_ref[:n],
-            mode=self._mode[:n],
-            **{k: a[:n] for k, a in self._v.items()},
+            fx_ref=rows[:n, base].copy(),
+            force=rows[:n, base + 1].copy(),
+            force_filtered=rows[:n, base + 2].copy(),
+            mode=rows[:n, base + 3].astype(np.int8),
+            **vec,
         )
