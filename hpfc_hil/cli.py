@@ -42,7 +42,8 @@ EXIT_CODES = (
     (
         EXIT_CONFIG,
         "config: a config or scenario file is missing, unreadable, not UTF-8, not YAML or has a bad "
-        "value; the daemon also: the Zenoh config file, a fault dir that is not writable",
+        "value; the daemon also: the Zenoh config file, a fault dir that is not writable; any command: "
+        "the optional extra it needs is not installed",
     ),
     (EXIT_NO_DAEMON, "no daemon: none answered on --connect, or no Zenoh session could be opened"),
     (EXIT_BUS, "daemon: bus or bring-up (no CAN interface, empty bus, a drive in fault); sim: no bus"),
@@ -531,8 +532,39 @@ def main(argv: list[str] | None = None) -> int:
         return e.code
 
 
+#: the optional extras (pyproject.toml) and the module each brings
+EXTRAS = {"emulator": "pybullet", "plots": "matplotlib", "dashboard": "rerun"}
+
+
+def extras_needed(args: argparse.Namespace) -> tuple[str, ...]:
+    """The extras a parsed command needs beyond the controller PC's install."""
+    c = args.command
+    if c == "sim" or (c == "demo" and args.bus) or (c == "daemon" and args.sim):
+        return ("emulator",)
+    if c == "reproduce":
+        return ("emulator", "plots")
+    if c == "dashboard":
+        return ("dashboard",)
+    return ()
+
+
+def missing_extras(args: argparse.Namespace) -> list[str]:
+    import importlib.util  # noqa: PLC0415
+
+    return [e for e in extras_needed(args) if importlib.util.find_spec(EXTRAS[e]) is None]
+
+
 def _run(args: argparse.Namespace, robot, cfg) -> int:
     """Dispatch the parsed command (config already loaded)."""
+    missing = missing_extras(args)
+    if missing:
+        names = ", ".join(f"{e} ({EXTRAS[e]} is not installed)" for e in missing)
+        print(
+            f"hpfc {args.command}: needs the extra {names}; accepted: "
+            f"pip install 'hpfc-hil[{','.join(missing)}]' (or [all])",
+            file=sys.stderr,
+        )
+        return EXIT_CONFIG
     if args.command in ("status", "position", "stop", "fault-reset", "ref", "force", "tref", "watch"):
         return _client(args, robot)
     if args.command == "daemon":
