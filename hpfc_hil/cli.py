@@ -31,7 +31,7 @@ PLANT_PROFILES = ("paper-hardware", "soft")
 log = logging.getLogger("hpfc")
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_CONFIG, EXIT_NO_DAEMON = 0, 1, 2, 3, 4
-#: returned by ``hpfc daemon`` (:func:`hpfc_hil.daemon.run_daemon`); 5 also by ``hpfc sim``
+#: returned by ``hpfc daemon`` (:func:`hpfc_hil.service.daemon.run_daemon`); 5 also by ``hpfc sim``
 EXIT_BUS, EXIT_ZENOH, EXIT_INTERNAL = 5, 6, 7
 
 #: every exit code of ``hpfc``, clients and daemon (the epilog of ``hpfc --help``)
@@ -377,7 +377,7 @@ def _client_args(c: argparse.ArgumentParser, timeout: float = 2.0) -> None:
 
 def _client_zenoh_file() -> Path:
     """``zenoh.json5`` of the config dir, the base of every client session (what
-    :func:`hpfc_hil.zenoh_io.session_config` reads by default), once it is known to be
+    :func:`hpfc_hil.service.zenoh_io.session_config` reads by default), once it is known to be
     readable UTF-8; else :class:`_ExitError` with :data:`EXIT_CONFIG`."""
     zfile = default_config_dir() / "zenoh.json5"
     try:
@@ -396,7 +396,7 @@ def _open_session(verb: str, endpoint: str):
     """
     import zenoh  # noqa: PLC0415 - only the client commands need it
 
-    from hpfc_hil.zenoh_io import error_text, session_config  # noqa: PLC0415
+    from hpfc_hil.service.zenoh_io import error_text, session_config  # noqa: PLC0415
 
     zfile = _client_zenoh_file()
     try:
@@ -418,7 +418,7 @@ def _open_session(verb: str, endpoint: str):
 def _client(args: argparse.Namespace, robot) -> int:
     import zenoh  # noqa: PLC0415 - only the client commands need it
 
-    from hpfc_hil.zenoh_io import NoDaemonError, command, error_text  # noqa: PLC0415
+    from hpfc_hil.service.zenoh_io import NoDaemonError, command, error_text  # noqa: PLC0415
 
     name, payload = {
         "status": ("status", None),
@@ -441,7 +441,7 @@ def _client(args: argparse.Namespace, robot) -> int:
     session = _open_session(args.command, args.connect)
     latest: list[bytes] = []
     if args.command == "watch":
-        from hpfc_hil.zenoh_io import TELEMETRY_KEY  # noqa: PLC0415
+        from hpfc_hil.service.zenoh_io import TELEMETRY_KEY  # noqa: PLC0415
 
         def keep(sample) -> None:
             latest[:] = [bytes(sample.payload.to_bytes())]
@@ -494,7 +494,7 @@ def _client(args: argparse.Namespace, robot) -> int:
 def _telemetry_line(data: bytes, lim: tuple[float, ...]) -> str:
     """The latest sample in one line: forces, workspace against references, torques
     against limits, loop timing."""
-    from hpfc_hil.telemetry import decode  # noqa: PLC0415
+    from hpfc_hil.service.telemetry import decode  # noqa: PLC0415
 
     s = decode(data)
     taus = " ".join(
@@ -634,9 +634,9 @@ def service_config(args: argparse.Namespace):
 
 def _daemon(args: argparse.Namespace, robot, cfg) -> int:
     """``hpfc daemon``: config errors here give :data:`EXIT_CONFIG`; after that the code
-    of :func:`hpfc_hil.daemon.run_daemon`, unchanged (0, 3, 5, 6 or 7)."""
+    of :func:`hpfc_hil.service.daemon.run_daemon`, unchanged (0, 3, 5, 6 or 7)."""
     from drivers.bus_config import load_bus  # noqa: PLC0415
-    from hpfc_hil.daemon import DaemonOptions, run_daemon  # noqa: PLC0415
+    from hpfc_hil.service.daemon import DaemonOptions, run_daemon  # noqa: PLC0415
 
     service_dir = args.config.resolve().parent if args.config else (args.config_dir or default_config_dir())
     try:
@@ -670,7 +670,7 @@ def _daemon(args: argparse.Namespace, robot, cfg) -> int:
 def _daemon_answers(endpoint: str, timeout: float = 2.0) -> bool:
     """Whether a daemon answers ``status`` at ``endpoint``; :class:`_ExitError` as
     :func:`_open_session`."""
-    from hpfc_hil.zenoh_io import NoDaemonError, command  # noqa: PLC0415
+    from hpfc_hil.service.zenoh_io import NoDaemonError, command  # noqa: PLC0415
 
     session = _open_session("dashboard", endpoint)
     try:

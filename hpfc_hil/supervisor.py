@@ -85,7 +85,7 @@ class Mode(StrEnum):
 
 
 #: fault kinds after which the state cannot be trusted for braking, and the bus must be
-#: brought up again before a fault reset (see :mod:`hpfc_hil.recovery`)
+#: brought up again before a fault reset (see :mod:`hpfc_hil.service.recovery`)
 BUS_FAULTS = frozenset({"tpdo_missing", "drive_fault"})
 UNTRUSTED_STATE = BUS_FAULTS | {"non_finite"}
 

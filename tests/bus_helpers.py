@@ -13,8 +13,8 @@ from drivers.bus_config import load_bus
 from hpfc_hil.control import RefMode, make_controller
 from hpfc_hil.demo import X0_REF, q0_reference
 from hpfc_hil.rt_loop import ControlLoop, LockstepClock
+from hpfc_hil.service.telemetry import TelemetryQueue
 from hpfc_hil.supervisor import Request, Supervisor, SupervisorLimits
-from hpfc_hil.telemetry import TelemetryQueue
 from sim_bus.emulator import ArmEmulator
 from sim_bus.in_process import bring_up_in_process
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant

@@ -360,9 +360,9 @@ def test_the_daemons_zenoh_config_must_be_utf8(tmp_path, capsys):
 
 @pytest.mark.parametrize("code", [EXIT_OK, EXIT_CONFIG, EXIT_BUS, EXIT_ZENOH, EXIT_INTERNAL])
 def test_the_daemon_returns_run_daemons_code_unchanged(monkeypatch, code):
-    import hpfc_hil.daemon  # noqa: PLC0415
+    import hpfc_hil.service.daemon  # noqa: PLC0415
 
-    monkeypatch.setattr(hpfc_hil.daemon, "run_daemon", lambda *a: code)
+    monkeypatch.setattr(hpfc_hil.service.daemon, "run_daemon", lambda *a: code)
     assert main(["daemon", "--sim"]) == code
 
 

@@ -1,4 +1,4 @@
-"""Contract tests of the operator commands (:mod:`hpfc_hil.commands`), written to kill the
+"""Contract tests of the operator commands (:mod:`hpfc_hil.service.commands`), written to kill the
 mutants listed in docs/mutation.md: a refused command names the field and says what is
 accepted, an accepted one reaches the supervisor as exactly the request it describes,
 and ``status`` carries every key the dashboard and the operators read.
@@ -18,10 +18,10 @@ from types import SimpleNamespace
 import pytest
 from bus_helpers import buses, supervised_lockstep
 
-from hpfc_hil import commands
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference
 from hpfc_hil.rt_loop import LoopStats
+from hpfc_hil.service import commands
 from hpfc_hil.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
 
 #: the command names of the module docstring's table, in its order
@@ -478,7 +478,7 @@ def test_an_internal_error_is_cut_to_200_characters_and_logged_with_its_tracebac
         raise KeyError("k" * 300)
 
     monkeypatch.setattr(lp.supervisor, "submit", boom)
-    with caplog.at_level(logging.ERROR, logger="hpfc_hil.commands"):
+    with caplog.at_level(logging.ERROR, logger="hpfc_hil.service.commands"):
         reply = commands.handle(lp, "stop", None)
     text = str(KeyError("k" * 300))
     assert reply == {
@@ -486,7 +486,7 @@ def test_an_internal_error_is_cut_to_200_characters_and_logged_with_its_tracebac
         "error": f"stop: internal error (KeyError: {text[:200]}); see the daemon's log",
     }
     assert len(text) > 200
-    [rec] = [r for r in caplog.records if r.name == "hpfc_hil.commands"]
+    [rec] = [r for r in caplog.records if r.name == "hpfc_hil.service.commands"]
     assert rec.levelno == logging.ERROR and rec.getMessage() == "command 'stop': internal error"
     assert rec.exc_info is not None and rec.exc_info[0] is KeyError
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from bus_helpers import buses, supervised_lockstep
 
-from hpfc_hil import commands
+from hpfc_hil.service import commands
 from hpfc_hil.supervisor import Mode, Request
 from sim_bus.faults import DriveFault, FaultPlan
 
@@ -154,7 +154,7 @@ def test_a_fault_dump_that_cannot_be_written_never_stops_the_loop(robot, ctrl_cf
 def test_fault_dumps_are_unique_across_restarts_and_capped(tmp_path):
     """Two writers (two daemon runs) on one directory, three faults each at the same
     cycle numbers: six distinct files, of which the newest ``keep`` = 4 remain."""
-    from hpfc_hil.fault_dumps import FaultDumpWriter, Snapshot, now_utc  # noqa: PLC0415
+    from hpfc_hil.service.fault_dumps import FaultDumpWriter, Snapshot, now_utc  # noqa: PLC0415
 
     arrays = {"cycle": np.arange(5), "mode": np.array(["idle"] * 5)}
     names = []

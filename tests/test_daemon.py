@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from hpfc_hil.loopback import free_port
-from hpfc_hil.sd_notify import Notifier
+from hpfc_hil.service.sd_notify import Notifier
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -266,8 +266,8 @@ def test_stop_over_zenoh_amid_10000_requests_is_applied_within_2_cycles(procs, t
 
     import zenoh  # noqa: PLC0415
 
-    from hpfc_hil.telemetry import decode  # noqa: PLC0415
-    from hpfc_hil.zenoh_io import TELEMETRY_KEY, command, session_config  # noqa: PLC0415
+    from hpfc_hil.service.telemetry import decode  # noqa: PLC0415
+    from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, command, session_config  # noqa: PLC0415
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     d = procs.hpfc("daemon", "--sim", "--listen", endpoint, cwd=tmp_path)

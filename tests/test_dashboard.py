@@ -28,8 +28,8 @@ from hpfc_hil.dashboard.sinks import open_sink
 from hpfc_hil.demo import q0_reference
 from hpfc_hil.experiments.reproduce import write_csv
 from hpfc_hil.loopback import free_port
-from hpfc_hil.telemetry import DTYPE, MODES, SAMPLE, VERSION, decode_many
-from hpfc_hil.zenoh_io import TELEMETRY_KEY, session_config
+from hpfc_hil.service.telemetry import DTYPE, MODES, SAMPLE, VERSION, decode_many
+from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, session_config
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 HPFC = [sys.executable, "-m", "hpfc_hil.cli"]
@@ -250,7 +250,7 @@ def test_status_faults_become_text_log_lines(robot, tmp_path):
 
 
 def test_decode_many_matches_the_single_sample_decoder():
-    from hpfc_hil.telemetry import TelemetrySample, decode, encode  # noqa: PLC0415
+    from hpfc_hil.service.telemetry import TelemetrySample, decode, encode  # noqa: PLC0415
 
     s = TelemetrySample(
         7, 0.007, "hold", (False, True, False), (1, 2, 3), (4, 5, 6), (7, 8, 9), (0.1, 0.2, 0.3),
@@ -264,6 +264,9 @@ def test_decode_many_matches_the_single_sample_decoder():
 
 
 def test_rerun_is_never_imported_by_the_control_process():
-    code = "import sys; import hpfc_hil.daemon, hpfc_hil.rt_loop, hpfc_hil.cli; print('rerun' in sys.modules)"
+    code = (
+        "import sys; import hpfc_hil.service.daemon, hpfc_hil.rt_loop, hpfc_hil.cli; "
+        "print('rerun' in sys.modules)"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert r.stdout.strip() == "False"

@@ -20,7 +20,7 @@ from hpfc_hil.dashboard.columns import ARM_BLUE, ORANGE, TelemetryLogger
 from hpfc_hil.dashboard.layout import blueprint
 from hpfc_hil.dashboard.sinks import open_sink
 from hpfc_hil.loopback import free_port
-from hpfc_hil.telemetry import decode_many
+from hpfc_hil.service.telemetry import decode_many
 
 pytestmark = [
     pytest.mark.skipif(

@@ -15,8 +15,8 @@ from processes import Proc, hpfc, wait_until
 
 from drivers.bus_open import only_loopback
 from hpfc_hil.loopback import free_port
-from hpfc_hil.telemetry import decode, decode_many
-from hpfc_hil.zenoh_io import TELEMETRY_KEY, session_config
+from hpfc_hil.service.telemetry import decode, decode_many
+from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, session_config
 
 pytestmark = pytest.mark.skipif(
     not only_loopback()[0],

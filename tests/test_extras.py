@@ -36,7 +36,8 @@ def test_the_daemon_and_the_clients_import_nothing_of_the_extras():
     commands import, then no extra's module may be loaded."""
     code = (
         "import sys\n"
-        "import hpfc_hil.cli, hpfc_hil.daemon, hpfc_hil.zenoh_io, hpfc_hil.commands, hpfc_hil.rt_loop\n"
+        "import hpfc_hil.cli, hpfc_hil.rt_loop, hpfc_hil.service.daemon, hpfc_hil.service.zenoh_io\n"
+        "import hpfc_hil.service.commands\n"
         "import hpfc_hil.bus_lockstep, drivers.arm_io, drivers.bring_up, drivers.direct_bus\n"
         "import hpfc_hil.service.shm_mailbox\n"
         f"loaded = sorted(m for m in {sorted(EXTRAS.values())!r} if m in sys.modules)\n"

@@ -15,11 +15,11 @@ from bus_helpers import bring_up, buses, emulator
 from drivers.arm_io import ArmIO
 from drivers.bring_up import Master
 from drivers.bus_config import load_bus
-from hpfc_hil import commands
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference
-from hpfc_hil.recovery import FaultResetSlot, needs_bus_recovery, recover
 from hpfc_hil.rt_loop import ControlLoop, LockstepClock
+from hpfc_hil.service import commands
+from hpfc_hil.service.recovery import FaultResetSlot, needs_bus_recovery, recover
 from hpfc_hil.supervisor import Mode, Request, Supervisor, SupervisorLimits
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 

@@ -9,9 +9,9 @@ from bus_helpers import buses, supervised_lockstep
 from processes import wait_until
 
 from hpfc_hil.loopback import free_port
+from hpfc_hil.service.telemetry import SAMPLE, PublisherThread, TelemetryQueue, decode
+from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, CommandServer, NoDaemonError, command, session_config
 from hpfc_hil.supervisor import Mode
-from hpfc_hil.telemetry import SAMPLE, PublisherThread, TelemetryQueue, decode
-from hpfc_hil.zenoh_io import TELEMETRY_KEY, CommandServer, NoDaemonError, command, session_config
 
 
 def _answers(client) -> bool:
@@ -99,7 +99,7 @@ def test_telemetry_arrives_complete_and_decodes(daemon):
 
 def test_bad_commands_are_rejected_with_reasons_and_change_nothing(daemon):
     loop, _, client = daemon
-    from hpfc_hil.zenoh_io import CMD_PREFIX  # noqa: PLC0415
+    from hpfc_hil.service.zenoh_io import CMD_PREFIX  # noqa: PLC0415
 
     def raw(name: str, body: str) -> dict:
         import json  # noqa: PLC0415

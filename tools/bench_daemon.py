@@ -46,7 +46,7 @@ from harness import PY, cli, reexec_in_netns  # noqa: E402 - tools/harness.py
 
 from drivers.bus_open import only_loopback  # noqa: E402
 from hpfc_hil.loopback import free_port  # noqa: E402
-from hpfc_hil.telemetry import decode  # noqa: E402
+from hpfc_hil.service.telemetry import decode  # noqa: E402
 
 PCT = (50.0, 99.0, 99.9)
 
@@ -93,7 +93,7 @@ def _percentiles(a_us: np.ndarray) -> dict[str, float]:
 def run_one(policy: str, seconds: float, workdir: Path) -> dict:
     import zenoh  # noqa: PLC0415
 
-    from hpfc_hil.zenoh_io import TELEMETRY_KEY, session_config  # noqa: PLC0415
+    from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, session_config  # noqa: PLC0415
 
     prio = 80 if policy == "fifo" else 0
     endpoint = f"tcp/127.0.0.1:{free_port()}"

@@ -31,8 +31,8 @@ sys.path.insert(0, str(ROOT))
 def publisher(endpoint: str, seconds: float, out: Path) -> int:
     import zenoh  # noqa: PLC0415
 
-    from hpfc_hil.telemetry import DTYPE, MODES, VERSION  # noqa: PLC0415
-    from hpfc_hil.zenoh_io import TELEMETRY_KEY, session_config  # noqa: PLC0415
+    from hpfc_hil.service.telemetry import DTYPE, MODES, VERSION  # noqa: PLC0415
+    from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, session_config  # noqa: PLC0415
 
     n = round(seconds * 1000)
     rows = np.zeros(n, dtype=DTYPE)
@@ -79,7 +79,7 @@ def main() -> int:
     from hpfc_hil.dashboard.layout import FORCE, blueprint  # noqa: PLC0415
     from hpfc_hil.dashboard.sinks import open_sink  # noqa: PLC0415
     from hpfc_hil.loopback import free_port  # noqa: PLC0415
-    from hpfc_hil.zenoh_io import session_config  # noqa: PLC0415
+    from hpfc_hil.service.zenoh_io import session_config  # noqa: PLC0415
 
     robot = load_robot()
     endpoint = f"tcp/127.0.0.1:{free_port()}"

@@ -94,7 +94,7 @@ from harness import PY, reexec_in_netns  # noqa: E402 - tools/harness.py
 from drivers.bus_open import only_loopback  # noqa: E402
 from hpfc_hil.config.service import SupervisorLimits, load_service  # noqa: E402
 from hpfc_hil.loopback import free_port  # noqa: E402
-from hpfc_hil.telemetry import TelemetrySample, decode  # noqa: E402
+from hpfc_hil.service.telemetry import TelemetrySample, decode  # noqa: E402
 
 log = logging.getLogger("fault_campaign")
 
@@ -457,7 +457,7 @@ class _Run:
         """The daemon, and this process's Zenoh session to it with the telemetry subscriber."""
         import zenoh  # noqa: PLC0415
 
-        from hpfc_hil.zenoh_io import TELEMETRY_KEY, session_config  # noqa: PLC0415
+        from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, session_config  # noqa: PLC0415
 
         args = [*PY, "daemon", "--interface", "udp_multicast", "--listen", self.endpoint, *self.flags]
         log.info("  $ hpfc %s", shlex.join(args[len(PY) :]))
@@ -474,7 +474,7 @@ class _Run:
 
     def command(self, name: str, payload: dict | None = None) -> dict:
         """One command over this process's session (the function the CLI uses)."""
-        from hpfc_hil.zenoh_io import NoDaemonError, command  # noqa: PLC0415
+        from hpfc_hil.service.zenoh_io import NoDaemonError, command  # noqa: PLC0415
 
         for _ in range(5):
             with contextlib.suppress(NoDaemonError):

@@ -87,7 +87,10 @@ MODULES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
         ("hpfc_hil/supervisor.py",),
         _t("supervisor_contracts", "supervisor", "boundaries", "oracles", "command_robustness"),
     ),
-    "commands": (("hpfc_hil/commands.py",), _t("command_contracts", "command_robustness", "recovery")),
+    "commands": (
+        ("hpfc_hil/service/commands.py",),
+        _t("command_contracts", "command_robustness", "recovery"),
+    ),
     "config": (
         (
             "hpfc_hil/config/__init__.py",

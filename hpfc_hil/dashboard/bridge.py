@@ -2,7 +2,7 @@
 
 Zenoh's callback only appends the sample's bytes (and, when asked, its arrival time) to
 a deque; a flush thread wakes every ``batch_period`` seconds, decodes everything that
-arrived in one go (:func:`hpfc_hil.telemetry.decode_many`) and hands it to
+arrived in one go (:func:`hpfc_hil.service.telemetry.decode_many`) and hands it to
 :class:`~hpfc_hil.dashboard.columns.TelemetryLogger` — one ``send_columns`` per entity
 per batch, which is what keeps up with 1 kHz. The status JSON (10 Hz) is watched for
 fault reasons, which go to the text log.
@@ -26,8 +26,8 @@ import numpy as np
 import zenoh
 
 from hpfc_hil.dashboard.columns import TelemetryLogger
-from hpfc_hil.telemetry import SAMPLE, decode_many
-from hpfc_hil.zenoh_io import STATUS_KEY, TELEMETRY_KEY
+from hpfc_hil.service.telemetry import SAMPLE, decode_many
+from hpfc_hil.service.zenoh_io import STATUS_KEY, TELEMETRY_KEY
 
 log = logging.getLogger(__name__)
 

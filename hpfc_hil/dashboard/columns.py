@@ -1,6 +1,6 @@
 """Telemetry rows → Rerun columns: one ``send_columns`` call per entity and batch.
 
-:class:`TelemetryLogger` takes record arrays of :data:`hpfc_hil.telemetry.DTYPE` (one
+:class:`TelemetryLogger` takes record arrays of :data:`hpfc_hil.service.telemetry.DTYPE` (one
 row per cycle) and sends them on two timelines, ``loop_time`` (the loop's time, a
 duration) and ``cycle``. Each plot is one entity with several series (fewer, larger
 chunks for the viewer). Every plotted value goes at ``rate`` (default: every cycle); the
@@ -16,7 +16,7 @@ import rerun as rr
 
 from hpfc_hil.config import RobotConfig
 from hpfc_hil.dashboard import layout as lay
-from hpfc_hil.telemetry import MODES
+from hpfc_hil.service.telemetry import MODES
 
 #: joint colours (1, 2, 3), reference in a lighter shade of the same
 RGB = ((31, 119, 180), (214, 39, 40), (44, 160, 44))

@@ -16,7 +16,7 @@ from hpfc_hil.dashboard.bridge import Bridge, BridgeCounters
 from hpfc_hil.dashboard.columns import TelemetryLogger
 from hpfc_hil.dashboard.layout import blueprint
 from hpfc_hil.dashboard.sinks import open_sink
-from hpfc_hil.zenoh_io import session_config
+from hpfc_hil.service.zenoh_io import session_config
 
 log = logging.getLogger(__name__)
 

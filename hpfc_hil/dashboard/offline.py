@@ -21,7 +21,7 @@ from hpfc_hil.config import RobotConfig
 from hpfc_hil.dashboard.columns import TelemetryLogger
 from hpfc_hil.dashboard.layout import blueprint
 from hpfc_hil.dashboard.sinks import open_sink
-from hpfc_hil.telemetry import DTYPE, MODES, VERSION, decode_many
+from hpfc_hil.service.telemetry import DTYPE, MODES, VERSION, decode_many
 
 #: RefMode (0 joint, 1 workspace, 2 force) → supervisor mode index
 _REF_TO_MODE = np.array([MODES.index("position"), MODES.index("hold"), MODES.index("force")])

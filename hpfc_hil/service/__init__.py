@@ -1,4 +1,6 @@
-"""The service around the 1 kHz loop (issue 13's layout, being built): the shared-memory
-channels between the loop's process and its sibling (``shm_ring``, ``shm_mailbox``).
-The daemon, commands, Zenoh I/O, telemetry, sd_notify and recovery modules move here
-next; until then they are in :mod:`hpfc_hil`."""
+"""The service around the 1 kHz loop: ``daemon`` (bring-up, the loop on real deadlines,
+systemd), ``commands`` (JSON requests and their checks), ``zenoh_io`` (the command server
+and telemetry publisher), ``telemetry`` (binary samples), ``sd_notify``, ``recovery``
+(fault reset with the bus brought up again), ``fault_dumps``, and the shared-memory
+channels for the loop's own process (``shm_ring``, ``shm_mailbox``; issue 13: the split
+into two processes is not built yet)."""

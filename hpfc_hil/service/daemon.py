@@ -36,7 +36,7 @@ Exit codes (also in ``hpfc --help``):
 | 6 | Zenoh: the session cannot open (port taken, endpoint refused) |
 | 7 | internal error after the drives were enabled: they were disabled before the exit |
 * ``fault_reset`` after a bus fault: the loop thread brings the bus up again between two
-  cycles (:mod:`hpfc_hil.recovery`), so that a power-cycled drive or a restarted emulator
+  cycles (:mod:`hpfc_hil.service.recovery`), so that a power-cycled drive or a restarted emulator
   can be used again without restarting the daemon.
 
 Settings come from ``config/service.yaml`` (:class:`hpfc_hil.config.service.ServiceConfig`).
@@ -65,13 +65,13 @@ from hpfc_hil.config import ControllerConfig, RobotConfig, default_config_dir
 from hpfc_hil.config.service import ServiceConfig
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference
-from hpfc_hil.fault_dumps import FaultDirError, check_writable
-from hpfc_hil.recovery import FaultResetSlot, recover
 from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, apply_realtime
-from hpfc_hil.sd_notify import Notifier
+from hpfc_hil.service.fault_dumps import FaultDirError, check_writable
+from hpfc_hil.service.recovery import FaultResetSlot, recover
+from hpfc_hil.service.sd_notify import Notifier
+from hpfc_hil.service.telemetry import PublisherThread, TelemetryQueue
+from hpfc_hil.service.zenoh_io import CommandServer, error_text, session_config
 from hpfc_hil.supervisor import Supervisor
-from hpfc_hil.telemetry import PublisherThread, TelemetryQueue
-from hpfc_hil.zenoh_io import CommandServer, error_text, session_config
 
 log = logging.getLogger(__name__)
 

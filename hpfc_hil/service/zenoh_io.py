@@ -2,9 +2,9 @@
 always off, explicit endpoints.
 
 * :class:`CommandServer` — queryables ``hpfc/cmd/<name>`` on the daemon; each query is
-  answered by :func:`hpfc_hil.commands.handle` (validation happens there; the loop is
+  answered by :func:`hpfc_hil.service.commands.handle` (validation happens there; the loop is
   never made to wait: accepted requests are queued for the next cycle boundary);
-* telemetry samples on ``hpfc/telemetry`` (binary, :mod:`hpfc_hil.telemetry`), status
+* telemetry samples on ``hpfc/telemetry`` (binary, :mod:`hpfc_hil.service.telemetry`), status
   JSON on ``hpfc/status`` at 10 Hz;
 * :func:`command` — the client side: zero replies is an error, never a silent success.
 """
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import zenoh
 
-from hpfc_hil import commands
 from hpfc_hil.config import default_config_dir
+from hpfc_hil.service import commands
 
 log = logging.getLogger(__name__)
 

@@ -1,5 +1,5 @@
 """Operator commands: JSON in, JSON ``{ok, error, ...}`` out, validated before anything
-changes. Served over Zenoh as ``hpfc/cmd/<name>`` (see :mod:`hpfc_hil.zenoh_io`).
+changes. Served over Zenoh as ``hpfc/cmd/<name>`` (see :mod:`hpfc_hil.service.zenoh_io`).
 
 | name | payload | effect |
 |---|---|---|
@@ -33,7 +33,7 @@ import math
 from typing import Any
 
 from hpfc_hil.config.controller import T_REF_MAX, T_REF_MIN
-from hpfc_hil.recovery import needs_bus_recovery
+from hpfc_hil.service.recovery import needs_bus_recovery
 from hpfc_hil.supervisor import Request
 
 log = logging.getLogger(__name__)
