@@ -17,8 +17,9 @@ interface, and the copy is of a dozen references (about 0.2 µs), not of the fra
 Waiting (``recv`` with a timeout, as the master's SDO exchanges and the emulator's
 serving thread do during bring-up) polls the inbox with a sleep that grows from 20 µs to
 1 ms; the lockstep cycle itself never waits (``recv(0)``). Frames sent after the peer
-has shut down are dropped, as on a bus nobody listens to; sending on a bus that is shut
-down raises :class:`can.CanOperationError`. Filters (``can_filters``) work as on any
+has shut down are dropped, as on a bus nobody listens to; sending or receiving on a bus
+that is shut down raises :class:`can.CanOperationError` (as python-can's ``virtual``
+does), and so does a ``recv`` that was waiting when the bus was shut. Filters (``can_filters``) work as on any
 python-can bus (``recv(0)`` reads past the frames they reject, where ``BusABC.recv`` gives
 up after the first); :class:`drivers.bus_open.BusTap` records a direct bus's traffic as any
 other's.
@@ -74,6 +75,8 @@ class DirectBus(can.BusABC):
     def recv(self, timeout: float | None = None) -> can.Message | None:
         # the frames already there first, past those the filters reject (BusABC.recv(0)
         # would give up after the first of those); then wait as BusABC does
+        if self._is_shutdown:
+            raise can.CanOperationError(f"{self.channel_info}: recv on a bus that is shut down")
         inbox, filters = self._inbox, self._filters
         while inbox:
             msg = inbox.popleft()
@@ -102,6 +105,8 @@ class DirectBus(can.BusABC):
             if inbox:
                 return inbox.popleft(), False
             pause = min(2.0 * pause, _POLL_MAX)
+        if self._is_shutdown:  # shut down while this thread waited: no frame will come
+            raise can.CanOperationError(f"{self.channel_info}: shut down while waiting for a frame")
         return None, False
 
     @property
@@ -110,8 +115,8 @@ class DirectBus(can.BusABC):
         return len(self._inbox)
 
     def shutdown(self) -> None:
+        super().shutdown()  # first: a frame the other end sends from now on is dropped
         self._inbox.clear()
-        super().shutdown()
 
 
 def direct_pair(channel: str = "direct") -> tuple[DirectBus, DirectBus]:

@@ -97,5 +97,5 @@ def run_over_bus(
         rec.add(meas, cmd, refs)
 
     loop.start(q_observer0, freeze_gc=False)
-    loop.run(n, on_cycle=record)
+    loop.run(n, on_cycle=record, disable_gc=False)
     return BusRun(rec.trace(), loop.stats.incomplete_reads, sent)

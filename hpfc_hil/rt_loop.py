@@ -299,9 +299,14 @@ class ControlLoop:
         self.io.heartbeat()
         self.clock.start(self.period)
 
-    def run(self, cycles: int, on_cycle: Callable[[ControlLoop], None] | None = None) -> LoopStats:
+    def run(
+        self, cycles: int, on_cycle: Callable[[ControlLoop], None] | None = None, disable_gc: bool = True
+    ) -> LoopStats:
+        """``cycles`` cycles; garbage collection off meanwhile unless ``disable_gc=False``
+        (a lockstep run of 100 000 cycles has no deadline for a collection to spoil)."""
         gc_was = gc.isenabled()
-        gc.disable()
+        if disable_gc:
+            gc.disable()
         try:
             for _ in range(cycles):
                 self.step()

@@ -66,6 +66,33 @@ def test_every_field_of_the_frame_is_carried(pair):
     assert r.is_rx and r.timestamp > 0.0
 
 
+@pytest.mark.parametrize(
+    "flag", ["is_remote_frame", "is_error_frame", "is_fd", "bitrate_switch", "error_state_indicator"]
+)
+def test_each_flag_is_carried_on_its_own(pair, flag):
+    a, b = pair
+    m = can.Message(arbitration_id=0x123, data=b"", is_extended_id=False)
+    setattr(m, flag, True)
+    a.send(m)
+    r = b.recv(0.0)
+    flags = ("is_remote_frame", "is_error_frame", "is_fd", "bitrate_switch", "error_state_indicator")
+    assert {f for f in flags if getattr(r, f)} == {flag}
+
+
+def test_a_shut_down_end_refuses_to_receive_and_a_waiting_recv_ends():
+    a, b = direct_pair("shut")
+    a.shutdown()
+    with pytest.raises(can.CanOperationError, match="recv on a bus that is shut down"):
+        a.recv(0.0)
+    waiting = threading.Timer(0.05, b.shutdown)
+    waiting.start()
+    try:
+        with pytest.raises(can.CanOperationError, match="shut down while waiting for a frame"):
+            b.recv(10.0)  # bounded: ends when the bus is shut, not after 10 s
+    finally:
+        waiting.join(10)
+
+
 def test_the_sender_may_refill_its_frame_once_send_returns(pair):
     """OutgoingFrames reuses one Message per COB-ID; what was sent must not change."""
     a, b = pair

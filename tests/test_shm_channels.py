@@ -103,6 +103,34 @@ def test_a_record_being_overwritten_is_skipped_and_counted_never_returned(ring):
         r.close()
 
 
+class _RewriteDuringCopy:
+    """A reader's buffer whose first slice read lets the writer begin the record that
+    overwrites the slot being copied: the copy is then of a slot under rewrite."""
+
+    def __init__(self, buf, writer):
+        self.buf, self.writer, self.armed = buf, writer, True
+
+    def __getitem__(self, key):
+        if self.armed:
+            self.armed = False
+            self.writer._begin()  # after the reader's first stamp read, before its second
+        return self.buf[key]
+
+
+def test_a_slot_the_writer_begins_to_overwrite_during_the_copy_is_not_returned(ring):
+    w = ring(capacity=4)
+    for i in range(4):
+        w.push(rec(i))
+    r = ShmRing.attach(w.name)
+    try:
+        r._buf = _RewriteDuringCopy(r._buf, w)
+        assert r.pop() == rec(1)  # record 0's copy straddled the rewrite: skipped
+        assert r.dropped == 1
+    finally:
+        r._buf = r._buf.buf
+        r.close()
+
+
 def test_a_reader_that_attaches_late_starts_at_the_oldest_or_the_newest(ring):
     w = ring(capacity=4)
     for i in range(6):
@@ -189,6 +217,7 @@ def test_across_two_processes_no_record_is_torn_and_every_one_is_counted(ring, p
         p = procs.spawn([sys.executable, "-c", _WRITER, w.name, str(n)])
         last, got = -1, 0
         while True:
+            finished = p.popen.poll() is not None  # before the drain: then an empty one is the end
             batch = reader.drain(limit=50)
             for raw in batch:
                 words = struct.unpack("<8Q", raw)
@@ -196,7 +225,7 @@ def test_across_two_processes_no_record_is_torn_and_every_one_is_counted(ring, p
                 assert words[0] > last
                 last = words[0]
                 got += 1
-            if not batch and p.popen.poll() is not None:
+            if not batch and finished:
                 break
         assert p.wait(60) == 0, p.log()
         assert reader.drain() == []
@@ -204,6 +233,24 @@ def test_across_two_processes_no_record_is_torn_and_every_one_is_counted(ring, p
         assert got > 0
     finally:
         reader.close()
+
+
+def test_a_writer_killed_mid_write_leaves_a_block_the_next_writer_repairs():
+    b = ShmBlock.create(name(), 8)
+    r = ShmBlock.attach(b.name)
+    try:
+        s = struct.Struct("<Q")
+        b.write_packed(s, 1)
+        b._seq[0] += 1  # killed between "odd" and "even"
+        assert r.read(tries=3) is None
+        b.write_packed(s, 2)  # a writer that carries on does not invert the lock
+        assert s.unpack(r.read()) == (2,)
+        b._seq[0] += 1
+        assert b.repair() and not b.repair()
+        assert s.unpack(r.read()) == (2,)
+    finally:
+        r.close()
+        b.close()
 
 
 def test_a_block_reads_whole_or_not_at_all():
@@ -265,7 +312,9 @@ def test_every_accepted_request_gets_exactly_one_verdict_with_its_number(ops):
                 loop_takes(op[1], op[2])
             else:
                 verdicts += client.collect()
-        while len(taken) < len(accepted):  # the loop catches up, then the service
+        for _ in range(len(accepted) + 1):  # the loop catches up, then the service (bounded)
+            if len(taken) >= len(accepted):
+                break
             loop_takes(4, True)
             verdicts += client.collect()
         verdicts += client.collect()
@@ -306,6 +355,20 @@ def test_a_service_that_attaches_again_continues_the_stop_count_with_new_numbers
         new_seq = again.submit("force_off")
         assert new_seq is not None and old_seq is not None and new_seq != old_seq
         assert [r.seq for r in server.take()] == [old_seq, new_seq]
+    finally:
+        again.close()
+
+
+def test_a_service_killed_while_asking_for_a_stop_is_replaced_and_stops_get_through(mailbox):
+    server, client = mailbox
+    client.stop()
+    assert server.stop_requested()
+    client.control._seq[0] += 1  # the service died in the middle of its next stop
+    assert not server.stop_requested()  # unreadable: nothing is acted on
+    again = MailboxClient.attach(server.names)
+    try:
+        again.stop()
+        assert server.stop_requested()
     finally:
         again.close()
 

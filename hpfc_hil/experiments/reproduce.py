@@ -214,11 +214,15 @@ def run_many(
         ctx = multiprocessing.get_context("fork")
         with concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, len(runs)), mp_context=ctx) as pool:
             futures = {pool.submit(_run_index, i): i for i in range(len(runs))}
-            for fut in concurrent.futures.as_completed(futures):
-                i = futures[fut]
-                results[i] = r = fut.result()
-                if progress is not None:
-                    progress(i + 1, *runs[i], r)
+            try:
+                for fut in concurrent.futures.as_completed(futures):
+                    i = futures[fut]
+                    results[i] = r = fut.result()
+                    if progress is not None:
+                        progress(i + 1, *runs[i], r)
+            except BaseException:  # a run failed or Ctrl-C: do not run the rest first
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
     finally:
         _WORK.clear()
     return [r for r in results if r is not None]

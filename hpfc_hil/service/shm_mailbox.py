@@ -76,9 +76,17 @@ class MailboxServer:
 
     def __init__(self, names: MailboxNames, capacity: int = 16):
         self.names = names
-        self.requests = ShmRing.create(names.requests, REQUEST.size, capacity, lossless=True)
-        self.verdicts = ShmRing.create(names.verdicts, VERDICT.size, capacity, lossless=True)
-        self.control = ShmBlock.create(names.control, CONTROL.size)
+        made: list[ShmRing | ShmBlock] = []
+        try:  # all three or none: a segment made before a failed one is removed again
+            self.requests = ShmRing.create(names.requests, REQUEST.size, capacity, lossless=True)
+            made.append(self.requests)
+            self.verdicts = ShmRing.create(names.verdicts, VERDICT.size, capacity, lossless=True)
+            made.append(self.verdicts)
+            self.control = ShmBlock.create(names.control, CONTROL.size)
+        except Exception:
+            for seg in made:
+                seg.close()
+            raise
         self.control.write_packed(CONTROL, 0)
         self._stops_seen = 0
         self.verdicts_unsent = 0
@@ -135,8 +143,12 @@ class MailboxClient:
         client = cls(
             ShmRing.attach(names.requests), ShmRing.attach(names.verdicts), ShmBlock.attach(names.control)
         )
+        # a service killed mid-write left the stop word's sequence odd: close it (a count
+        # half written may read as a stop the loop has not seen: a spurious stop, the safe
+        # side), then continue the count
+        client.control.repair()
         raw = client.control.read()
-        if raw is not None:  # a re-attaching service continues the count
+        if raw is not None:
             (client.stops_sent,) = CONTROL.unpack(raw)
         return client
 

@@ -55,25 +55,55 @@ def _stride(record_size: int) -> int:
     return 8 + (record_size + 7) // 8 * 8
 
 
-#: segments this process created (their tracker registration is the creator's)
-_CREATED_HERE: set[str] = set()
+def _attach_untracked(name: str) -> shared_memory.SharedMemory:
+    """Open an existing segment without Python's resource tracker taking it for its own:
+    up to Python 3.12 an attach registers the segment as a creation does, and the tracker
+    (shared with the parent by multiprocessing's children) would unlink it when this
+    process ends, or lose the creator's registration if this one unregistered it. The
+    creator alone is tracked and unlinks."""
+    from multiprocessing import resource_tracker  # noqa: PLC0415
 
-
-def _unregister(shm: shared_memory.SharedMemory) -> None:
-    """An attaching process does not own the segment: keep Python's resource tracker
-    (which, up to Python 3.12, registers an attach as if it were a creation) from unlinking
-    it when this process ends; the creator unlinks. Not for a segment this process made."""
-    if shm._name in _CREATED_HERE:  # type: ignore[attr-defined]
-        return
+    register = resource_tracker.register
+    resource_tracker.register = lambda *a, **k: None  # type: ignore[assignment]
     try:
-        from multiprocessing import resource_tracker  # noqa: PLC0415
-
-        resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
-    except Exception:  # best effort: the tracker differs between Python versions
-        pass
+        return shared_memory.SharedMemory(name=name)
+    finally:
+        resource_tracker.register = register  # type: ignore[assignment]
 
 
-class ShmRing:
+class _Segment:
+    """What a ring and a block share: the mapping, who owns it, attach and close."""
+
+    _shm: shared_memory.SharedMemory
+    owner: bool
+
+    def _drop_views(self) -> None:
+        """Let go of the numpy views and the buffer before the mapping closes."""
+        raise NotImplementedError
+
+    @classmethod
+    def _attach(cls, name: str, **kwargs: Any):
+        shm = _attach_untracked(name)
+        try:
+            return cls(shm, owner=False, **kwargs)  # type: ignore[call-arg]
+        except Exception:
+            shm.close()
+            raise
+
+    @property
+    def name(self) -> str:
+        return self._shm.name
+
+    def close(self) -> None:
+        """Let go of the mapping; the owner also removes the segment."""
+        self._drop_views()
+        self._shm.close()
+        if self.owner:
+            with contextlib.suppress(FileNotFoundError):
+                self._shm.unlink()
+
+
+class ShmRing(_Segment):
     """One end of a ring; :meth:`create` (the owner, usually the writer) or :meth:`attach`."""
 
     def __init__(self, shm: shared_memory.SharedMemory, owner: bool, start: str = "oldest"):
@@ -114,7 +144,6 @@ class ShmRing:
             )
         size = _HEADER_SIZE + capacity * _stride(record_size)
         shm = shared_memory.SharedMemory(name=name, create=True, size=size)
-        _CREATED_HERE.add(shm._name)  # type: ignore[attr-defined]
         shm.buf[:size] = bytes(size)
         _HEADER.pack_into(shm.buf, 0, MAGIC_RING, record_size, capacity, int(lossless))
         ring = cls(shm, owner=True)
@@ -123,31 +152,15 @@ class ShmRing:
 
     @classmethod
     def attach(cls, name: str, start: str = "oldest") -> ShmRing:
-        shm = shared_memory.SharedMemory(name=name)
-        _unregister(shm)
-        try:
-            return cls(shm, owner=False, start=start)
-        except Exception:
-            shm.close()
-            raise
-
-    @property
-    def name(self) -> str:
-        return self._shm.name
+        return cls._attach(name, start=start)
 
     @property
     def epoch(self) -> int:
         return int(self._ctr[_EPOCH])
 
-    def close(self) -> None:
-        """Let go of the mapping; the owner also removes the segment."""
-        self._ctr = self._stamps = None  # type: ignore[assignment]  # views first, then the buffer
+    def _drop_views(self) -> None:
+        self._ctr = self._stamps = None  # type: ignore[assignment]
         self._buf = None  # type: ignore[assignment]
-        self._shm.close()
-        if self.owner:
-            with contextlib.suppress(FileNotFoundError):
-                self._shm.unlink()
-            _CREATED_HERE.discard(self._shm._name)  # type: ignore[attr-defined]
 
     # --- writer ---------------------------------------------------------------------------
     @property
@@ -245,7 +258,7 @@ class ShmRing:
         return out
 
 
-class ShmBlock:
+class ShmBlock(_Segment):
     """A fixed-size block one process writes and others read whole (the loop's status):
     a sequence lock around the payload. :meth:`read` retries while a write is under way
     and gives up (None) after ``tries``; a writer never waits."""
@@ -270,24 +283,13 @@ class ShmBlock:
         if not 1 <= size <= 1 << 20:
             raise ValueError(f"size = {size!r}; accepted: 1-1048576 bytes")
         shm = shared_memory.SharedMemory(name=name, create=True, size=24 + size)
-        _CREATED_HERE.add(shm._name)  # type: ignore[attr-defined]
         shm.buf[: 24 + size] = bytes(24 + size)
         struct.pack_into("<8sI", shm.buf, 0, MAGIC_BLOCK, size)
         return cls(shm, owner=True)
 
     @classmethod
     def attach(cls, name: str) -> ShmBlock:
-        shm = shared_memory.SharedMemory(name=name)
-        _unregister(shm)
-        try:
-            return cls(shm, owner=False)
-        except Exception:
-            shm.close()
-            raise
-
-    @property
-    def name(self) -> str:
-        return self._shm.name
+        return cls._attach(name)
 
     @property
     def writes(self) -> int:
@@ -296,6 +298,7 @@ class ShmBlock:
 
     def write_packed(self, st: struct.Struct, *values: Any) -> None:
         s = int(self._seq[0])
+        s += s & 1  # a writer killed mid-write left it odd: carry on from the next even value
         self._seq[0] = s + 1  # odd: being written
         st.pack_into(self._buf, 24, *values)
         self._seq[0] = s + 2
@@ -310,11 +313,16 @@ class ShmBlock:
             self.torn_retries += 1
         return None
 
-    def close(self) -> None:
+    def repair(self) -> bool:
+        """For a new writer: a write its predecessor did not finish (killed mid-write)
+        left the sequence odd and every read failing; close it (the payload may be half
+        old, half new: the caller decides what it means). True if it was needed."""
+        s = int(self._seq[0])
+        if s & 1:
+            self._seq[0] = s + 1
+            return True
+        return False
+
+    def _drop_views(self) -> None:
         self._seq = None  # type: ignore[assignment]
         self._buf = None  # type: ignore[assignment]
-        self._shm.close()
-        if self.owner:
-            with contextlib.suppress(FileNotFoundError):
-                self._shm.unlink()
-            _CREATED_HERE.discard(self._shm._name)  # type: ignore[attr-defined]
