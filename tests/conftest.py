@@ -51,10 +51,12 @@ def soft_config_dir(tmp_path) -> Path:
 
 
 # CI runs the property tests with a fixed derandomised search, so that a run is
-# reproducible; locally each run explores new examples.
-settings.register_profile("ci", derandomize=True, print_blob=True)
-if os.environ.get("CI"):
-    settings.load_profile("ci")
+# reproducible; locally each run explores new examples. Neither has a per-example
+# deadline: a verdict must not depend on the machine's load (a VM here stalls for 1 s
+# now and then; one such stall failed a mailbox property with "DeadlineExceeded").
+settings.register_profile("ci", derandomize=True, print_blob=True, deadline=None)
+settings.register_profile("local", deadline=None)
+settings.load_profile("ci" if os.environ.get("CI") else "local")
 
 
 @pytest.fixture
