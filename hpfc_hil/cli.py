@@ -768,6 +768,15 @@ def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
     except ConfigError as e:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
+    names = [e.name for e in experiments]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:  # their runs would write the same files at the same time
+        print(
+            f"hpfc reproduce: scenario {', '.join(repr(n) for n in twice)} given more than once "
+            "(by name or by two files of that name); accepted: each scenario once",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
     runs = [(e, r) for e in experiments for r in e.runs if not args.only or r.label in args.only]
     if not runs:
         print(f"hpfc reproduce: no run matches --only {' '.join(args.only or [])}", file=sys.stderr)

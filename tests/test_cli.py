@@ -319,6 +319,16 @@ def test_a_scenario_name_that_is_not_there_lists_the_names(capsys):
     assert "scenario 'iv_z' is not there; accepted: a scenario name in" in err and "iv_b, iv_c, iv_d" in err
 
 
+def test_a_scenario_given_twice_is_refused_before_anything_runs(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["reproduce", "iv_c", "iv_b", "iv_c", "--out", str(out)]) == EXIT_USAGE
+    assert (
+        "hpfc reproduce: scenario 'iv_c' given more than once (by name or by two files of that "
+        "name); accepted: each scenario once"
+    ) in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_reproduce_out_must_be_a_directory(tmp_path, capsys):
     (tmp_path / "f").write_text("")
     assert main(["reproduce", "--out", str(tmp_path / "f")]) == EXIT_USAGE

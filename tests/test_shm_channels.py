@@ -412,3 +412,21 @@ def test_the_loop_takes_no_request_it_has_no_room_to_answer(mailbox):
     assert server.take() == []  # four verdicts uncollected: no room, the request waits
     assert [v.seq for v in client.collect()] == seqs
     assert [r.seq for r in server.take()] == [later]
+
+
+def test_a_service_can_tell_that_the_loop_made_its_segments_again():
+    prefix = name()
+    server = create_mailbox(prefix, capacity=4)
+    client = MailboxClient.attach(MailboxNames.for_prefix(prefix))
+    try:
+        assert not client.stale()
+        server.close()  # the loop's process ended: its segments are gone
+        assert client.stale()
+        server = create_mailbox(prefix, capacity=4)  # restarted under the same names
+        assert client.stale()
+        again = MailboxClient.attach(MailboxNames.for_prefix(prefix))
+        assert not again.stale()
+        again.close()
+    finally:
+        client.close()
+        server.close()

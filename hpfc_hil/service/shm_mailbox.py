@@ -152,6 +152,20 @@ class MailboxClient:
             (client.stops_sent,) = CONTROL.unpack(raw)
         return client
 
+    def stale(self) -> bool:
+        """True if the segments this client is mapped to are no longer the loop's: the
+        loop's process ended (they were unlinked) or made new ones under the same names
+        (a restart; the request ring's epoch differs). A service that sees it attaches
+        again; until then what it submits goes nowhere."""
+        try:
+            now = ShmRing.attach(self.requests.name)
+        except (FileNotFoundError, ValueError):
+            return True
+        try:
+            return now.epoch != self.requests.epoch
+        finally:
+            now.close()
+
     def submit(self, kind: str, values: tuple[float, ...] = ()) -> int | None:
         """The request's sequence number, or None if the mailbox is full (try again)."""
         if kind not in KINDS or kind == "stop":
