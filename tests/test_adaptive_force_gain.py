@@ -39,8 +39,7 @@ def model_damping(loop_gain: float, kd: float, t_f: float) -> float:
 
 
 def params_of(force_cfg, **overrides) -> AdaptiveGainParams:
-    names = {f.name: getattr(force_cfg, f.name) for f in dataclasses.fields(AdaptiveGainParams)}
-    return AdaptiveGainParams(**{**names, **overrides})
+    return AdaptiveGainParams.of(force_cfg, **overrides)
 
 
 def make_law(robot, ctrl_cfg, t_ref: float = 1.0, **overrides) -> AdaptiveForceGain:

@@ -32,6 +32,7 @@ this is why the time to contact barely depends on F_x^ref in the paper.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -113,6 +114,14 @@ class AdaptiveGainParams:
     rise_time_constant: float  #: K_f rises at most by e per this time [s]
     fall_time_constant: float  #: K_f falls at most by e per this time [s]
     estimate_time_constant: float = 0.2  #: forgetting of the K̂_e fit [s]
+
+    @classmethod
+    def of(cls, settings: object, **overrides: float) -> AdaptiveGainParams:
+        """The parameters from an object with attributes of the same names (controller.yaml's
+        ``force`` section, :class:`hpfc_hil.config.controller.ForceConfig`), ``overrides``
+        on top."""
+        values = {f.name: getattr(settings, f.name) for f in dataclasses.fields(cls)}
+        return cls(**{**values, **overrides})
 
 
 class AdaptiveForceGain:

@@ -44,23 +44,11 @@ class ProposedController(IdobAccelerationController):
         f = cfg.force
         self.gain_law: AdaptiveForceGain | None = None
         if f.law == "adaptive":
-            params = AdaptiveGainParams(
-                f.gain_per_newton,
-                f.gain_floor,
-                f.approach_speed,
-                f.damping_ratio,
-                f.gain_max,
-                f.contact_fraction,
-                f.min_deflection,
-                f.rise_time_constant,
-                f.fall_time_constant,
-                f.estimate_time_constant,
-            )
             p0 = self.pfc[0]
-            self.gain_law = AdaptiveForceGain(params, p0.kp, p0.kd, f.lowpass_time_constant, self.Ts)
-            for p in self.pfc:
-                self.gain_law.prepare(p.kd)
-            self.gain_law.retune(*self._force_loop_gains())
+            self.gain_law = AdaptiveForceGain(
+                AdaptiveGainParams.of(f), p0.kp, p0.kd, f.lowpass_time_constant, self.Ts
+            )
+            self.gain_law.retune(*self._force_loop_gains())  # prepares G* of every joint's k_d
         #: K_f of the last FORCE cycle [N/m] (nan before any)
         self.k_f = float("nan")
 
