@@ -30,7 +30,6 @@ import can
 import numpy as np
 
 from drivers.arm_io import ArmIO
-from drivers.bring_up import Master
 from drivers.bus_config import load_bus
 from drivers.bus_load import frame_bits, worst_case_frame_bits
 from drivers.direct_bus import direct_pair
@@ -39,6 +38,7 @@ from hpfc_hil.config import load_controller, load_robot
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference, standard_phases
 from sim_bus.emulator import ArmEmulator
+from sim_bus.in_process import bring_up_in_process
 from sim_bus.plant_profiles import PROFILES, plant_options
 from sim_bus.pybullet_arm import PybulletArmPlant
 
@@ -72,12 +72,7 @@ def run(seconds: float, sniffer: bool, profile: str = "soft", transport: str = "
     mbus, ebus = buses[:2]
     plant = PybulletArmPlant(robot, plant_options(profile, reference_pose=q0, mount_from=half))
     emu = ArmEmulator(ebus, cfg, plant)
-    emu.power_on()
-    th = emu.start_thread()
-    with Master(mbus, cfg) as m:
-        m.bring_up()
-    emu.stop()
-    th.join()
+    bring_up_in_process(mbus, emu, cfg)
     if sniffer:
         while buses[2].recv(0) is not None:  # bring-up traffic is not the cyclic load
             pass
