@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from hpfc_hil.service.shm_ring import ShmBlock, ShmRing
 
 #: request kinds on the wire (index = code); "stop" travels as the control word, not here
-KINDS = ("position", "joint", "workspace", "force_on", "force_off", "fault_reset", "tref", "stop")
+KINDS = ("position", "joint", "workspace", "force_on", "force_off", "fault_reset", "tref")
 MAX_VALUES = 6
 REQUEST = struct.Struct("<QBB6x6d")  # seq, kind code, number of values, values
 MESSAGE_BYTES = 240
@@ -168,8 +168,8 @@ class MailboxClient:
 
     def submit(self, kind: str, values: tuple[float, ...] = ()) -> int | None:
         """The request's sequence number, or None if the mailbox is full (try again)."""
-        if kind not in KINDS or kind == "stop":
-            raise ValueError(f"kind = {kind!r}; accepted: {', '.join(k for k in KINDS if k != 'stop')}")
+        if kind not in KINDS:
+            raise ValueError(f"kind = {kind!r}; accepted: {', '.join(KINDS)}")
         if len(values) > MAX_VALUES:
             raise ValueError(f"{len(values)} values; accepted: at most {MAX_VALUES}")
         seq = self._seq + 1
