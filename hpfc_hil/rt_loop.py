@@ -61,6 +61,7 @@ from hpfc_hil.control import Command, Controller, Measurement, References
 from hpfc_hil.service.fault_dumps import FaultDumpWriter, Snapshot, now_utc
 from hpfc_hil.service.telemetry import TelemetryQueue, TelemetrySample, encode
 from hpfc_hil.supervisor import CycleInput, Mode, Supervisor
+from hpfc_hil.trace import column_views
 
 log = logging.getLogger(__name__)
 
@@ -177,9 +178,7 @@ class FaultRing:
         self.cycle = np.zeros(n, dtype=np.int64)
         self.mode = np.zeros(n, dtype="U8")
         self._rows = np.zeros((n, 3 * len(self.VEC) + len(self.SCALAR)))
-        self.vec = {f: self._rows[:, 3 * j : 3 * j + 3] for j, f in enumerate(self.VEC)}
-        base = 3 * len(self.VEC)
-        self.scalar = {f: self._rows[:, base + j] for j, f in enumerate(self.SCALAR)}
+        self.vec, self.scalar = column_views(self._rows, self.VEC, self.SCALAR)
 
     def record(
         self,

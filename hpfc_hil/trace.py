@@ -47,6 +47,16 @@ class Trace:
     fx_ref: np.ndarray | None = None  #: F_x^ref [N]
 
 
+def column_views(
+    rows: np.ndarray, vectors: tuple[str, ...], scalars: tuple[str, ...]
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Named views of a record kept one row per cycle: each of ``vectors`` three columns
+    wide, in order, then each of ``scalars`` one column."""
+    vec = {f: rows[:, 3 * j : 3 * j + 3] for j, f in enumerate(vectors)}
+    base = 3 * len(vectors)
+    return vec, {f: rows[:, base + j] for j, f in enumerate(scalars)}
+
+
 class TraceRecorder:
     """Pre-allocated, filled one cycle at a time: one row of one array per cycle (a single
     store), split into the trace's arrays at the end."""
@@ -78,14 +88,13 @@ class TraceRecorder:
         self.k += 1
 
     def trace(self) -> Trace:
-        n, rows = self.k, self._rows
-        vec = {f: np.ascontiguousarray(rows[:n, 3 * j : 3 * j + 3]) for j, f in enumerate(self.VEC)}
-        base = 3 * len(self.VEC)
+        n = self.k
+        vec, scalar = column_views(self._rows[:n], self.VEC, self.SCALAR)
         return Trace(
             t=self._t[:n],
-            fx_ref=rows[:n, base].copy(),
-            force=rows[:n, base + 1].copy(),
-            force_filtered=rows[:n, base + 2].copy(),
-            mode=rows[:n, base + 3].astype(np.int8),
-            **vec,
+            fx_ref=scalar["fx_ref"].copy(),
+            force=scalar["force"].copy(),
+            force_filtered=scalar["force_filtered"].copy(),
+            mode=scalar["mode"].astype(np.int8),
+            **{f: np.ascontiguousarray(a) for f, a in vec.items()},
         )
