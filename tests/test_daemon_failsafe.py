@@ -170,8 +170,12 @@ def test_a_stall_faults_the_loop_which_keeps_the_watchdog_fed_and_recovers_by_fa
         msgs: list[str] = []
 
         def got(text: str) -> bool:
+            """Drain what has come (for at most 0.5 s: a daemon whose loop keeps pace sends
+            WATCHDOG=1 every 0.1 s, so the socket may never fall silent for the 0.2 s the
+            timeout needs), then look for ``text``."""
+            end = time.monotonic() + 0.5
             try:
-                while True:
+                while time.monotonic() < end:
                     msgs.append(srv.recv(4096).decode())
             except TimeoutError:
                 pass
