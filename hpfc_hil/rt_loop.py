@@ -1,6 +1,7 @@
 """The control loop: it owns time.
 
-One cycle: ``supervisor.begin_cycle()`` (requests applied at the boundary) → SYNC →
+One cycle: ``boundary`` (the daemon's mailbox: stops and requests handed to the
+supervisor) → ``supervisor.begin_cycle()`` (requests applied at the boundary) → SYNC →
 (lockstep: let the plant answer) → ``ArmIO.read()`` → ``controller.update()`` →
 ``supervisor.end_cycle()`` (faults, torque gate) → ``ArmIO.write()`` → record.
 
@@ -263,6 +264,9 @@ class ControlLoop:
         self.last_permille: tuple[int, int, int] = (0, 0, 0)
         #: set by the daemon: fault resets that need the bus brought up again
         self.fault_reset_slot = None
+        #: called at every cycle boundary, before the supervisor's ``begin_cycle`` (the
+        #: daemon: the shared-memory mailbox, :mod:`hpfc_hil.service.loop_channels`)
+        self.boundary: Callable[[ControlLoop], None] | None = None
 
     @property
     def fault_files(self) -> list[Path]:
@@ -320,6 +324,8 @@ class ControlLoop:
         latency, late, missed = self.clock.wait()
         sup, io, s = self.supervisor, self.io, self.stats
         mode_before = sup.mode
+        if self.boundary is not None:
+            self.boundary(self)
         refs = sup.begin_cycle()
         designs, self.pending_pfc = self.pending_pfc, None
         if designs is not None:

@@ -354,7 +354,11 @@ def test_a_service_that_attaches_again_continues_the_stop_count_with_new_numbers
         assert server.stop_requested()
         new_seq = again.submit("force_off")
         assert new_seq is not None and old_seq is not None and new_seq != old_seq
-        assert [r.seq for r in server.take()] == [old_seq, new_seq]
+        # the request the old service sent before the new one's stop is cancelled by it
+        assert [r.seq for r in server.take()] == [new_seq]
+        assert [(v.seq, v.ok, v.message) for v in again.collect()] == [
+            (old_seq, False, "force_on: cancelled by a stop sent after it")
+        ]
     finally:
         again.close()
 
@@ -378,7 +382,7 @@ def test_a_long_message_is_cut_at_a_character_boundary(mailbox):
     seq = client.submit("tref", (1.0, 1.0, 0.7))
     (req,) = server.take()
     assert req.values == (1.0, 1.0, 0.7)
-    server.answer(seq, False, "é" * 300)
+    server.answer(seq, False, "é" * (MESSAGE_BYTES // 2 + 100))
     (v,) = client.collect()
     assert v.seq == seq and not v.ok
     assert v.message == "é" * (MESSAGE_BYTES // 2) and len(v.message.encode()) <= MESSAGE_BYTES
@@ -430,3 +434,14 @@ def test_a_service_can_tell_that_the_loop_made_its_segments_again():
     finally:
         client.close()
         server.close()
+
+
+def test_a_stop_cancels_what_was_submitted_before_it_and_nothing_after(mailbox):
+    server, client = mailbox
+    before = [client.submit("position"), client.submit("workspace", (0.3, 0.1, 0.0))]
+    client.stop()
+    after = client.submit("force_off")
+    assert server.stop_requested()
+    assert [r.seq for r in server.take()] == [after]
+    assert [(v.seq, v.ok) for v in client.collect()] == [(before[0], False), (before[1], False)]
+    assert server.cancelled == 2

@@ -9,6 +9,7 @@ from bus_helpers import buses, supervised_lockstep
 from processes import wait_until
 
 from hpfc_hil.loopback import free_port
+from hpfc_hil.service.commands import InProcessTarget
 from hpfc_hil.service.telemetry import SAMPLE, PublisherThread, TelemetryQueue, decode
 from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, CommandServer, NoDaemonError, command, session_config
 from hpfc_hil.supervisor import Mode
@@ -30,7 +31,7 @@ def daemon(robot, ctrl_cfg):
     with buses(2) as (mbus, ebus):
         loop, _, _ = supervised_lockstep(robot, ctrl_cfg, mbus, ebus)
         server_session = zenoh.open(session_config(listen=[endpoint]))
-        server = CommandServer(server_session, loop).start()
+        server = CommandServer(server_session, InProcessTarget(loop)).start()
         client = zenoh.open(session_config(connect=[endpoint]))
         try:
             wait_until(lambda: _answers(client), 30, what=f"the command server to answer on {endpoint}")

@@ -1,6 +1,7 @@
 """The daemon at 1 kHz against the emulator in another process, beside cyclictest.
 
     sudo .venv/bin/python tools/bench_daemon.py [--seconds 60] [--policy both|other|fifo]
+        [--load N] [--runs N] [--root CHECKOUT]
 
 What it runs, per scheduling policy (``other``: SCHED_OTHER for both; ``fifo``: SCHED_FIFO
 priority 80 for the daemon's loop thread and for cyclictest):
@@ -23,12 +24,19 @@ and for every cycle, where a cycle that began late because the previous one over
 counts its lateness; deadline misses (a wake-up more than 1 ms late), the loop's own overruns (late, or
 compute beyond the period), and telemetry samples lost (cycle numbers missing at the
 subscriber, and the daemon's own dropped count). No pass/fail: figures to read.
+
+``--load N`` runs N busy processes (``sh -c 'while :; do :; done'``, SCHED_OTHER, killed
+at the end of each run and bounded by ``timeout``) beside it all; ``--runs N`` repeats
+each policy; ``--root CHECKOUT`` runs the daemon from another checkout of the project
+(``PYTHONPATH``; e.g. a ``git worktree`` of the commit before a change, to measure the old
+layout on the same machine in the same session), everything else from this one.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -90,7 +98,14 @@ def _percentiles(a_us: np.ndarray) -> dict[str, float]:
     return {**{f"p{p:g}": float(np.percentile(a_us, p)) for p in PCT}, "max": float(a_us.max())}
 
 
-def run_one(policy: str, seconds: float, workdir: Path) -> dict:
+def _busy(n: int, seconds: float) -> list[subprocess.Popen]:
+    return [
+        subprocess.Popen(["timeout", str(int(seconds) + 120), "sh", "-c", "while :; do :; done"])
+        for _ in range(n)
+    ]
+
+
+def run_one(policy: str, seconds: float, workdir: Path, load: int = 0, root: Path | None = None) -> dict:
     import zenoh  # noqa: PLC0415
 
     from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, session_config  # noqa: PLC0415
@@ -121,8 +136,10 @@ def run_one(policy: str, seconds: float, workdir: Path) -> dict:
         daemon_cmd += ["--fifo-priority", str(prio)]
     log_path = workdir / f"daemon-{policy}.log"
     log_file = log_path.open("w")
-    daemon = subprocess.Popen(daemon_cmd, stdout=subprocess.DEVNULL, stderr=log_file, cwd=workdir)
+    env = dict(os.environ, PYTHONPATH=str(root)) if root is not None else None
+    daemon = subprocess.Popen(daemon_cmd, stdout=subprocess.DEVNULL, stderr=log_file, cwd=workdir, env=env)
     samples: list[bytes] = []
+    busy: list[subprocess.Popen] = []
     try:
         for _ in range(60):
             if cli(endpoint, "status")[0] == 0:
@@ -130,6 +147,7 @@ def run_one(policy: str, seconds: float, workdir: Path) -> dict:
             time.sleep(0.5)
         session = zenoh.open(session_config(connect=[endpoint]))
         sub = session.declare_subscriber(TELEMETRY_KEY, lambda s: samples.append(s.payload.to_bytes()))
+        busy = _busy(load, seconds)
         ct = _cyclictest(round(seconds * 1000), prio)
         t0 = time.monotonic()
         cli(endpoint, "position")
@@ -145,6 +163,9 @@ def run_one(policy: str, seconds: float, workdir: Path) -> dict:
         sub.undeclare()
         session.close()
     finally:
+        for b in busy:
+            b.kill()
+            b.wait(timeout=10)
         daemon.send_signal(signal.SIGTERM)
         daemon.wait(timeout=30)
         sim.send_signal(signal.SIGTERM)
@@ -164,6 +185,8 @@ def run_one(policy: str, seconds: float, workdir: Path) -> dict:
     expected = int(cyc.max() - cyc.min() + 1)
     return {
         "policy": policy,
+        "load": load,
+        "layout": str(root) if root is not None else "this checkout",
         "fifo_granted": granted if prio else None,
         "samples": len(dec),
         "lost_at_subscriber": expected - len(set(cyc.tolist())),
@@ -183,7 +206,10 @@ def run_one(policy: str, seconds: float, workdir: Path) -> dict:
 
 def _print(r: dict) -> None:
     c, ours = r["cyclictest"], r["latency"]
-    print(f"\n== {r['policy']}  ({r['samples']} cycles of telemetry; mode at the end: {r['mode_at_end']})")
+    print(
+        f"\n== {r['policy']}, {r['load']} busy processes, daemon from {r['layout']}"
+        f"  ({r['samples']} cycles of telemetry; mode at the end: {r['mode_at_end']})"
+    )
     if r["fifo_granted"] is not None:
         print(f"   SCHED_FIFO for the loop thread: {'granted' if r['fifo_granted'] else 'REFUSED'}")
     print(f"   {'[µs]':28s} {'p50':>9s} {'p99':>9s} {'p99.9':>9s} {'max':>9s}")
@@ -198,13 +224,17 @@ def _print(r: dict) -> None:
     ratio = ours["p99"] / c["p99"] if c["p99"] > 0 else float("inf")
     ratio_all = r["latency_all"]["p99"] / c["p99"] if c["p99"] > 0 else float("inf")
     print(
-        f"   ratio ours/cyclictest at p99: {ratio:.2f} (target <= 1.5); every cycle: {ratio_all:.2f} "
+        f"   ratio ours/cyclictest at p99: {ratio:.2f} (target <= 1.2); every cycle: {ratio_all:.2f} "
         f"({r['cycles_that_did_not_sleep']} cycles began late because the previous one overran)"
     )
+    cycles = r["daemon_cycles"] or 0
+    share = 100.0 * (r["daemon_overruns"] or 0) / cycles if cycles else float("nan")
     print(
-        f"   deadline misses (> 1 ms late): ours {r['misses_over_1ms']}, cyclictest {int(c['over_1ms'])}; "
-        f"loop overruns (late or compute > 1 ms): {r['daemon_overruns']} of {r['daemon_cycles']}"
+        f"   deadline misses (> 1 ms late): ours {r['misses_over_1ms']}, cyclictest {int(c['over_1ms'])} "
+        f"(target: ours <= cyclictest's + 2); late cycles (late or compute > 1 ms): "
+        f"{r['daemon_overruns']} of {cycles} = {share:.3f} % (target <= 0.1 %)"
     )
+    r["late_share_pct"] = share
     print(
         f"   telemetry lost: {r['lost_at_subscriber']} at the subscriber, "
         f"{r['daemon_dropped']} dropped in the daemon (target 0)"
@@ -217,6 +247,9 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--policy", choices=("both", "other", "fifo"), default="both")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    ap.add_argument("--load", type=int, default=0, help="busy processes beside the run (SCHED_OTHER)")
+    ap.add_argument("--runs", type=int, default=1, help="runs of each policy")
+    ap.add_argument("--root", type=Path, default=None, help="run the daemon from this checkout")
     args = ap.parse_args()
     if not shutil.which("cyclictest"):
         print("bench_daemon: cyclictest not found; install Debian's rt-tests (apt-get install rt-tests)")
@@ -226,9 +259,10 @@ def main() -> int:
     results = []
     with tempfile.TemporaryDirectory() as wd:
         for policy in ("other", "fifo") if args.policy == "both" else (args.policy,):
-            r = run_one(policy, args.seconds, Path(wd))
-            _print(r)
-            results.append(r)
+            for _ in range(args.runs):
+                r = run_one(policy, args.seconds, Path(wd), args.load, args.root)
+                _print(r)
+                results.append(r)
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     return 0

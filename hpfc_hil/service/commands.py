@@ -130,6 +130,38 @@ def handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
         return _err(f"{name}: internal error ({type(e).__name__}: {str(e)[:200]}); see the daemon's log")
 
 
+def request_of(name: str, d: dict[str, Any]) -> Request:
+    """The supervisor request of a parsed command other than ``status`` and ``tref``;
+    ValueError (naming the field and the accepted range) for a value that is not one.
+    Needs no loop state: the service process runs it before anything reaches the loop."""
+    make = {
+        "position": lambda: Request("position"),
+        "ref": lambda: Request(
+            "workspace", (_number("x", d["x"]), _number("y", d["y"]), _number("phi", d["phi"]))
+        ),
+        "ref_joint": lambda: Request("joint", _vector("q", d["q"])),
+        "force_on": lambda: Request("force_on", (_number("fx", d["fx"]),)),
+        "force_off": lambda: Request("force_off"),
+        "stop": lambda: Request("stop"),
+        "fault_reset": lambda: Request("fault_reset"),
+    }
+    if name not in make:
+        raise ValueError(f"{name}: not a supervisor request; accepted: {', '.join(make)}")
+    return make[name]()
+
+
+def t_ref_of(controller: str, has_pfc: bool, d: dict[str, Any]) -> tuple[float, float, float]:
+    """The three target response times of a parsed ``tref`` command, checked against the
+    config's range; ValueError says what was wrong. Needs no loop state."""
+    t = _vector("t_ref", d["t_ref"])
+    if not has_pfc:
+        raise ValueError(f"tref: the {controller} controller has no PFC; accepted only for proposed")
+    for i, ti in enumerate(t):
+        if not T_REF_MIN <= ti <= T_REF_MAX:
+            raise ValueError(f"tref: t_ref[{i}] = {ti:g} s; accepted: [{T_REF_MIN:g}, {T_REF_MAX:g}] s")
+    return t
+
+
 def _handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
     try:
         d = parse(name, payload)
@@ -137,31 +169,15 @@ def _handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
         if name == "status":
             return {"ok": True, **status(loop)}
         if name == "tref":
-            t = _vector("t_ref", d["t_ref"])
-            if not hasattr(loop.controller, "design_t_ref"):
-                return _err(
-                    f"tref: the {loop.controller.name} controller has no PFC; accepted only for proposed"
-                )
-            for i, ti in enumerate(t):
-                if not T_REF_MIN <= ti <= T_REF_MAX:
-                    return _err(f"tref: t_ref[{i}] = {ti:g} s; accepted: [{T_REF_MIN:g}, {T_REF_MAX:g}] s")
+            ctl = loop.controller
+            t = t_ref_of(ctl.name, hasattr(ctl, "design_t_ref"), d)
             try:
-                designs = loop.controller.design_t_ref(t)
+                designs = ctl.design_t_ref(t)
             except ValueError as e:
                 return _err(f"tref: {e}")
             loop.pending_pfc = designs  # swapped in by the loop at the next cycle boundary
             return {"ok": True}
-        req = {
-            "position": lambda: Request("position"),
-            "ref": lambda: Request(
-                "workspace", (_number("x", d["x"]), _number("y", d["y"]), _number("phi", d["phi"]))
-            ),
-            "ref_joint": lambda: Request("joint", _vector("q", d["q"])),
-            "force_on": lambda: Request("force_on", (_number("fx", d["fx"]),)),
-            "force_off": lambda: Request("force_off"),
-            "stop": lambda: Request("stop"),
-            "fault_reset": lambda: Request("fault_reset"),
-        }[name]()
+        req = request_of(name, d)
     except ValueError as e:
         return _err(str(e))
     slot = getattr(loop, "fault_reset_slot", None)
@@ -200,3 +216,16 @@ def status(loop) -> dict[str, Any]:
     if tq is not None:
         out["telemetry"] = {"queued": tq.queued, "published": tq.published, "dropped": tq.dropped}
     return out
+
+
+class InProcessTarget:
+    """Commands for a loop in this process (tests, tools): :func:`handle` and :func:`status`."""
+
+    def __init__(self, loop):
+        self.loop = loop
+
+    def handle(self, name: str, payload: bytes | str | None) -> dict[str, Any]:
+        return handle(self.loop, name, payload)
+
+    def status(self) -> dict[str, Any]:
+        return status(self.loop)

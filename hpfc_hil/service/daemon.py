@@ -45,6 +45,7 @@ Settings come from ``config/service.yaml`` (:class:`hpfc_hil.config.service.Serv
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
 import time
@@ -54,7 +55,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
-import zenoh
 
 from drivers.arm_io import ArmIO
 from drivers.bring_up import BringUpError, Master
@@ -67,10 +67,10 @@ from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference
 from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, apply_realtime
 from hpfc_hil.service.fault_dumps import FaultDirError, check_writable
-from hpfc_hil.service.recovery import FaultResetSlot, recover
+from hpfc_hil.service.loop_channels import LoopChannels
+from hpfc_hil.service.recovery import recover
 from hpfc_hil.service.sd_notify import Notifier
-from hpfc_hil.service.telemetry import PublisherThread, TelemetryQueue
-from hpfc_hil.service.zenoh_io import CommandServer, error_text, session_config
+from hpfc_hil.service.service_spawner import ServiceProcess, ServiceStartError
 from hpfc_hil.supervisor import Supervisor
 
 log = logging.getLogger(__name__)
@@ -158,23 +158,42 @@ def run_daemon(
         log.error("config: %s; nothing was started", e)
         return EXIT_CONFIG
     zenoh_file = (opts.config_dir or default_config_dir()) / svc.zenoh_config
+    controller = make_controller(svc.controller, robot, ctrl_cfg, svc.gain_set)
+    channels = LoopChannels(f"hpfc-{os.getpid()}-{time.monotonic_ns() % 10**9}", controller)
+    service = ServiceProcess(
+        {
+            "names": channels.names.as_dict(),
+            "listen": list(svc.zenoh_listen),
+            "zenoh_config": str(zenoh_file),
+            "controller": controller.name,
+            "has_pfc": hasattr(controller, "design_t_ref"),
+            "log_level": logging.getLogger().getEffectiveLevel(),
+        }
+    )
     try:
-        session = zenoh.open(session_config(listen=list(svc.zenoh_listen), path=zenoh_file))
-    except Exception as e:  # zenoh.ZError: port taken, endpoint refused, bad config file
-        log.error(
-            "zenoh: the session cannot open on %s: %s; no drive was touched",
-            ", ".join(svc.zenoh_listen),
-            error_text(e),
-        )
-        return EXIT_ZENOH
-    try:
-        return _run_with_session(robot, ctrl_cfg, bus_cfg, opts, session)
+        try:
+            service.start()  # its Zenoh session is open (the port bound) before any drive is touched
+        except (ServiceStartError, OSError) as e:
+            code = getattr(e, "code", None)
+            if code == EXIT_ZENOH:
+                return EXIT_ZENOH  # the service process logged the reason
+            log.error("the service process did not start: %s; no drive was touched", e)
+            return EXIT_INTERNAL if code is None else code
+        service.watch()
+        return _run_with_service(robot, ctrl_cfg, bus_cfg, opts, controller, channels, service)
     finally:
-        session.close()
+        service.close()
+        channels.close()
 
 
-def _run_with_session(
-    robot: RobotConfig, ctrl_cfg: ControllerConfig, bus_cfg: BusConfig, opts: DaemonOptions, session
+def _run_with_service(
+    robot: RobotConfig,
+    ctrl_cfg: ControllerConfig,
+    bus_cfg: BusConfig,
+    opts: DaemonOptions,
+    controller,
+    channels: LoopChannels,
+    service: ServiceProcess,
 ) -> int:
     sim: _Sim | None = None
     try:
@@ -190,7 +209,7 @@ def _run_with_session(
             sim.close()
         return EXIT_BUS
     try:
-        return _run_on_bus(robot, ctrl_cfg, bus_cfg, opts, session, bus, sim)
+        return _run_on_bus(robot, ctrl_cfg, bus_cfg, opts, controller, channels, service, bus, sim)
     finally:
         bus.shutdown()
         if sim is not None:
@@ -202,7 +221,9 @@ def _run_on_bus(
     ctrl_cfg: ControllerConfig,
     bus_cfg: BusConfig,
     opts: DaemonOptions,
-    session,
+    controller,
+    channels: LoopChannels,
+    service: ServiceProcess,
     bus: can.BusABC,
     sim: _Sim | None,
 ) -> int:
@@ -223,7 +244,7 @@ def _run_on_bus(
     notifier = Notifier()
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
-    server = publisher = loop = None
+    loop = None
     io = ArmIO(bus, bus_cfg)
     try:
         q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
@@ -233,25 +254,22 @@ def _run_on_bus(
             clock.pump = sim.emu.service  # the emulator answers on this thread, right after SYNC
         loop = ControlLoop(
             io,
-            make_controller(svc.controller, robot, ctrl_cfg, svc.gain_set),
+            controller,
             sup,
             clock,
             fault_dir=Path(svc.fault_dir),
             fault_dumps_keep=svc.fault_dumps_keep,
         )
-        loop.fault_reset_slot = slot = FaultResetSlot()
-        server = CommandServer(session, loop).start()
-        loop.telemetry = TelemetryQueue()
-        # started before apply_realtime: a thread inherits the scheduling policy and the
-        # affinity of the thread that starts it, and only the loop is to run at SCHED_FIFO
-        publisher = PublisherThread(loop.telemetry, server.publish_telemetry).start()
-        apply_realtime(svc.realtime)
+        loop.boundary = channels.boundary
+        loop.telemetry = channels.telemetry  # type: ignore[assignment]  # a lossy ring: push(bytes)
+        apply_realtime(svc.realtime)  # this thread alone: every other thread was made before
         notifier.notify(READY=1, STATUS="drives enabled; mode idle")
         log.info(
-            "daemon ready: %s controller, fault reaction %s, zenoh on %s",
+            "daemon ready: %s controller, fault reaction %s, zenoh on %s (service process %s)",
             svc.controller,
             svc.supervisor.fault_reaction,
             ", ".join(svc.zenoh_listen),
+            service.pid,
         )
         wd_usec = notifier.watchdog_usec()
         wd_every = max(1, int(wd_usec / 2 / 1000)) if wd_usec else 0  # cycles of 1 ms
@@ -260,13 +278,14 @@ def _run_on_bus(
         last_mode = None
         while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
             loop.step()
+            channels.after_cycle(loop)
             k = loop.stats.cycles
             if wd_every and k % wd_every == 0:  # the loop completes cycles: alive, in fault too
                 notifier.notify(WATCHDOG=1)
-            job = slot.take()
-            if job is not None:  # between two cycles, on this thread
+            if channels.recovery_seq is not None:  # between two cycles, on this thread
                 notifier.notify(WATCHDOG=1)
-                slot.finish(job, recover(loop, master, sdo_context=serving))
+                channels.finish_recovery(loop, recover(loop, master, sdo_context=serving))
+                channels.after_cycle(loop)
                 notifier.notify(WATCHDOG=1)
             if sup.mode != last_mode or k % 1000 == 0:
                 last_mode = sup.mode
@@ -276,11 +295,13 @@ def _run_on_bus(
         notifier.notify(STOPPING=1, STATUS="stopping: torque off, drives disabled")
         ok = _safe_shutdown(master, io, bus_cfg, "stop", serving)
         log.info(
-            "daemon stopped after %d cycles (%d overruns, %d deadlines missed in %d stalls)%s",
+            "daemon stopped after %d cycles (%d overruns, %d deadlines missed in %d stalls; "
+            "service process restarted %d times)%s",
             loop.stats.cycles,
             loop.stats.overruns,
             loop.stats.missed,
             loop.stats.stalls,
+            service.restarts,
             "" if ok else "; NOT every drive confirmed disabled (see above)",
         )
         return EXIT_OK
@@ -290,10 +311,6 @@ def _run_on_bus(
         _safe_shutdown(master, io, bus_cfg, "internal error", serving)
         return EXIT_INTERNAL
     finally:
-        if publisher is not None:
-            publisher.stop()
-        if server is not None:
-            server.close()
         if loop is not None:
             loop.close()
         notifier.close()

@@ -7,7 +7,8 @@ never waits behind anything.
   request's kind and up to six numbers (:data:`REQUEST`). A full ring refuses the request
   (the service answers "busy"); nothing is dropped.
 * Verdicts: a lossless ring the loop writes, one per request taken, carrying the request's
-  sequence number, ok, and the message (UTF-8, at most :data:`MESSAGE_BYTES` bytes, cut at
+  sequence number, ok, the loop's cycle count, and the message (UTF-8, at most
+  :data:`MESSAGE_BYTES` bytes, cut at
   a character boundary). The loop takes no more requests than it has room to answer, so
   requests wait in their ring while the service is slow to collect; a verdict posted
   beyond that (``answer`` on its own) is counted in ``verdicts_unsent`` and the loop goes
@@ -16,6 +17,10 @@ never waits behind anything.
   (a one-record :class:`~hpfc_hil.service.shm_ring.ShmBlock`): the service increments it,
   the loop compares it with the last value it acted on at every cycle boundary, before it
   looks at the requests. So a stop reaches the loop within one cycle whatever is queued.
+  The word also carries how many requests the ring had been given when the stop was
+  sent: those still waiting are answered "cancelled" and never reach the supervisor (as
+  the supervisor's own stop clears its queue), so nothing queued before a stop moves the
+  arm after it.
 
 Both ends are plain objects over the segments; :func:`create_mailbox` makes the segments
 (the loop's process owns them: they outlive a restarted service process, which attaches
@@ -34,9 +39,9 @@ from hpfc_hil.service.shm_ring import ShmBlock, ShmRing
 KINDS = ("position", "joint", "workspace", "force_on", "force_off", "fault_reset", "tref")
 MAX_VALUES = 6
 REQUEST = struct.Struct("<QBB6x6d")  # seq, kind code, number of values, values
-MESSAGE_BYTES = 240
-VERDICT = struct.Struct(f"<QBxH4x{MESSAGE_BYTES}s")  # seq, ok, message length, message
-CONTROL = struct.Struct("<Q")  # stops requested (a counter)
+MESSAGE_BYTES = 1024  #: the longest verdict (a recovery that failed, naming four causes) is ~400
+VERDICT = struct.Struct(f"<QBxH4xQ{MESSAGE_BYTES}s")  # seq, ok, message length, cycle, message
+CONTROL = struct.Struct("<QQ")  # stops requested (a counter), requests written before the last
 
 
 @dataclass(frozen=True)
@@ -51,6 +56,7 @@ class WireVerdict:
     seq: int
     ok: bool
     message: str
+    cycle: int = 0  #: the loop's completed cycles when it gave the verdict
 
 
 def _cut_utf8(text: str, limit: int) -> bytes:
@@ -87,18 +93,25 @@ class MailboxServer:
             for seg in made:
                 seg.close()
             raise
-        self.control.write_packed(CONTROL, 0)
+        self.control.write_packed(CONTROL, 0, 0)
         self._stops_seen = 0
+        #: requests at ring positions below this were submitted before the last stop
+        self._cancel_below = 0
         self.verdicts_unsent = 0
+        self.cancelled = 0  #: requests answered "cancelled": a stop came after them
 
     def stop_requested(self) -> bool:
-        """True once per stop the service has asked for since the last call."""
+        """True once per stop the service has asked for since the last call. The requests
+        it had submitted before the stop are cancelled: :meth:`take` answers them so and
+        hands them to nobody (a reference queued before a stop must not move the arm
+        after it)."""
         raw = self.control.read()
         if raw is None:  # a write under way for 1000 reads: look again next cycle
             return False
-        (n,) = CONTROL.unpack(raw)
+        n, written = CONTROL.unpack(raw)
         if n != self._stops_seen:
             self._stops_seen = n
+            self._cancel_below = max(self._cancel_below, written)
             return True
         return False
 
@@ -107,17 +120,25 @@ class MailboxServer:
         their verdicts (a request taken is a request answered); a record that does not
         decode is answered at once and skipped."""
         out: list[WireRequest] = []
-        while len(out) < min(limit, self.verdicts.free) and (raw := self.requests.pop()) is not None:
+        while len(out) < min(limit, self.verdicts.free):
+            at = self.requests.next  # its position in the ring (the ring's, not the service's, count)
+            raw = self.requests.pop()
+            if raw is None:
+                break
             seq, code, n, *values = REQUEST.unpack(raw)
             if code >= len(KINDS) or n > MAX_VALUES:
                 self.answer(seq, False, f"request {seq}: kind code {code}, {n} values; not a request")
                 continue
+            if at < self._cancel_below:
+                self.cancelled += 1
+                self.answer(seq, False, f"{KINDS[code]}: cancelled by a stop sent after it")
+                continue
             out.append(WireRequest(seq, KINDS[code], tuple(values[:n])))
         return out
 
-    def answer(self, seq: int, ok: bool, message: str = "") -> bool:
+    def answer(self, seq: int, ok: bool, message: str = "", cycle: int = 0) -> bool:
         raw = _cut_utf8(message, MESSAGE_BYTES)
-        if not self.verdicts.push_packed(VERDICT, seq, int(ok), len(raw), raw):
+        if not self.verdicts.push_packed(VERDICT, seq, int(ok), len(raw), cycle, raw):
             self.verdicts_unsent += 1
             return False
         return True
@@ -149,7 +170,7 @@ class MailboxClient:
         client.control.repair()
         raw = client.control.read()
         if raw is not None:
-            (client.stops_sent,) = CONTROL.unpack(raw)
+            client.stops_sent, _ = CONTROL.unpack(raw)
         return client
 
     def stale(self) -> bool:
@@ -180,15 +201,16 @@ class MailboxClient:
         return seq
 
     def stop(self) -> None:
-        """Ask for a stop: seen by the loop at its next cycle boundary, ahead of any request."""
+        """Ask for a stop: seen by the loop at its next cycle boundary, ahead of any request;
+        every request submitted before it is cancelled."""
         self.stops_sent += 1
-        self.control.write_packed(CONTROL, self.stops_sent)
+        self.control.write_packed(CONTROL, self.stops_sent, self.requests.written)
 
     def collect(self) -> list[WireVerdict]:
         out = []
         while (raw := self.verdicts.pop()) is not None:
-            seq, ok, n, msg = VERDICT.unpack(raw)
-            out.append(WireVerdict(seq, bool(ok), msg[:n].decode("utf-8")))
+            seq, ok, n, cycle, msg = VERDICT.unpack(raw)
+            out.append(WireVerdict(seq, bool(ok), msg[:n].decode("utf-8"), cycle))
         return out
 
     def close(self) -> None:

@@ -1,9 +1,11 @@
 """Zenoh sessions for the daemon and its clients: loopback by default, multicast scouting
 always off, explicit endpoints.
 
-* :class:`CommandServer` — queryables ``hpfc/cmd/<name>`` on the daemon; each query is
-  answered by :func:`hpfc_hil.service.commands.handle` (validation happens there; the loop is
-  never made to wait: accepted requests are queued for the next cycle boundary);
+* :class:`CommandServer` — queryables ``hpfc/cmd/<name>``; each query is answered by a
+  *target*: :class:`hpfc_hil.service.commands.InProcessTarget` (a loop in this process:
+  tests, tools) or :class:`hpfc_hil.service.service_process.MailboxTarget` (the daemon's
+  service process, through shared memory). Validation happens there; the loop is never
+  made to wait: accepted requests are queued for the next cycle boundary;
 * telemetry samples on ``hpfc/telemetry`` (binary, :mod:`hpfc_hil.service.telemetry`), status
   JSON on ``hpfc/status`` at 10 Hz;
 * :func:`command` — the client side: zero replies is an error, never a silent success.
@@ -20,7 +22,6 @@ from pathlib import Path
 import zenoh
 
 from hpfc_hil.config import default_config_dir
-from hpfc_hil.service import commands
 
 log = logging.getLogger(__name__)
 
@@ -54,8 +55,10 @@ def session_config(
 
 
 class CommandServer:
-    def __init__(self, session: zenoh.Session, loop):
-        self.loop = loop
+    """``target``: ``handle(name, payload) -> dict`` (never raises) and ``status() -> dict``."""
+
+    def __init__(self, session: zenoh.Session, target):
+        self.target = target
         self.session = session
         self._queryable = session.declare_queryable(f"{CMD_PREFIX}/*", self._on_query)
         self._status_pub = session.declare_publisher(STATUS_KEY)
@@ -68,7 +71,7 @@ class CommandServer:
         try:
             name = str(query.key_expr).rsplit("/", 1)[-1]
             payload = query.payload.to_bytes() if query.payload is not None else None
-            reply = commands.handle(self.loop, name, payload)
+            reply = self.target.handle(name, payload)
         except Exception as e:  # handle() does not raise; reading the query might
             log.exception("query on %s", query.key_expr)
             reply = {"ok": False, "error": f"internal error reading the query ({type(e).__name__})"}
@@ -82,7 +85,7 @@ class CommandServer:
 
     def _status_loop(self) -> None:
         while not self._stop.wait(0.1):
-            self._status_pub.put(json.dumps(commands.status(self.loop)))
+            self._status_pub.put(json.dumps(self.target.status()))
 
     def start(self) -> CommandServer:
         self._status_thread.start()

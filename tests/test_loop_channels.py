@@ -1,0 +1,155 @@
+"""The two processes' hand-off, both ends in this process: the loop's end
+(:class:`~hpfc_hil.service.loop_channels.LoopChannels`, called at the cycle boundary of a
+supervised lockstep loop against the emulated arm) and the service's end
+(:class:`~hpfc_hil.service.service_process.MailboxTarget`) over the same POSIX
+shared-memory segments the daemon's two processes use. Verdicts on supervisor states,
+cycle counts, verdict texts and samples."""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import pytest
+from bus_helpers import buses, supervised_lockstep
+
+from hpfc_hil.service import commands
+from hpfc_hil.service.loop_channels import LoopChannels
+from hpfc_hil.service.service_process import MailboxTarget
+from hpfc_hil.service.shm_mailbox import MailboxClient
+from hpfc_hil.service.shm_ring import ShmRing
+from hpfc_hil.service.status_block import StatusReader
+from hpfc_hil.service.telemetry import decode
+from hpfc_hil.supervisor import Mode
+
+
+@pytest.fixture
+def wired(robot, ctrl_cfg, tmp_path):
+    """(loop, channels, target): the loop's boundary and telemetry wired to the channels,
+    the service's end attached."""
+    with buses(2) as (mbus, ebus):
+        loop, _sup, _emu = supervised_lockstep(robot, ctrl_cfg, mbus, ebus, fault_dir=tmp_path)
+        channels = LoopChannels(f"hpfc-test-{os.getpid()}-{id(loop)}", loop.controller)
+        loop.boundary = channels.boundary
+        loop.telemetry = channels.telemetry
+        names = channels.names
+        target = MailboxTarget(
+            MailboxClient.attach(names.mailbox),
+            StatusReader(names.status),
+            ShmRing.attach(names.telemetry, start="newest"),
+            loop.controller.name,
+            True,
+        )
+        try:
+            yield loop, channels, target
+        finally:
+            for seg in (target.mailbox, target.reader, target.telemetry):
+                seg.close()
+            channels.close()
+            loop.close()
+
+
+def _step(loop, channels, n: int = 1) -> None:
+    for _ in range(n):
+        loop.step()
+        channels.after_cycle(loop)
+
+
+def _ask(loop, channels, target, name: str, payload: str = "", cycles: int = 100) -> dict:
+    """``name`` through the service's end on a thread while the loop runs its cycles, as
+    the two processes do; the reply."""
+    out: list[dict] = []
+    t = threading.Thread(target=lambda: out.append(target.handle(name, payload)))
+    t.start()
+    for _ in range(cycles):
+        _step(loop, channels)
+        if out:
+            break
+    t.join(timeout=10)
+    assert out, f"no reply to {name} within {cycles} cycles"
+    return out[0]
+
+
+def test_a_request_is_answered_with_the_cycle_it_was_accepted_at_and_applied_then(wired):
+    loop, channels, target = wired
+    _step(loop, channels, 5)
+    r = _ask(loop, channels, target, "position")
+    assert r["ok"] is True
+    # accepted at the boundary of cycle r["cycle"] + 1, applied by that very cycle
+    assert r["cycle"] >= 5 and loop.supervisor.mode == Mode.POSITION
+    st = target.status()
+    assert st["mode"] == "position" and st["cycles"] == loop.stats.cycles
+
+
+def test_refusals_name_what_was_wrong_and_change_nothing(wired):
+    loop, channels, target = wired
+    _step(loop, channels)
+    r = _ask(loop, channels, target, "force_on", '{"fx": 2.0}')
+    assert r == {"ok": False, "error": r["error"]} and "settled position" in r["error"]
+    assert target.handle("ref", '{"x": 0.9, "y": 0, "phi": 0}')["ok"] is False  # the service's check
+    assert loop.supervisor.mode == Mode.IDLE and loop.supervisor.queued == 0
+
+
+def test_a_stop_overtakes_the_requests_queued_before_it_and_they_are_cancelled(wired):
+    loop, channels, target = wired
+    _step(loop, channels)
+    client = target.mailbox
+    queued = [client.submit("position"), client.submit("joint", (0.1, 0.2, 0.3))]
+    assert target.handle("stop", "")["ok"] is True  # never waits for a verdict
+    after = client.submit("force_off")  # sent after the stop: served as usual
+    _step(loop, channels)
+    assert loop.supervisor.mode == Mode.STOPPED
+    verdicts = {v.seq: v for v in client.collect()}
+    for seq in queued:
+        assert not verdicts[seq].ok and "cancelled by a stop sent after it" in verdicts[seq].message
+    assert after in verdicts and channels.mailbox.cancelled == 2
+    assert loop.supervisor.queued == 0
+
+
+def test_tref_is_designed_off_the_loop_and_swapped_in_at_a_boundary(wired):
+    loop, channels, target = wired
+    _step(loop, channels)
+    r = _ask(loop, channels, target, "tref", '{"t_ref": [1.2, 0.5, 0.7]}', cycles=10_000)
+    assert r == {"ok": True}
+    assert loop.controller.t_ref == (1.2, 0.5, 0.7)
+
+
+def test_the_loop_checks_again_what_the_service_sends(wired):
+    """A service process that skipped its checks (or was replaced by something else)
+    still cannot hand the supervisor a malformed request or the PFC an illegal T_ref."""
+    loop, channels, target = wired
+    _step(loop, channels)
+    client = target.mailbox
+    bad_count = client.submit("joint", (0.1,))
+    bad_tref = client.submit("tref", (100.0, 0.5, 0.5))
+    t_before = loop.controller.t_ref
+    verdicts: dict = {}
+    for _ in range(2000):
+        _step(loop, channels)
+        verdicts.update({v.seq: v for v in client.collect()})
+        if len(verdicts) == 2:
+            break
+    assert verdicts[bad_count].message == f"request {bad_count}: joint with 1 values"
+    assert "tref: t_ref[0] = 100 s; accepted:" in verdicts[bad_tref].message
+    assert not verdicts[bad_count].ok and not verdicts[bad_tref].ok
+    assert loop.controller.t_ref == t_before and loop.supervisor.mode == Mode.IDLE
+
+
+def test_status_through_shared_memory_is_the_in_process_status(wired):
+    loop, channels, target = wired
+    _step(loop, channels, 20)
+    ring, loop.telemetry = loop.telemetry, None  # the in-process status of the same loop
+    here = commands.status(loop)
+    loop.telemetry = ring
+    there = target.status()
+    for key in set(here) - {"telemetry"}:
+        assert there[key] == here[key], key
+    assert there["telemetry"]["queued"] == 20 and there["loop_pid"] == os.getpid()
+
+
+def test_every_cycle_s_sample_reaches_the_service_in_order(wired):
+    loop, channels, target = wired
+    _step(loop, channels, 300)
+    samples = [decode(r) for r in target.telemetry.drain()]
+    assert [s.cycle for s in samples] == list(range(1, 301))
+    assert target.telemetry.dropped == 0
