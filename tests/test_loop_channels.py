@@ -8,13 +8,15 @@ cycle counts, verdict texts and samples."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import threading
 
 import pytest
 from bus_helpers import buses, supervised_lockstep
 
 from hpfc_hil.service import commands
-from hpfc_hil.service.loop_channels import LoopChannels
+from hpfc_hil.service.loop_channels import LoopChannels, remove_stale_segments
 from hpfc_hil.service.service_process import MailboxTarget
 from hpfc_hil.service.shm_mailbox import MailboxClient
 from hpfc_hil.service.shm_ring import ShmRing
@@ -153,3 +155,15 @@ def test_every_cycle_s_sample_reaches_the_service_in_order(wired):
     samples = [decode(r) for r in target.telemetry.drain()]
     assert [s.cycle for s in samples] == list(range(1, 301))
     assert target.telemetry.dropped == 0
+
+
+def test_segments_of_loop_processes_that_ended_are_removed_and_no_others(tmp_path):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait(timeout=30)
+    kinds = ("telemetry", "status", "req", "verdict", "control")
+    stale = [tmp_path / f"hpfc-{dead.pid}-12-{k}" for k in kinds]
+    kept = [tmp_path / f"hpfc-{os.getpid()}-12-status", tmp_path / f"hpfc-{dead.pid}-12-x", tmp_path / "x"]
+    for p in stale + kept:
+        p.write_bytes(b"")
+    assert sorted(remove_stale_segments(tmp_path)) == sorted(p.name for p in stale)
+    assert all(p.exists() for p in kept) and not any(p.exists() for p in stale)

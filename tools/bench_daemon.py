@@ -35,6 +35,7 @@ layout on the same machine in the same session), everything else from this one.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -99,8 +100,12 @@ def _percentiles(a_us: np.ndarray) -> dict[str, float]:
 
 
 def _busy(n: int, seconds: float) -> list[subprocess.Popen]:
+    """``n`` busy shells, each the leader of a group of its own (killed as a group: a
+    SIGKILL to ``timeout`` alone would leave its shell running)."""
     return [
-        subprocess.Popen(["timeout", str(int(seconds) + 120), "sh", "-c", "while :; do :; done"])
+        subprocess.Popen(
+            ["timeout", str(int(seconds) + 120), "sh", "-c", "while :; do :; done"], start_new_session=True
+        )
         for _ in range(n)
     ]
 
@@ -164,7 +169,8 @@ def run_one(policy: str, seconds: float, workdir: Path, load: int = 0, root: Pat
         session.close()
     finally:
         for b in busy:
-            b.kill()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(b.pid, signal.SIGKILL)
             b.wait(timeout=10)
         daemon.send_signal(signal.SIGTERM)
         daemon.wait(timeout=30)

@@ -31,7 +31,8 @@ Exit codes (also in ``hpfc --help``):
 | code | meaning |
 |---|---|
 | 0 | stopped by SIGTERM/SIGINT or ``--seconds``; drives disabled |
-| 3 | configuration: a config value, the Zenoh config file, the fault directory not writable |
+| 3 | configuration: a config value, the Zenoh config file, the fault directory not writable, |
+|   | no shared memory (/dev/shm) for the channels to the service process |
 | 5 | bus or bring-up: no such CAN interface, nobody on the bus, a drive refused (in fault) |
 | 6 | Zenoh: the session cannot open (port taken, endpoint refused) |
 | 7 | internal error after the drives were enabled: they were disabled before the exit |
@@ -45,7 +46,6 @@ Settings come from ``config/service.yaml`` (:class:`hpfc_hil.config.service.Serv
 from __future__ import annotations
 
 import logging
-import os
 import signal
 import threading
 import time
@@ -67,7 +67,7 @@ from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference
 from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, apply_realtime
 from hpfc_hil.service.fault_dumps import FaultDirError, check_writable
-from hpfc_hil.service.loop_channels import LoopChannels
+from hpfc_hil.service.loop_channels import LoopChannels, remove_stale_segments, segment_prefix
 from hpfc_hil.service.recovery import recover
 from hpfc_hil.service.sd_notify import Notifier
 from hpfc_hil.service.service_spawner import ServiceProcess, ServiceStartError
@@ -159,7 +159,12 @@ def run_daemon(
         return EXIT_CONFIG
     zenoh_file = (opts.config_dir or default_config_dir()) / svc.zenoh_config
     controller = make_controller(svc.controller, robot, ctrl_cfg, svc.gain_set)
-    channels = LoopChannels(f"hpfc-{os.getpid()}-{time.monotonic_ns() % 10**9}", controller)
+    remove_stale_segments()
+    try:
+        channels = LoopChannels(segment_prefix(), controller)
+    except OSError as e:
+        log.error("shared memory: the channels to the service process cannot be made: %s; nothing started", e)
+        return EXIT_CONFIG
     service = ServiceProcess(
         {
             "names": channels.names.as_dict(),

@@ -29,9 +29,14 @@ The loop process trusts nothing the service sends: the values are checked here a
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import re
 import threading
+import time
 from dataclasses import dataclass
+from pathlib import Path
 
 from hpfc_hil.service.commands import t_ref_of
 from hpfc_hil.service.recovery import needs_bus_recovery
@@ -81,6 +86,44 @@ class ChannelNames:
     @classmethod
     def from_dict(cls, d: dict[str, str]) -> ChannelNames:
         return cls(d["telemetry"], d["status"], MailboxNames(d["requests"], d["verdicts"], d["control"]))
+
+
+_SEGMENT = re.compile(r"^hpfc-(\d+)-\d+-(telemetry|status|req|verdict|control)$")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def remove_stale_segments(directory: Path = Path("/dev/shm")) -> list[str]:
+    """Remove the segments of loop processes that no longer exist (killed with SIGKILL,
+    their resource tracker with them); their names carry the pid. Returns the names."""
+    removed = []
+    try:
+        entries = list(directory.iterdir())
+    except OSError:
+        return removed
+    for path in entries:
+        m = _SEGMENT.match(path.name)
+        if m is None or _alive(int(m.group(1))):
+            continue
+        with contextlib.suppress(OSError):
+            path.unlink()
+            removed.append(path.name)
+    if removed:
+        log.info("removed %d shared-memory segments of ended loop processes: %s", len(removed), removed[:5])
+    return removed
+
+
+def segment_prefix() -> str:
+    """A prefix no other live loop process uses: this pid and a clock reading."""
+    return f"hpfc-{os.getpid()}-{time.monotonic_ns() % 10**9}"
 
 
 class _Designer:
