@@ -26,7 +26,7 @@ import can
 from drivers.bus_config import EMCY_BASE, HEARTBEAT_BASE, BusConfig
 from drivers.bus_open import OutgoingFrames
 from drivers.pdo import CELL_FROZEN, CELL_OVERLOAD, BusLayouts, encode_torques, layouts_for
-from hpfc_hil.kinematics import Vec3
+from hpfc_base.kinematics import Vec3
 
 
 @dataclass(frozen=True, slots=True)

@@ -8,8 +8,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from hpfc_hil.config import default_config_dir
-from hpfc_hil.config.schema import ConfigError, choice, load_yaml, number, text, vector
+from hpfc_base.paths import default_config_dir
+from hpfc_base.schema import ConfigError, choice, load_yaml, number, text, vector
 
 #: Frames of the CANopen predefined connection set, by function.
 TPDO1_BASE, RPDO1_BASE, SDO_TX_BASE, SDO_RX_BASE, HEARTBEAT_BASE, EMCY_BASE = (

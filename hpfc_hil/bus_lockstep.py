@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.arm_io import ArmIO, ArmReading
+from hpfc_base.kinematics import PlanarArm3, Vec3
 from hpfc_hil.control import Controller, References, RefMode
-from hpfc_hil.kinematics import PlanarArm3, Vec3
 from hpfc_hil.rt_loop import ControlLoop, LockstepClock
 from hpfc_hil.supervisor import CycleInput, Mode
 from hpfc_hil.trace import Phase, Trace, TraceRecorder, cycles, references_per_cycle

@@ -19,9 +19,9 @@ import threading
 import time
 from pathlib import Path
 
+from hpfc_base.schema import ENDPOINT_FORMS, NO_VALUE, Bounds, endpoint_problem, field_bounds, read_text
 from hpfc_hil.config import ConfigError, default_config_dir, load_controller, load_robot
 from hpfc_hil.config.controller import PfcConfig
-from hpfc_hil.config.schema import ENDPOINT_FORMS, NO_VALUE, Bounds, endpoint_problem, field_bounds, read_text
 from hpfc_hil.control import CONTROLLER_NAMES
 from hpfc_hil.demo import demo, demo_over_bus
 
@@ -122,7 +122,7 @@ def _finite(name: str):
 
 
 def _endpoint(name: str):
-    """argparse type: a Zenoh endpoint (:func:`~hpfc_hil.config.schema.endpoint_problem`)."""
+    """argparse type: a Zenoh endpoint (:func:`~hpfc_base.schema.endpoint_problem`)."""
 
     def parse(text: str) -> str:
         problem = endpoint_problem(text)
@@ -598,7 +598,7 @@ def service_config(args: argparse.Namespace):
     """service.yaml with the command line's overrides, checked as one config."""
     import dataclasses  # noqa: PLC0415
 
-    from hpfc_hil.config.schema import build  # noqa: PLC0415
+    from hpfc_base.schema import build  # noqa: PLC0415
     from hpfc_hil.config.service import ServiceConfig, load_service  # noqa: PLC0415
 
     base = load_service(args.config or (args.config_dir / "service.yaml" if args.config_dir else None))

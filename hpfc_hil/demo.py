@@ -12,9 +12,9 @@ import logging
 
 import numpy as np
 
+from hpfc_base.kinematics import PlanarArm3, Vec3
 from hpfc_hil.config import ControllerConfig, RobotConfig
 from hpfc_hil.control import Controller, Measurement, References, RefMode, make_controller
-from hpfc_hil.kinematics import PlanarArm3, Vec3
 from hpfc_hil.trace import Phase, Trace, TraceRecorder, cycles, references_per_cycle
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 

@@ -56,11 +56,11 @@ from collections import deque
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+from hpfc_base.kinematics import PlanarArm3, UnreachableError, Vec3
 from hpfc_hil.config import RobotConfig
 from hpfc_hil.config.service import SupervisorLimits
 from hpfc_hil.control import References, RefMode
 from hpfc_hil.control.saturation import saturate
-from hpfc_hil.kinematics import PlanarArm3, UnreachableError, Vec3
 
 log = logging.getLogger(__name__)
 

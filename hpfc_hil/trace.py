@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hpfc_base.kinematics import PlanarArm3
 from hpfc_hil.control.types import Command, Measurement, References
-from hpfc_hil.kinematics import PlanarArm3
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,7 @@ import can
 from drivers.bus_config import EMCY_BASE, HEARTBEAT_BASE, BusConfig
 from drivers.bus_open import OutgoingFrames
 from drivers.cia402 import CONSUMER_HEARTBEAT, PRODUCER_HEARTBEAT
-from hpfc_hil.kinematics import Vec3
+from hpfc_base.kinematics import Vec3
 from sim_bus.devices import EMCY_HEARTBEAT, EMCY_INJECTED, EMCY_RPDO_TIMEOUT, EmulatedDrive, EmulatedLoadCell
 from sim_bus.faults import FaultInjector, FaultPlan
 

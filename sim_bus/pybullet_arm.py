@@ -45,8 +45,8 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 
-from hpfc_hil.config import RobotConfig
-from hpfc_hil.kinematics import PlanarArm3, Vec3
+from hpfc_base.kinematics import PlanarArm3, Vec3
+from hpfc_base.robot import RobotConfig
 from sim_bus.flexible_joints import gear_damping, modal_frequencies, natural_frequencies, substeps_for
 from sim_bus.rigid_arm import reflected_inertia, rigid_body_mass_matrix
 

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hpfc_hil.config import RobotConfig
-from hpfc_hil.kinematics import PlanarArm3, Vec3
+from hpfc_base.kinematics import PlanarArm3, Vec3
+from hpfc_base.robot import RobotConfig
 
 
 @dataclass(frozen=True)

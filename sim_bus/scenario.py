@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from drivers.bus_config import BusConfig, load_bus
-from hpfc_hil.config.schema import ConfigError, choice, load_yaml, number, vector
+from hpfc_base.schema import ConfigError, choice, load_yaml, number, vector
 from sim_bus.faults import CellOffset, DriveFault, FaultPlan, NodeWindow, Window
 from sim_bus.pybullet_arm import Push
 

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 from drivers.bus_config import BusConfig
 from drivers.bus_open import open_bus
-from hpfc_hil.config import RobotConfig
-from hpfc_hil.kinematics import Vec3
+from hpfc_base.kinematics import Vec3
+from hpfc_base.robot import RobotConfig
 from sim_bus.emulator import ArmEmulator, EmulatorStats
 from sim_bus.faults import FaultPlan
 from sim_bus.pybullet_arm import PybulletArmPlant, PybulletOptions

@@ -20,8 +20,8 @@ from bus_helpers import bring_up, buses, emulator
 
 from drivers.arm_io import ArmIO
 from drivers.bus_config import BusConfig, load_bus
+from hpfc_base.schema import parse_yaml
 from hpfc_hil.config import ConfigError, ControllerConfig, RobotConfig, build, default_config_dir
-from hpfc_hil.config.schema import parse_yaml
 from hpfc_hil.config.service import ServiceConfig
 from hpfc_hil.control.pfc import design_pfc
 from hpfc_hil.demo import q0_reference

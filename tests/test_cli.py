@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from hpfc_base.schema import endpoint_problem, field_bounds
 from hpfc_hil.cli import (
     EXIT_BUS,
     EXIT_CODES,
@@ -27,7 +28,6 @@ from hpfc_hil.cli import (
 )
 from hpfc_hil.config import default_config_dir
 from hpfc_hil.config.controller import PfcConfig
-from hpfc_hil.config.schema import endpoint_problem, field_bounds
 
 
 def test_demo_prints_json_figures(capsys):

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from hpfc_base.schema import NO_VALUE, Bounds, field_bounds, parse_yaml, read_text
 from hpfc_hil.config import (
     ConfigError,
     ControllerConfig,
@@ -20,7 +21,6 @@ from hpfc_hil.config import (
     load_yaml,
 )
 from hpfc_hil.config.controller import PfcConfig
-from hpfc_hil.config.schema import NO_VALUE, Bounds, field_bounds, parse_yaml, read_text
 
 
 def raw(name: str) -> dict:

@@ -23,19 +23,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from hpfc_hil.config import (
-    ConfigError,
-    ControllerConfig,
-    RobotConfig,
-    build,
-    critical_damping,
-    default_config_dir,
-    load_controller,
-    load_robot,
-)
-from hpfc_hil.config.controller import IdobConfig
-from hpfc_hil.config.robot import JointLimitConfig, WorkspaceLimitConfig
-from hpfc_hil.config.schema import (
+from hpfc_base.robot import JointLimitConfig, WorkspaceLimitConfig
+from hpfc_base.schema import (
     ENDPOINT_FORMS,
     NO_VALUE,
     Bounds,
@@ -50,6 +39,17 @@ from hpfc_hil.config.schema import (
     text,
     vector,
 )
+from hpfc_hil.config import (
+    ConfigError,
+    ControllerConfig,
+    RobotConfig,
+    build,
+    critical_damping,
+    default_config_dir,
+    load_controller,
+    load_robot,
+)
+from hpfc_hil.config.controller import IdobConfig
 from hpfc_hil.config.service import ServiceConfig, SupervisorLimits, load_service
 
 

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 from scipy.signal import place_poles
 
+from hpfc_base.kinematics import PlanarArm3
 from hpfc_hil.config import DracGains, HpfcGains
 from hpfc_hil.control import (
     CONTROLLER_NAMES,
@@ -41,7 +42,6 @@ from hpfc_hil.control.idob import IdentityDisturbanceObserver, design_joint_obse
 from hpfc_hil.control.inverse_kinematics import LevenbergMarquardtIK, lm_step_numpy
 from hpfc_hil.control.pfc import JointPfc, design_pfc, forced_response
 from hpfc_hil.control.saturation import saturate
-from hpfc_hil.kinematics import PlanarArm3
 
 NAN, INF = math.nan, math.inf
 TS = 1e-3

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hpfc_base.kinematics import PlanarArm3
 from hpfc_hil.control.inverse_kinematics import LevenbergMarquardtIK, lm_step_numpy
-from hpfc_hil.kinematics import PlanarArm3
 
 ARM = PlanarArm3(0.2, 0.2, 0.2)
 W = (100.0, 100.0, 10.0)

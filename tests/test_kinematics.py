@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from hpfc_hil.kinematics import PlanarArm3, UnreachableError
+from hpfc_base.kinematics import PlanarArm3, UnreachableError
 
 ARM = PlanarArm3(0.2, 0.2, 0.2)
 angles = st.tuples(*[st.floats(-math.pi, math.pi, allow_nan=False)] * 3)

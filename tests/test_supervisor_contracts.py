@@ -697,7 +697,7 @@ def test_the_quick_stop_brakes_a_joint_exactly_at_settle_velocity(robot, ctrl_cf
 def _recovery_setup(robot):
     """A supervisor in POSITION; ``at(y)`` is one cycle with the tip at (0.1, y, 1.2), so it
     leaves the box along +y (y limit 0.40 m from robot.yaml; x = 0.61 is beyond the reach)."""
-    from hpfc_hil.kinematics import PlanarArm3  # noqa: PLC0415
+    from hpfc_base.kinematics import PlanarArm3  # noqa: PLC0415
     from hpfc_hil.supervisor import CycleInput, Request, Supervisor  # noqa: PLC0415
 
     arm = PlanarArm3.from_lengths(robot.links.lengths)
@@ -788,8 +788,8 @@ def test_a_request_accepted_after_a_fault_is_not_flushed_with_those_queued_befor
 
 
 def _cell_sup(robot, **limits):
+    from hpfc_base.kinematics import PlanarArm3  # noqa: PLC0415
     from hpfc_hil.config.service import SupervisorLimits  # noqa: PLC0415
-    from hpfc_hil.kinematics import PlanarArm3  # noqa: PLC0415
     from hpfc_hil.supervisor import CycleInput, Supervisor  # noqa: PLC0415
 
     arm = PlanarArm3.from_lengths(robot.links.lengths)
@@ -870,7 +870,7 @@ def test_tension_beyond_the_collision_force_is_a_collision(robot):
 
 def test_the_recovery_bound_holds_on_the_lower_side_of_the_box_too(robot):
     """The tip below y = -0.40 m (mirror of the +y case): the excess is lo - y there."""
-    from hpfc_hil.kinematics import PlanarArm3  # noqa: PLC0415
+    from hpfc_base.kinematics import PlanarArm3  # noqa: PLC0415
     from hpfc_hil.supervisor import CycleInput, Request, Supervisor  # noqa: PLC0415
 
     arm = PlanarArm3.from_lengths(robot.links.lengths)

@@ -10,7 +10,7 @@ checkout (source packages, ``tests/``, ``config/``, ``pyproject.toml``) whose
 the fast test files that exercise it run (``MODULES`` below). mutmut copies that work
 directory again into ``.mutation/<module>/mutants/`` and runs the tests there, with that
 directory first on ``sys.path``, so the tests import the mutated code and not the editable
-install (``hpfc_hil/config`` finds ``config/`` two levels up, which is why ``config`` is
+install (``hpfc_base/paths.py`` finds ``config/`` one level up, which is why ``config`` is
 copied too). The work directories are kept between runs: mutmut caches the verdicts and only
 re-tests mutants of functions that changed.
 
@@ -42,7 +42,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 WORK = ROOT / ".mutation"
-PACKAGES = ("hpfc_hil", "drivers", "sim_bus")
+PACKAGES = ("hpfc_base", "hpfc_hil", "drivers", "sim_bus")
 COPY = (*PACKAGES, "tests", "config")
 
 T = "tests/test_"
@@ -95,8 +95,8 @@ MODULES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
         (
             "hpfc_hil/config/__init__.py",
             "hpfc_hil/config/controller.py",
-            "hpfc_hil/config/robot.py",
-            "hpfc_hil/config/schema.py",
+            "hpfc_base/robot.py",
+            "hpfc_base/schema.py",
         ),
         _t("config_contracts", "config", "boundaries"),
     ),

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
+from hpfc_base.paths import default_config_dir
+from hpfc_base.robot import RobotConfig
+from hpfc_base.schema import ConfigError, build, load_yaml
 from hpfc_hil.config.controller import (
     ControllerConfig,
     DracGains,
@@ -15,17 +17,6 @@ from hpfc_hil.config.controller import (
     PfcConfig,
     critical_damping,
 )
-from hpfc_hil.config.robot import RobotConfig
-from hpfc_hil.config.schema import ConfigError, build, load_yaml
-
-#: ``config/`` at the top of the source checkout (the project installs editable).
-_REPO_CONFIG = Path(__file__).resolve().parents[2] / "config"
-
-
-def default_config_dir() -> Path:
-    """``$HPFC_CONFIG_DIR`` if set, else the checkout's ``config/``."""
-    env = os.environ.get("HPFC_CONFIG_DIR")
-    return Path(env) if env else _REPO_CONFIG
 
 
 def load_robot(path: str | Path | None = None) -> RobotConfig:

@@ -10,7 +10,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from hpfc_hil.config.schema import ConfigError, choice, number, vector
+from hpfc_base.schema import ConfigError, choice, number, vector
 
 
 @dataclass(frozen=True)

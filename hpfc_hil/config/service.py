@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hpfc_hil.config.schema import (
+from hpfc_base.schema import (
     ENDPOINT_FORMS,
     ConfigError,
     choice,

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 from typing import Protocol
 
+from hpfc_base.kinematics import PlanarArm3
 from hpfc_hil.config import ControllerConfig, RobotConfig
 from hpfc_hil.control.force_law import ForceLowPass, force_gain, implicit_x_reference
 from hpfc_hil.control.idob import IdentityDisturbanceObserver, ObserverEstimate
 from hpfc_hil.control.saturation import saturate
 from hpfc_hil.control.types import Command, ControlInternals, Measurement, References, Vec3
-from hpfc_hil.kinematics import PlanarArm3
 
 
 class Controller(Protocol):

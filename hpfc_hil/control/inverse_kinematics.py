@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from hpfc_base.kinematics import PlanarArm3
 from hpfc_hil.control.types import Vec3
-from hpfc_hil.kinematics import PlanarArm3
 
 
 class LevenbergMarquardtIK:

@@ -24,9 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hpfc_hil.config import default_config_dir
-from hpfc_hil.config.controller import PfcConfig
-from hpfc_hil.config.schema import (
+from hpfc_base.schema import (
     NO_VALUE,
     ConfigError,
     choice,
@@ -36,6 +34,8 @@ from hpfc_hil.config.schema import (
     text,
     vector,
 )
+from hpfc_hil.config import default_config_dir
+from hpfc_hil.config.controller import PfcConfig
 from sim_bus.plant_profiles import DEFAULT_PROFILE, PROFILES, describe, plant_options
 from sim_bus.pybullet_arm import PybulletOptions
 from sim_bus.scenario import PushCfg
@@ -156,7 +156,7 @@ def load_experiment(name_or_path: str | Path) -> ExperimentCfg:
     """``iv_b`` (a file in config/scenarios/) or a path to a YAML file.
 
     Raises :class:`ConfigError` for a name with no file (listing the names there), and
-    as :func:`~hpfc_hil.config.schema.load_yaml` for a file that cannot be read, is not
+    as :func:`~hpfc_base.schema.load_yaml` for a file that cannot be read, is not
     UTF-8 or YAML, or has a bad value.
     """
     p = Path(name_or_path)

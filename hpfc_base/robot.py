@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hpfc_hil.config.schema import ConfigError, number, vector
+from hpfc_base.schema import ConfigError, number, vector
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
 """Validated loading of YAML mappings into frozen dataclasses.
 
-Every config dataclass in :mod:`hpfc_hil.config` declares its constraints in field
-metadata (built with :func:`number`, :func:`vector`, :func:`choice`). :func:`build`
+Every config dataclass (:mod:`hpfc_base.robot`, ``hpfc_hil.config``,
+``drivers.bus_config``, the scenarios) declares its constraints in field metadata (built
+with :func:`number`, :func:`vector`, :func:`choice`). :func:`build`
 walks the dataclass fields, checks the incoming mapping and raises one
 :class:`ConfigError` at the first problem, naming
 
