@@ -84,7 +84,7 @@ def run_over_bus(
         controller,
         ScriptedSupervisor(phases, Ts),  # type: ignore[arg-type]  # the supervisor's interface
         LockstepClock(pump, read_timeout),
-        ring=2,  # nothing reads the fault ring of a scripted run
+        ring=0,  # a scripted run never faults: no fault ring
         period=Ts,
     )
 

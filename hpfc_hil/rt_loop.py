@@ -246,7 +246,8 @@ class ControlLoop:
         period: float | None = None,
     ):
         self.io, self.controller, self.supervisor, self.clock = io, controller, supervisor, clock
-        self.ring = FaultRing(ring)
+        #: the last ``ring`` cycles for a fault dump; None with ``ring=0`` (a scripted run: no faults)
+        self.ring = FaultRing(ring) if ring else None
         self.dumps = FaultDumpWriter(fault_dir, fault_dumps_keep) if fault_dir is not None else None
         self.stats = LoopStats()
         self._met = [True] * 100  #: the last 100 cycles: deadline met
@@ -386,20 +387,21 @@ class ControlLoop:
         self._met_count += met - self._met[i]
         self._met[i] = met
         s.last100_met = self._met_count
-        self.ring.record(
-            s.cycles,
-            sup.mode.value,
-            r.q,
-            it.dq_hat,
-            it.tau_d_hat,
-            it.q_ref,
-            it.X_ref,
-            tau,
-            refs.fx,
-            r.force,
-            latency,
-            compute,
-        )
+        if self.ring is not None:
+            self.ring.record(
+                s.cycles,
+                sup.mode.value,
+                r.q,
+                it.dq_hat,
+                it.tau_d_hat,
+                it.q_ref,
+                it.X_ref,
+                tau,
+                refs.fx,
+                r.force,
+                latency,
+                compute,
+            )
         if self.telemetry is not None:
             self.telemetry.push(
                 encode(
@@ -425,5 +427,5 @@ class ControlLoop:
             )
         if sup.mode == Mode.FAULT and mode_before != Mode.FAULT:
             log.error("fault at cycle %d: %s", s.cycles, sup.fault_reason)
-            if self.dumps is not None:  # a copy to the writer thread; the loop goes on
+            if self.dumps is not None and self.ring is not None:  # a copy to the writer thread
                 self.dumps.submit(Snapshot(s.cycles, sup.fault_reason, self.ring.snapshot(), now_utc()))

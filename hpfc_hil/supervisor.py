@@ -55,6 +55,7 @@ import threading
 from collections import deque
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import NamedTuple
 
 from hpfc_base.kinematics import PlanarArm3, UnreachableError, Vec3
 from hpfc_hil.config import RobotConfig
@@ -105,9 +106,10 @@ class Verdict:
     error: str = ""
 
 
-@dataclass(frozen=True)
-class CycleInput:
-    """What the loop measured this cycle, in SI units (from ``ArmReading`` and the IDOB)."""
+class CycleInput(NamedTuple):
+    """What the loop measured this cycle, in SI units (from ``ArmReading`` and the IDOB).
+    Immutable; a NamedTuple rather than a frozen dataclass because the loop makes one
+    every cycle (0.5 µs against 1.5 µs here)."""
 
     q: Vec3
     dq: Vec3
