@@ -7,10 +7,12 @@ cycle counts, verdict texts and samples."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 from bus_helpers import buses, supervised_lockstep
@@ -167,3 +169,94 @@ def test_segments_of_loop_processes_that_ended_are_removed_and_no_others(tmp_pat
         p.write_bytes(b"")
     assert sorted(remove_stale_segments(tmp_path)) == sorted(p.name for p in stale)
     assert all(p.exists() for p in kept) and not any(p.exists() for p in stale)
+
+
+def test_a_stop_does_not_wait_for_a_request_that_waits_for_its_verdict(wired):
+    """The service's request lock and its stop are separate: with the loop not running a
+    cycle (stalled), a ``position`` waits for its verdict on one thread while a ``stop``
+    on another returns at once; the next boundary cancels the position."""
+    loop, channels, target = wired
+    _step(loop, channels)
+    out: list[dict] = []
+    t = threading.Thread(target=lambda: out.append(target.handle("position", "")))
+    t.start()
+    deadline = time.monotonic() + 10
+    while target.mailbox.requests.written == 0 and time.monotonic() < deadline:
+        time.sleep(0.001)  # the position is in the ring, its thread waiting
+    r = target.handle("stop", "")
+    assert r["ok"] is True and r["confirmed"] is False and "not reported it" in r["note"]
+    assert not out  # the position is still waiting: the stop did not queue behind it
+    _step(loop, channels)
+    t.join(timeout=10)
+    assert out[0] == {"ok": False, "error": "position: cancelled by a stop sent after it"}
+    assert loop.supervisor.mode == Mode.STOPPED
+    assert target.status()["stops_seen"] == 1
+
+
+def test_a_tref_designed_while_a_stop_came_is_not_swapped_in(wired):
+    loop, channels, target = wired
+    _step(loop, channels)
+    client = target.mailbox
+    seq = client.submit("tref", (1.2, 0.5, 0.7))
+    _step(loop, channels)  # taken: the designer works on it
+    client.stop()
+    deadline = time.monotonic() + 10
+    while channels._designer.done is None and time.monotonic() < deadline:
+        time.sleep(0.001)
+    t_before = loop.controller.t_ref
+    _step(loop, channels)
+    (v,) = [v for v in client.collect() if v.seq == seq]
+    assert not v.ok and v.message == "tref: cancelled by a stop sent while it was designed"
+    assert loop.controller.t_ref == t_before and loop.supervisor.mode == Mode.STOPPED
+
+
+def test_status_text_fields_stay_valid_json_within_their_room():
+    from hpfc_hil.service.status_block import TEXT_BYTES, _encode_text  # noqa: PLC0415
+
+    files = [f"runs/faults/fault-20261217T000000.{i:06d}Z-cycle{i}.npz" for i in range(200)]
+    raw = _encode_text("x" * 5000, ["cause " * 100] * 20, "zero torque", files)
+    assert len(raw) <= TEXT_BYTES
+    d = json.loads(raw)
+    assert d["reaction"] == "zero torque" and d["fault"].startswith("xxx")
+    small = json.loads(_encode_text("reason", ["a"], "quick stop", files[:3]))
+    assert small == {"fault": "reason", "causes": ["a"], "reaction": "quick stop", "fault_files": files[:3]}
+
+
+def test_over_zenoh_a_stop_is_answered_while_an_earlier_request_of_the_same_client_waits(wired):
+    """Zenoh runs one connection's query callbacks one at a time; the command server
+    answers ``stop`` in the callback and hands waiting requests to its worker, so the
+    stop's reply does not queue behind a request that waits for its verdict."""
+    import zenoh  # noqa: PLC0415
+
+    from hpfc_hil.loopback import free_port  # noqa: PLC0415
+    from hpfc_hil.service.zenoh_io import CommandServer, command, session_config  # noqa: PLC0415
+
+    loop, channels, target = wired
+    _step(loop, channels)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    server_session = zenoh.open(session_config(listen=[endpoint]))
+    server = CommandServer(server_session, target).start()
+    client = zenoh.open(session_config(connect=[endpoint]))
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # the session is up once status answers
+            try:
+                command(client, "status", timeout=0.5)
+                break
+            except Exception:
+                time.sleep(0.1)
+        out: list[dict] = []
+        t = threading.Thread(target=lambda: out.append(command(client, "position", timeout=10)))
+        t.start()
+        while target.mailbox.requests.written == 0 and time.monotonic() < deadline:
+            time.sleep(0.001)
+        r = command(client, "stop", timeout=10)  # the same session as the waiting position
+        assert r["ok"] is True and not out
+        _step(loop, channels)
+        t.join(timeout=15)
+        assert out == [{"ok": False, "error": "position: cancelled by a stop sent after it"}]
+        assert loop.supervisor.mode == Mode.STOPPED
+    finally:
+        server.close()
+        client.close()
+        server_session.close()

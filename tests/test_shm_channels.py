@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import os
 import struct
+import time
 import sys
 import textwrap
 
@@ -367,14 +368,41 @@ def test_a_service_killed_while_asking_for_a_stop_is_replaced_and_stops_get_thro
     server, client = mailbox
     client.stop()
     assert server.stop_requested()
-    client.control._seq[0] += 1  # the service died in the middle of its next stop
-    assert not server.stop_requested()  # unreadable: nothing is acted on
+    queued = client.submit("position")
+    client._ctl[1] = client.requests.written  # died after the first store of its next stop
+    assert not server.stop_requested()  # no count stored: no stop, and nothing unreadable
     again = MailboxClient.attach(server.names)
     try:
+        assert again.stops_sent == 1
         again.stop()
-        assert server.stop_requested()
+        assert server.stop_requested() and server.stops_seen == 2
+        assert server.take() == []  # what was submitted before the stop is cancelled
+        (v,) = again.collect()
+        assert v.seq == queued and v.message == "position: cancelled by a stop sent after it"
     finally:
         again.close()
+
+
+def test_the_control_words_are_read_without_retries_whatever_the_status_lock_does(mailbox):
+    """A writer preempted inside a sequence-locked write would make every read retry; the
+    stop count is outside any lock: a stop is seen at once even while the block's sequence
+    reads "being written"."""
+    server, client = mailbox
+    client.control._seq[0] += 1  # odd: as if a write of the block were under way forever
+    client.stop()
+    assert server.stop_requested()
+    assert client.control.torn_retries == 0 and server.control.torn_retries == 0
+
+
+def test_a_request_taken_after_its_deadline_is_refused_not_applied(mailbox):
+    server, client = mailbox
+    late = client.submit("position", timeout=0.0)
+    ok = client.submit("force_off", timeout=60.0)
+    time.sleep(0.001)
+    assert [r.seq for r in server.take()] == [ok]
+    (v,) = client.collect()
+    assert v.seq == late and v.message == "position: expired before the loop could take it; not applied"
+    assert server.expired == 1
 
 
 def test_a_long_message_is_cut_at_a_character_boundary(mailbox):
@@ -394,7 +422,7 @@ def test_bad_requests_are_refused_at_either_end(mailbox):
         client.submit("stop")
     with pytest.raises(ValueError, match="7 values; accepted: at most 6"):
         client.submit("joint", (0.0,) * 7)
-    client.requests.push_packed(REQUEST, 99, 200, 0, *(0.0,) * 6)  # a record no client makes
+    client.requests.push_packed(REQUEST, 99, 0, 200, 0, *(0.0,) * 6)  # a record no client makes
     assert server.take() == []
     (v,) = client.collect()
     assert v.seq == 99 and not v.ok and "kind code 200" in v.message

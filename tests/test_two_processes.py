@@ -14,6 +14,7 @@ import os
 import signal
 import socket
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -54,6 +55,10 @@ def daemon(tmp_path, procs):
     finally:
         client.close()
         srv.close()
+
+
+def _environ(pid: int) -> list[bytes]:
+    return Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
 
 
 def _notifications(srv: socket.socket) -> list[str]:
@@ -113,6 +118,10 @@ def test_the_loop_process_dies_the_service_process_reports_it_and_the_watchdog_f
     st = _status(client)
     assert st is not None
     service_pid = st["service"]["pid"]
+    # only the loop's process can speak to systemd: the service process has no socket
+    env = _environ(service_pid)
+    assert not [v for v in env if v.startswith((b"NOTIFY_SOCKET=", b"WATCHDOG_USEC="))]
+    assert any(v.startswith(b"NOTIFY_SOCKET=") for v in _environ(d.pid))
     last: list[dict] = []
     sub = client.declare_subscriber(STATUS_KEY, lambda s: last.append(json.loads(s.payload.to_string())))
     try:
@@ -129,9 +138,23 @@ def test_the_loop_process_dies_the_service_process_reports_it_and_the_watchdog_f
     # the service process exits after saying so; nothing of the daemon is left running
     wait_until(lambda: not group_members(d.pid), 30, what="the daemon's process group to be gone")
     assert f"the loop process (pid {d.pid}) has ended" in d.stderr_text, d.log(tail=10)
-    assert service_pid not in group_members(d.pid)
     # systemd's watchdog: no WATCHDOG=1 after the loop's process died (it would act after
     # WATCHDOG_USEC); the service process never had the socket
     _notifications(srv)  # what was sent before the kill
     time.sleep(0.5)
     assert not any("WATCHDOG=1" in m for m in _notifications(srv))
+
+
+def test_a_service_process_asked_to_stop_is_not_started_again_and_the_loop_runs_on(daemon):
+    """Exit 0 means "asked to stop" (SIGTERM: systemd sends it to the whole unit as it
+    stops the daemon): the monitor must not start a new one while the drives are being
+    disabled. The loop is not affected."""
+    d, client, _srv = daemon
+    st = _status(client)
+    assert st is not None
+    pid = st["service"]["pid"]
+    os.kill(pid, signal.SIGTERM)
+    assert d.wait_for_line(f"service process {pid} stopped (exit code 0); not started again", 30), d.log(20)
+    time.sleep(2.0)  # longer than the monitor's first back-off (1 s)
+    assert _status(client) is None  # nobody serves commands now
+    assert d.running() and "started (generation 2)" not in d.stderr_text

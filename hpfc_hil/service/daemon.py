@@ -248,7 +248,12 @@ def _run_on_bus(
     log.debug("bring-up: %s", report)
     notifier = Notifier()
     stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
+
+    def on_signal(*_) -> None:
+        service.begin_close()  # the service process gets SIGTERM too (systemd, Ctrl-C): no restart
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     loop = None
     io = ArmIO(bus, bus_cfg)
     try:

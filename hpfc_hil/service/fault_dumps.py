@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hpfc_hil.service.sched_other import become_sched_other
+
 log = logging.getLogger(__name__)
 
 PATTERN = "fault-*-cycle*.npz"
@@ -73,6 +75,7 @@ class FaultDumpWriter:
         return self.directory / f"fault-{stamp}-cycle{snap.cycle}.npz"
 
     def _run(self) -> None:
+        become_sched_other()
         while True:
             snap = self._q.get()
             if snap is None:

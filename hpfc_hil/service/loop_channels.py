@@ -40,6 +40,7 @@ from pathlib import Path
 
 from hpfc_hil.service.commands import t_ref_of
 from hpfc_hil.service.recovery import needs_bus_recovery
+from hpfc_hil.service.sched_other import become_sched_other
 from hpfc_hil.service.shm_mailbox import MailboxNames, MailboxServer, WireRequest
 from hpfc_hil.service.shm_ring import ShmRing
 from hpfc_hil.service.status_block import StatusWriter
@@ -132,9 +133,10 @@ class _Designer:
 
     def __init__(self, controller):
         self.controller = controller
-        self._job: tuple[int, tuple[float, ...]] | None = None
-        #: (seq, designs or None, error) of the last finished job, until the loop takes it
-        self.done: tuple[int, object, str] | None = None
+        self._job: tuple[int, tuple[float, ...], int] | None = None
+        #: (seq, designs or None, error, stops seen at submit) of the last finished job,
+        #: until the loop takes it
+        self.done: tuple[int, object, str, int] | None = None
         self._wake = threading.Event()
         self._closed = False
         self._t = threading.Thread(target=self._run, name="pfc-designer", daemon=True)
@@ -144,28 +146,34 @@ class _Designer:
     def busy(self) -> bool:
         return self._job is not None or self.done is not None
 
-    def submit(self, seq: int, values: tuple[float, ...]) -> None:
-        self._job = (seq, values)
+    def submit(self, seq: int, values: tuple[float, ...], stops: int) -> None:
+        self._job = (seq, values, stops)
         self._wake.set()
 
     def _run(self) -> None:
+        become_sched_other()
         while not self._closed:
             self._wake.wait()
             self._wake.clear()
             job = self._job
             if job is None:
                 continue
-            seq, values = job
+            seq, values, stops = job
             ctl = self.controller
             try:
                 t = t_ref_of(ctl.name, hasattr(ctl, "design_t_ref"), {"t_ref": list(values)})
-                result: tuple[int, object, str] = (seq, ctl.design_t_ref(t), "")
+                result: tuple[int, object, str, int] = (seq, ctl.design_t_ref(t), "", stops)
             except ValueError as e:
                 msg = str(e)
-                result = (seq, None, msg if msg.startswith("tref:") else f"tref: {msg}")
+                result = (seq, None, msg if msg.startswith("tref:") else f"tref: {msg}", stops)
             except Exception as e:  # a bug of ours: the client still gets an answer
                 log.exception("tref design")
-                result = (seq, None, f"tref: internal error ({type(e).__name__}); see the daemon's log")
+                result = (
+                    seq,
+                    None,
+                    f"tref: internal error ({type(e).__name__}); see the daemon's log",
+                    stops,
+                )
             self.done = result
             self._job = None
 
@@ -210,13 +218,17 @@ class LoopChannels:
         done = self._designer.done
         if done is not None:
             self._designer.done = None
-            seq, designs, error = done
+            seq, designs, error, stops = done
+            if designs is not None and stops != mb.stops_seen:  # a stop came while it was designed
+                designs, error = None, "tref: cancelled by a stop sent while it was designed"
             if designs is not None:
                 loop.pending_pfc = designs  # swapped in by this very cycle
             mb.answer(seq, designs is not None, error, loop.stats.cycles)
         if mb.requests.available:
             for req in mb.take():
                 self._serve(loop, req)
+            if mb.stop_requested():  # a stop sent while they were taken: it clears what they queued
+                loop.supervisor.submit(Request("stop"))
 
     def _serve(self, loop, req: WireRequest) -> None:
         mb, k = self.mailbox, loop.stats.cycles
@@ -228,7 +240,7 @@ class LoopChannels:
             if self._designer.busy:
                 mb.answer(req.seq, False, "tref: the previous tref is still being designed; try again", k)
             else:
-                self._designer.submit(req.seq, req.values)
+                self._designer.submit(req.seq, req.values, mb.stops_seen)
         elif req.kind == "fault_reset" and needs_bus_recovery(loop):
             if self.recovery_seq is not None:
                 mb.answer(req.seq, False, "fault_reset: a bus recovery is already running", k)
@@ -239,7 +251,7 @@ class LoopChannels:
             mb.answer(req.seq, v.ok, v.error, k)
 
     def after_cycle(self, loop) -> None:
-        self.status.write(loop, self.telemetry.written)
+        self.status.write(loop, self.telemetry.written, self.mailbox.stops_seen)
 
     def finish_recovery(self, loop, result: dict) -> None:
         """The daemon ran the bus recovery of :attr:`recovery_seq`: post its verdict."""

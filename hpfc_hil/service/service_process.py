@@ -25,9 +25,15 @@ session refused; 8 the loop's process ended.
 from __future__ import annotations
 
 import contextlib
+import os
+
+# first, before the imports below take their time: only the loop thread is real-time,
+# whatever policy this process was started with (the loop process's thread that started it)
+with contextlib.suppress(OSError, AttributeError):
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
 import json
 import logging
-import os
 import signal
 import sys
 import threading
@@ -38,13 +44,15 @@ from hpfc_hil.service import commands
 from hpfc_hil.service.loop_channels import ChannelNames
 from hpfc_hil.service.shm_mailbox import MailboxClient
 from hpfc_hil.service.shm_ring import ShmLayoutError, ShmRing
-from hpfc_hil.service.status_block import StatusReader
+from hpfc_hil.service.status_block import STALE_AFTER, StatusReader
 
 log = logging.getLogger("hpfc_hil.service.service_process")  # __main__ when run with -m
 
 EXIT_OK, EXIT_SPEC, EXIT_ZENOH, EXIT_LOOP_GONE = 0, 3, 6, 8
-VERDICT_TIMEOUT = 2.0  #: s a request waits for the loop's verdict (the loop looks every ms)
+VERDICT_TIMEOUT = 2.0  #: s the loop has to take a request (it looks every ms); later: expired
+GRACE = 0.5  #: s more to collect a verdict posted right at the deadline
 RECOVERY_TIMEOUT = 30.0  #: s a fault_reset may wait (a bus recovery: bring-up again)
+STOP_CONFIRM = 0.05  #: s a stop's reply waits for the loop to report it has seen it
 
 
 def _err(msg: str) -> dict[str, Any]:
@@ -84,6 +92,8 @@ class MailboxTarget:
             "dropped": self.telemetry.dropped,
         }
         st["loop_pid"] = st.pop("_loop_pid", 0)
+        st["stops_seen"] = st.pop("_stops_seen", 0)
+        st["stale"] = st.get("status_age_s", 0.0) > STALE_AFTER
         st["service"] = dict(self.service_info, pid=os.getpid())
         if self.loop_gone:
             st["loop_alive"] = False
@@ -112,17 +122,38 @@ class MailboxTarget:
         if self.loop_gone:
             return _err(f"{name}: {self.loop_gone}")
         if kind == "stop":
-            with self._stop_lock:
-                self.mailbox.stop()
-            st = self.reader.read()
-            return {"ok": True, "cycle": st["cycles"] if st else 0}
-        timeout = RECOVERY_TIMEOUT if kind == "fault_reset" else VERDICT_TIMEOUT
+            return self._stop()
+        timeout = RECOVERY_TIMEOUT if kind == "fault_reset" else VERDICT_TIMEOUT + GRACE
         with self._request_lock:
             return self._request(name, kind, values, timeout)
 
+    def _stop(self) -> dict[str, Any]:
+        """The control word, then a short bounded wait for the loop to report the stop seen
+        (it acts at its next cycle boundary whether or not anyone waits)."""
+        before = self.reader.read()
+        cycle = before["cycles"] if before else 0  # the count when it was sent (as in-process)
+        with self._stop_lock:
+            self.mailbox.stop()
+            want = self.mailbox.stops_sent
+        end = time.monotonic() + STOP_CONFIRM
+        while True:
+            st = self.reader.read()
+            if st is not None and st["_stops_seen"] >= want:
+                # seen at the boundary of cycle seen_in_cycle, applied by it
+                return {"ok": True, "cycle": cycle, "confirmed": True, "seen_in_cycle": st["cycles"]}
+            if time.monotonic() >= end:
+                return {
+                    "ok": True,
+                    "cycle": cycle,
+                    "confirmed": False,
+                    "note": f"the loop has not reported it within {STOP_CONFIRM * 1e3:g} ms (stalled, or "
+                    "bringing the bus up); it acts on it at its next cycle boundary: look at status",
+                }
+            time.sleep(0.0005)
+
     def _request(self, name: str, kind: str, values: tuple[float, ...], timeout: float) -> dict[str, Any]:
         mb = self.mailbox
-        seq = mb.submit(kind, values)
+        seq = mb.submit(kind, values, timeout=VERDICT_TIMEOUT)
         if seq is None:
             return _err(f"{name}: the loop has {mb.requests.capacity} requests waiting; try again")
         deadline = time.monotonic() + timeout
@@ -137,10 +168,9 @@ class MailboxTarget:
             if self.loop_gone:
                 return _err(f"{name}: {self.loop_gone}")
             time.sleep(0.0005)
-        return _err(
-            f"{name}: the loop gave no verdict within {timeout:g} s (stalled?); "
-            "it may still take the request: look at status"
-        )
+        if kind == "fault_reset":
+            return _err(f"{name}: the bus recovery gave no verdict within {timeout:g} s; look at status")
+        return _err(f"{name}: the loop did not take it within {VERDICT_TIMEOUT:g} s (stalled?); not applied")
 
 
 class _TelemetryPump:
@@ -248,9 +278,6 @@ def serve(spec: dict[str, Any], ready) -> int:
 
 
 def main() -> int:
-    # the loop thread alone runs at SCHED_FIFO, whatever this process was started with
-    with contextlib.suppress(OSError, AttributeError):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     try:
         spec = json.loads(sys.stdin.read())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:

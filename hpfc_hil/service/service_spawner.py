@@ -11,7 +11,9 @@ start it again when it dies, stop it at the end.
   process and, if it ended while the daemon runs, logs it and starts a new one (1 s, then
   up to 10 s between attempts). The loop does not notice: it keeps its mode, its
   segments and its cycle count; the new process attaches to the same segments.
-* :meth:`ServiceProcess.close`: SIGTERM, then SIGKILL after ``timeout``.
+* :meth:`ServiceProcess.close`: SIGTERM, then SIGKILL after ``timeout``. A service
+  process that exits 0 was asked to stop (SIGTERM; systemd sends it to the whole unit
+  when it stops the daemon) and is not started again.
 
 The service process gets neither ``NOTIFY_SOCKET`` nor the watchdog variables: only the
 loop's process speaks to systemd.
@@ -28,6 +30,8 @@ import sys
 import threading
 import time
 from typing import Any
+
+from hpfc_hil.service.sched_other import become_sched_other
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +53,7 @@ class ServiceProcess:
         self.generation = 0  #: how many times it was started
         self.restarts = 0
         self._closing = threading.Event()
+        self._lock = threading.Lock()  # start() and close() on different threads
         self._monitor: threading.Thread | None = None
 
     @property
@@ -57,15 +62,18 @@ class ServiceProcess:
 
     def start(self) -> ServiceProcess:
         """Start it and wait for ``ready``; ServiceStartError if it ends or times out first."""
-        self.generation += 1
         env = {k: v for k, v in os.environ.items() if k not in _NO_INHERIT}
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "hpfc_hil.service.service_process"],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            env=env,
-        )
-        self.proc = proc
+        with self._lock:
+            if self._closing.is_set():
+                raise ServiceStartError("the daemon is stopping", None)
+            self.generation += 1
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "hpfc_hil.service.service_process"],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                env=env,
+            )
+            self.proc = proc
         assert proc.stdin is not None and proc.stdout is not None
         try:
             proc.stdin.write(json.dumps(dict(self.spec, generation=self.generation)).encode())
@@ -84,11 +92,18 @@ class ServiceProcess:
                     raise ServiceStartError(msg, None)
                 chunk = os.read(proc.stdout.fileno(), 64)
                 if not chunk:  # it ended before ready
-                    code = proc.wait(timeout=5)
+                    try:
+                        code = proc.wait(timeout=5)
+                    except subprocess.TimeoutExpired:  # closed its stdout, still running
+                        self._kill(proc)
+                        code = None
                     msg = f"the service process ended with exit code {code} before it was ready"
                     raise ServiceStartError(msg, code)
                 line += chunk
         proc.stdout.close()
+        if line.split(b"\n", 1)[0] != b"ready":
+            self._kill(proc)
+            raise ServiceStartError(f"the service process said {line[:80]!r} instead of ready", None)
         log.info("service process %d started (generation %d)", proc.pid, self.generation)
         return self
 
@@ -98,6 +113,7 @@ class ServiceProcess:
         return self
 
     def _watch(self) -> None:
+        become_sched_other()  # and so what it starts
         backoff = 1.0
         while not self._closing.is_set():
             proc = self.proc
@@ -105,6 +121,9 @@ class ServiceProcess:
                 return
             code = proc.wait()
             if self._closing.is_set():
+                return
+            if code == 0:  # it was asked to stop (SIGTERM: systemd stops the whole unit)
+                log.info("service process %d stopped (exit code 0); not started again", proc.pid)
                 return
             log.error(
                 "service process %d ended (exit code %s): commands and telemetry are down; "
@@ -118,8 +137,6 @@ class ServiceProcess:
                     self.start()
                     self.restarts += 1
                     backoff = 1.0
-                    if self._closing.is_set():  # close() came while it started
-                        self._kill(self.proc)  # type: ignore[arg-type]
                     break
                 except (ServiceStartError, OSError) as e:
                     backoff = min(10.0, backoff * 2)
@@ -135,9 +152,15 @@ class ServiceProcess:
                 proc.kill()
                 proc.wait(timeout=timeout)
 
+    def begin_close(self) -> None:
+        """No more restarts from now on (the daemon is stopping)."""
+        self._closing.set()
+
     def close(self, timeout: float = 3.0) -> None:
         self._closing.set()
-        if self.proc is not None:
-            self._kill(self.proc, timeout)
+        with self._lock:  # a start() under way has finished making its process
+            proc = self.proc
+        if proc is not None:
+            self._kill(proc, timeout)
         if self._monitor is not None:
             self._monitor.join(timeout=timeout + 1)

@@ -13,14 +13,20 @@ never waits behind anything.
   requests wait in their ring while the service is slow to collect; a verdict posted
   beyond that (``answer`` on its own) is counted in ``verdicts_unsent`` and the loop goes
   on: it never blocks.
-* Stop: a counter of its own in the status block's neighbour, the *control word*
-  (a one-record :class:`~hpfc_hil.service.shm_ring.ShmBlock`): the service increments it,
-  the loop compares it with the last value it acted on at every cycle boundary, before it
-  looks at the requests. So a stop reaches the loop within one cycle whatever is queued.
-  The word also carries how many requests the ring had been given when the stop was
-  sent: those still waiting are answered "cancelled" and never reach the supervisor (as
-  the supervisor's own stop clears its queue), so nothing queued before a stop moves the
-  arm after it.
+* Stop: a counter of its own, the *control words* (two u64 in a
+  :class:`~hpfc_hil.service.shm_ring.ShmBlock`, outside its sequence lock): the service
+  stores how many requests the ring had been given, then the incremented stop count;
+  the loop reads the count, then the other word, at every cycle boundary, before it
+  looks at the requests. Each word is one atomic store, so a service process that is
+  preempted or killed between them never leaves the loop a word it cannot read (with a
+  sequence lock it would retry a thousand times a cycle and miss the stop until the
+  writer ran again). So a stop reaches the loop within one cycle whatever is queued;
+  the requests still waiting that were submitted before it are answered "cancelled" and
+  never reach the supervisor (as the supervisor's own stop clears its queue), so nothing
+  queued before a stop moves the arm after it.
+* Deadlines: each request carries a CLOCK_MONOTONIC deadline (the service's wait for
+  its verdict); a request the loop takes after it is answered "expired" and not applied,
+  so a client told "no verdict in time" can rely on nothing having happened.
 
 Both ends are plain objects over the segments; :func:`create_mailbox` makes the segments
 (the loop's process owns them: they outlive a restarted service process, which attaches
@@ -38,10 +44,11 @@ from hpfc_hil.service.shm_ring import ShmBlock, ShmRing
 #: request kinds on the wire (index = code); "stop" travels as the control word, not here
 KINDS = ("position", "joint", "workspace", "force_on", "force_off", "fault_reset", "tref")
 MAX_VALUES = 6
-REQUEST = struct.Struct("<QBB6x6d")  # seq, kind code, number of values, values
+REQUEST = struct.Struct("<QQBB6x6d")  # seq, deadline [ns, CLOCK_MONOTONIC], kind code, count, values
 MESSAGE_BYTES = 1024  #: the longest verdict (a recovery that failed, naming four causes) is ~400
 VERDICT = struct.Struct(f"<QBxH4xQ{MESSAGE_BYTES}s")  # seq, ok, message length, cycle, message
 CONTROL = struct.Struct("<QQ")  # stops requested (a counter), requests written before the last
+_STOPS, _BEFORE = 0, 1  # the control words
 
 
 @dataclass(frozen=True)
@@ -49,6 +56,7 @@ class WireRequest:
     seq: int
     kind: str
     values: tuple[float, ...]
+    deadline_ns: int = 0  #: CLOCK_MONOTONIC; 0: none
 
 
 @dataclass(frozen=True)
@@ -93,27 +101,29 @@ class MailboxServer:
             for seg in made:
                 seg.close()
             raise
-        self.control.write_packed(CONTROL, 0, 0)
+        self._ctl = self.control.words(2)
         self._stops_seen = 0
         #: requests at ring positions below this were submitted before the last stop
         self._cancel_below = 0
         self.verdicts_unsent = 0
         self.cancelled = 0  #: requests answered "cancelled": a stop came after them
+        self.expired = 0  #: requests answered "expired": taken after their deadline
 
     def stop_requested(self) -> bool:
         """True once per stop the service has asked for since the last call. The requests
         it had submitted before the stop are cancelled: :meth:`take` answers them so and
         hands them to nobody (a reference queued before a stop must not move the arm
         after it)."""
-        raw = self.control.read()
-        if raw is None:  # a write under way for 1000 reads: look again next cycle
-            return False
-        n, written = CONTROL.unpack(raw)
+        n = int(self._ctl[_STOPS])  # the count first: the other word was stored before it
         if n != self._stops_seen:
             self._stops_seen = n
-            self._cancel_below = max(self._cancel_below, written)
+            self._cancel_below = max(self._cancel_below, int(self._ctl[_BEFORE]))
             return True
         return False
+
+    @property
+    def stops_seen(self) -> int:
+        return self._stops_seen
 
     def take(self, limit: int = 4) -> list[WireRequest]:
         """Up to ``limit`` requests, oldest first, and never more than there is room for
@@ -125,7 +135,7 @@ class MailboxServer:
             raw = self.requests.pop()
             if raw is None:
                 break
-            seq, code, n, *values = REQUEST.unpack(raw)
+            seq, deadline, code, n, *values = REQUEST.unpack(raw)
             if code >= len(KINDS) or n > MAX_VALUES:
                 self.answer(seq, False, f"request {seq}: kind code {code}, {n} values; not a request")
                 continue
@@ -133,7 +143,11 @@ class MailboxServer:
                 self.cancelled += 1
                 self.answer(seq, False, f"{KINDS[code]}: cancelled by a stop sent after it")
                 continue
-            out.append(WireRequest(seq, KINDS[code], tuple(values[:n])))
+            if deadline and time.monotonic_ns() > deadline:
+                self.expired += 1
+                self.answer(seq, False, f"{KINDS[code]}: expired before the loop could take it; not applied")
+                continue
+            out.append(WireRequest(seq, KINDS[code], tuple(values[:n]), deadline))
         return out
 
     def answer(self, seq: int, ok: bool, message: str = "", cycle: int = 0) -> bool:
@@ -144,6 +158,7 @@ class MailboxServer:
         return True
 
     def close(self) -> None:
+        self._ctl = None  # type: ignore[assignment]  # the view goes before the mapping
         for seg in (self.requests, self.verdicts, self.control):
             seg.close()
 
@@ -153,6 +168,7 @@ class MailboxClient:
 
     def __init__(self, requests: ShmRing, verdicts: ShmRing, control: ShmBlock):
         self.requests, self.verdicts, self.control = requests, verdicts, control
+        self._ctl = control.words(2)
         #: sequence numbers start at a base of this attach's own (the clock's low 32 bits
         #: above 24 free bits), so a verdict the loop posts late for a previous service
         #: process's request cannot be taken for one of this one's
@@ -164,13 +180,7 @@ class MailboxClient:
         client = cls(
             ShmRing.attach(names.requests), ShmRing.attach(names.verdicts), ShmBlock.attach(names.control)
         )
-        # a service killed mid-write left the stop word's sequence odd: close it (a count
-        # half written may read as a stop the loop has not seen: a spurious stop, the safe
-        # side), then continue the count
-        client.control.repair()
-        raw = client.control.read()
-        if raw is not None:
-            client.stops_sent, _ = CONTROL.unpack(raw)
+        client.stops_sent = int(client._ctl[_STOPS])  # continue the count
         return client
 
     def stale(self) -> bool:
@@ -187,15 +197,17 @@ class MailboxClient:
         finally:
             now.close()
 
-    def submit(self, kind: str, values: tuple[float, ...] = ()) -> int | None:
-        """The request's sequence number, or None if the mailbox is full (try again)."""
+    def submit(self, kind: str, values: tuple[float, ...] = (), timeout: float | None = None) -> int | None:
+        """The request's sequence number, or None if the mailbox is full (try again).
+        ``timeout`` [s]: the loop refuses the request ("expired") if it takes it later."""
         if kind not in KINDS:
             raise ValueError(f"kind = {kind!r}; accepted: {', '.join(KINDS)}")
         if len(values) > MAX_VALUES:
             raise ValueError(f"{len(values)} values; accepted: at most {MAX_VALUES}")
         seq = self._seq + 1
         padded = (*values, *(0.0,) * (MAX_VALUES - len(values)))
-        if not self.requests.push_packed(REQUEST, seq, KINDS.index(kind), len(values), *padded):
+        deadline = time.monotonic_ns() + round(timeout * 1e9) if timeout is not None else 0
+        if not self.requests.push_packed(REQUEST, seq, deadline, KINDS.index(kind), len(values), *padded):
             return None
         self._seq = seq
         return seq
@@ -204,7 +216,8 @@ class MailboxClient:
         """Ask for a stop: seen by the loop at its next cycle boundary, ahead of any request;
         every request submitted before it is cancelled."""
         self.stops_sent += 1
-        self.control.write_packed(CONTROL, self.stops_sent, self.requests.written)
+        self._ctl[_BEFORE] = self.requests.written  # first: the loop reads it after the count
+        self._ctl[_STOPS] = self.stops_sent
 
     def collect(self) -> list[WireVerdict]:
         out = []
@@ -214,6 +227,7 @@ class MailboxClient:
         return out
 
     def close(self) -> None:
+        self._ctl = None  # type: ignore[assignment]  # the view goes before the mapping
         for seg in (self.requests, self.verdicts, self.control):
             seg.close()
 

@@ -313,6 +313,14 @@ class ShmBlock(_Segment):
             self.torn_retries += 1
         return None
 
+    def words(self, n: int) -> np.ndarray:
+        """The payload as ``n`` little-endian u64 words, outside the sequence lock: each
+        word a single-copy-atomic store of its own (for a writer that must never leave
+        the block unreadable, e.g. one that can be preempted or killed mid-write)."""
+        if 8 * n > self.size:
+            raise ValueError(f"{n} words; accepted: at most {self.size // 8}")
+        return np.ndarray((n,), dtype="<u8", buffer=self._buf, offset=24)
+
     def repair(self) -> bool:
         """For a new writer: a write its predecessor did not finish (killed mid-write)
         left the sequence odd and every read failing; close it (the payload may be half

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import time
 from typing import Any
 
 from hpfc_hil.service.shm_ring import ShmBlock
@@ -22,9 +23,29 @@ from hpfc_hil.service.telemetry import MODES
 
 TEXT_BYTES = 3072
 #: mode, recovering, 2 pad; last100 u32; cycles, overruns, incomplete, missed, stalls,
-#: longest stall, dropped requests, telemetry written (u64); queued, dumps failed, pid (u32);
-#: text length u16, 2 pad; text
-STATUS = struct.Struct(f"<BB2xI8Q3IH2x{TEXT_BYTES}s")
+#: longest stall, dropped requests, telemetry written, stops seen, written at [ns,
+#: CLOCK_MONOTONIC] (u64); queued, dumps failed, pid (u32); text length u16, 2 pad; text
+STATUS = struct.Struct(f"<BB2xI10Q3IH2x{TEXT_BYTES}s")
+STALE_AFTER = 0.5  #: s without a new status: the loop is not completing cycles
+
+
+def _encode_text(fault: str, causes: list[str], reaction: str, files: list[str]) -> bytes:
+    """The text fields as JSON of at most TEXT_BYTES: shortened field by field (the
+    oldest files first, then the texts), never cut mid-JSON."""
+    for n_files, limit in ((len(files), None), (4, None), (1, 400), (0, 200)):
+        kept = files[len(files) - n_files :] if n_files else []
+        cut = (lambda t: t) if limit is None else (lambda t, n=limit: t if len(t) <= n else t[:n] + "…")
+        text = json.dumps(
+            {
+                "fault": cut(fault),
+                "causes": [cut(c) for c in causes[:8]],
+                "reaction": reaction,
+                "fault_files": kept,
+            }
+        ).encode()
+        if len(text) <= TEXT_BYTES:
+            return text
+    return json.dumps({"fault": fault[:100], "causes": [], "reaction": reaction, "fault_files": []}).encode()
 
 
 class StatusWriter:
@@ -40,31 +61,16 @@ class StatusWriter:
         sup = loop.supervisor
         dumps = loop.dumps
         files = dumps.files if dumps is not None else []
-        key = (sup.fault_reason, sup.causes, sup.reaction, len(files))
+        # the newest file too: once fault_dumps_keep files exist the count stays the same
+        key = (sup.fault_reason, sup.causes, sup.reaction, len(files), files[-1] if files else None)
         if key != self._key:
-            self._key = (sup.fault_reason, list(sup.causes), sup.reaction, len(files))
-            text = json.dumps(
-                {
-                    "fault": sup.fault_reason,
-                    "causes": list(sup.causes),
-                    "reaction": sup.reaction,
-                    "fault_files": [str(p) for p in files],
-                }
-            ).encode()
-            while len(text) > TEXT_BYTES and files:  # the oldest files first: the newest matter
-                files = files[1:]
-                text = json.dumps(
-                    {
-                        "fault": sup.fault_reason[:500],
-                        "causes": [c[:200] for c in sup.causes],
-                        "reaction": sup.reaction,
-                        "fault_files": [str(p) for p in files],
-                    }
-                ).encode()
-            self._text = text[:TEXT_BYTES]
+            self._key = (*key[:1], list(sup.causes), *key[2:])
+            self._text = _encode_text(
+                sup.fault_reason, list(sup.causes), sup.reaction, [str(p) for p in files]
+            )
         return self._text
 
-    def write(self, loop, telemetry_written: int) -> None:
+    def write(self, loop, telemetry_written: int, stops_seen: int = 0) -> None:
         s, sup = loop.stats, loop.supervisor
         text = self._text_of(loop)
         dumps = loop.dumps
@@ -81,6 +87,8 @@ class StatusWriter:
             s.max_missed,
             sup.dropped,
             telemetry_written,
+            stops_seen,
+            time.monotonic_ns(),
             sup.queued,
             dumps.failed if dumps is not None else 0,
             self._pid,
@@ -107,6 +115,8 @@ def decode_status(raw: bytes) -> dict[str, Any]:
         longest,
         dropped,
         written,
+        stops_seen,
+        written_ns,
         queued,
         dumps_failed,
         pid,
@@ -134,6 +144,8 @@ def decode_status(raw: bytes) -> dict[str, Any]:
         "fault_dumps_failed": dumps_failed,
         "_telemetry_written": written,
         "_loop_pid": pid,
+        "_stops_seen": stops_seen,
+        "status_age_s": max(0.0, (time.monotonic_ns() - written_ns) / 1e9),
     }
 
 

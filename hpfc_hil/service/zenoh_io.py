@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+import queue
 import re
 import threading
 from pathlib import Path
@@ -55,30 +56,65 @@ def session_config(
 
 
 class CommandServer:
-    """``target``: ``handle(name, payload) -> dict`` (never raises) and ``status() -> dict``."""
+    """``target``: ``handle(name, payload) -> dict`` (never raises) and ``status() -> dict``.
+
+    Zenoh runs the callbacks of one client connection one at a time, so a request that
+    waits for its verdict (up to seconds: a bus recovery) would hold every later query
+    of that client behind it — a ``stop`` too. So only ``stop`` and ``status`` are
+    answered in Zenoh's callback; every other command goes to a worker thread, in order,
+    and is answered from there (at most :data:`PENDING` waiting: beyond, "busy")."""
+
+    IMMEDIATE = frozenset({"stop", "status"})
+    PENDING = 64
 
     def __init__(self, session: zenoh.Session, target):
         self.target = target
         self.session = session
+        self._work: queue.Queue = queue.Queue(self.PENDING)
         self._queryable = session.declare_queryable(f"{CMD_PREFIX}/*", self._on_query)
         self._status_pub = session.declare_publisher(STATUS_KEY)
         self._telemetry_pub = session.declare_publisher(TELEMETRY_KEY)
         self._stop = threading.Event()
         self._status_thread = threading.Thread(target=self._status_loop, name="status", daemon=True)
+        self._worker = threading.Thread(target=self._work_loop, name="commands", daemon=True)
 
     def _on_query(self, query: zenoh.Query) -> None:
         """Every query gets one reply; nothing raised here reaches Zenoh's thread."""
         try:
             name = str(query.key_expr).rsplit("/", 1)[-1]
             payload = query.payload.to_bytes() if query.payload is not None else None
-            reply = self.target.handle(name, payload)
-        except Exception as e:  # handle() does not raise; reading the query might
+        except Exception as e:  # reading the query failed
             log.exception("query on %s", query.key_expr)
-            reply = {"ok": False, "error": f"internal error reading the query ({type(e).__name__})"}
+            self._reply(
+                query, {"ok": False, "error": f"internal error reading the query ({type(e).__name__})"}
+            )
+            return
+        if name in self.IMMEDIATE:
+            self._reply(query, self.target.handle(name, payload))
+            return
+        try:
+            self._work.put_nowait((query, name, payload))
+        except queue.Full:
+            self._reply(
+                query, {"ok": False, "error": f"{name}: {self.PENDING} commands are waiting; try again"}
+            )
+
+    def _work_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                query, name, payload = self._work.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            self._reply(query, self.target.handle(name, payload))
+
+    @staticmethod
+    def _reply(query: zenoh.Query, reply: dict) -> None:
         try:
             query.reply(query.key_expr, json.dumps(reply))
         except Exception:  # the client went away
             log.warning("reply to %s not sent", query.key_expr, exc_info=True)
+        finally:
+            query.drop()  # the reply is final: the client's get() ends here, not at garbage collection
 
     def publish_telemetry(self, data: bytes) -> None:
         self._telemetry_pub.put(data)
@@ -89,12 +125,14 @@ class CommandServer:
 
     def start(self) -> CommandServer:
         self._status_thread.start()
+        self._worker.start()
         return self
 
     def close(self) -> None:
         self._stop.set()
         self._status_thread.join(timeout=2)
         self._queryable.undeclare()
+        self._worker.join(timeout=5)  # it finishes the command in hand (bounded by its timeout)
 
 
 def command(session: zenoh.Session, name: str, payload: dict | None = None, timeout: float = 2.0) -> dict:
