@@ -2,7 +2,11 @@
 # `hpfc daemon --config config/service.yaml`; flags of `hpfc daemon` override single values.
 controller: proposed          # proposed | hpfc | drac
 gain_set: 2N                  # gains of the baselines: 2N | 5N (the paper's Table II)
-zenoh_listen: ["tcp/127.0.0.1:7447"]   # commands, telemetry, status; loopback by default
+# commands, telemetry, status. local: the daemon's Unix socket ($HPFC_RUNTIME_DIR, else
+# /run/hpfc, else $XDG_RUNTIME_DIR/hpfc, else /tmp/hpfc-UID; zenoh.sock), which only the
+# daemon's user can create. tcp/127.0.0.1:PORT: loopback, any local user. Anything else is
+# refused unless config/zenoh-lab.json5's mTLS and access control are in the Zenoh config.
+zenoh_listen: [local]
 zenoh_config: zenoh.json5     # relative to this file's directory; zenoh-lab.json5 for a lab network
 fault_dir: runs/faults        # ring of the last 500 cycles, one .npz per fault (checked writable at start)
 fault_dumps_keep: 20          # newest dumps kept there (fault-<UTC time>-cycle<N>.npz); older ones deleted

@@ -303,9 +303,9 @@ def field_bounds(cls: type, name: str) -> Bounds:
 
 #: the Zenoh endpoints accepted by the command line, in words (the ``accepted`` of errors)
 ENDPOINT_FORMS = (
-    "a Zenoh endpoint tcp/HOST:PORT, tls/HOST:PORT, quic/HOST:PORT or udp/HOST:PORT "
-    "(HOST a name, an IPv4 address or [IPv6]; PORT 1-65535), or unixsock-stream/PATH; "
-    "e.g. tcp/127.0.0.1:7447"
+    "local (the daemon's Unix socket), or a Zenoh endpoint tcp/HOST:PORT, tls/HOST:PORT, "
+    "quic/HOST:PORT or udp/HOST:PORT (HOST a name, an IPv4 address or [IPv6]; PORT 1-65535), "
+    "or unixsock-stream/PATH; e.g. tcp/127.0.0.1:7447"
 )
 _HOST_PORT_PROTOCOLS = ("tcp", "tls", "quic", "udp")
 _HOST_PORT = re.compile(
@@ -320,6 +320,8 @@ def endpoint_problem(text: str) -> str | None:
     ``PROTOCOL/ADDRESS[?metadata][#config]``: PROTOCOL is tcp, tls, quic or udp with
     ADDRESS ``HOST:PORT``, or unixsock-stream with a socket path.
     """
+    if text == "local":  # the daemon's Unix socket (hpfc_hil/service/endpoints.py)
+        return None
     protocol, slash, rest = text.partition("/")
     if not slash:
         return "is not of the form PROTOCOL/ADDRESS"

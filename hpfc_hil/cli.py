@@ -248,7 +248,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     dm.add_argument("--controller", choices=CONTROLLER_NAMES, default=None)
     dm.add_argument("--gain-set", choices=("2N", "5N"), default=None, help="baseline gains (hpfc, drac)")
-    dm.add_argument("--listen", default=None, help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447")
+    dm.add_argument(
+        "--listen",
+        default=None,
+        help="Zenoh endpoint to listen on: local (the Unix socket, the default) or e.g. tcp/127.0.0.1:7447; "
+        "off loopback only with mTLS and access control in the Zenoh config",
+    )
     dm.add_argument("--fifo-priority", type=int, default=None, help="SCHED_FIFO priority 1-99 (0: off)")
     dm.add_argument("--cpus", type=int, nargs="*", default=None, help="CPU affinity")
     dm.add_argument("--mlockall", action="store_true", default=None, help="lock the process's memory")
@@ -319,8 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
     db.add_argument(
         "--connect",
         type=_endpoint("--connect"),
-        default="tcp/127.0.0.1:7447",
-        help="the daemon's Zenoh endpoint",
+        default="local",
+        help="the daemon's Zenoh endpoint: local (its Unix socket, the default) or e.g. tcp/127.0.0.1:7447",
     )
     db.add_argument("--spawn", action="store_true", help="start the native Rerun viewer")
     db.add_argument("--viewer", default=None, help="a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
@@ -363,8 +368,8 @@ def _client_args(c: argparse.ArgumentParser, timeout: float = 2.0) -> None:
     c.add_argument(
         "--connect",
         type=_endpoint("--connect"),
-        default="tcp/127.0.0.1:7447",
-        help="the daemon's Zenoh endpoint, e.g. tcp/127.0.0.1:7447 (default)",
+        default="local",
+        help="the daemon's Zenoh endpoint: local (its Unix socket, the default) or e.g. tcp/127.0.0.1:7447",
     )
     c.add_argument("--json", action="store_true", help="print the reply as JSON")
     c.add_argument(
@@ -519,6 +524,15 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
     logging.getLogger("canopen").setLevel(logging.DEBUG if args.verbose else logging.WARNING)
+    if getattr(args, "connect", None) is not None:
+        from hpfc_hil.service import endpoints  # noqa: PLC0415
+
+        args.connect = endpoints.resolve([args.connect])[0]
+        try:
+            endpoints.check_for_client(args.connect)
+        except endpoints.EndpointError as e:
+            print(f"hpfc {args.command}: {e}", file=sys.stderr)
+            return EXIT_NO_DAEMON
     try:
         robot = load_robot(args.config_dir / "robot.yaml" if args.config_dir else None)
         cfg = load_controller(args.config_dir / "controller.yaml" if args.config_dir else None)

@@ -149,7 +149,8 @@ def test_timeout_on_and_inside_the_bounds_is_accepted(value):
 )
 def test_bad_connect_is_a_usage_error_naming_the_accepted_form(capsys, verb, value, problem):
     err = _usage_error(capsys, [*verb, "--connect", value])
-    assert f"--connect = '{value}' {problem}; accepted: a Zenoh endpoint tcp/HOST:PORT" in err
+    accepted = "accepted: local (the daemon's Unix socket), or a Zenoh endpoint tcp/HOST:PORT"
+    assert f"--connect = '{value}' {problem}; {accepted}" in err
     assert "unixsock-stream/PATH" in err and "PORT 1-65535" in err
 
 

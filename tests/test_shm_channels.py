@@ -9,9 +9,9 @@ from __future__ import annotations
 import itertools
 import os
 import struct
-import time
 import sys
 import textwrap
+import time
 
 import pytest
 from hypothesis import given

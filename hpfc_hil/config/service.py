@@ -94,7 +94,9 @@ class SupervisorLimits:
 class ServiceConfig:
     controller: str = choice(*CONTROLLERS, default="proposed")
     gain_set: str = choice("2N", "5N", default="2N", doc="gains of the baselines (hpfc, drac)")
-    zenoh_listen: tuple[str, ...] = vector(None, default=("tcp/127.0.0.1:7447",), doc="Zenoh endpoints")
+    zenoh_listen: tuple[str, ...] = vector(
+        None, default=("local",), doc="Zenoh endpoints; local: the daemon's Unix socket (the default)"
+    )
     zenoh_config: str = text(
         default="zenoh.json5", doc="Zenoh config file; relative: from the service file's directory"
     )

@@ -66,11 +66,13 @@ from hpfc_hil.config.service import ServiceConfig
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference
 from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, apply_realtime
+from hpfc_hil.service import endpoints
 from hpfc_hil.service.fault_dumps import FaultDirError, check_writable
 from hpfc_hil.service.loop_channels import LoopChannels, remove_stale_segments, segment_prefix
 from hpfc_hil.service.recovery import recover
 from hpfc_hil.service.sd_notify import Notifier
 from hpfc_hil.service.service_spawner import ServiceProcess, ServiceStartError
+from hpfc_hil.service.zenoh_io import error_text, session_config
 from hpfc_hil.supervisor import Supervisor
 
 log = logging.getLogger(__name__)
@@ -158,6 +160,23 @@ def run_daemon(
         log.error("config: %s; nothing was started", e)
         return EXIT_CONFIG
     zenoh_file = (opts.config_dir or default_config_dir()) / svc.zenoh_config
+    listen = endpoints.resolve(svc.zenoh_listen)
+    try:
+        problem = endpoints.exposure_problem(listen, session_config(listen=listen, path=zenoh_file))
+    except Exception as e:  # zenoh.ZError: the file is not a Zenoh config
+        log.error(
+            "zenoh: the session cannot open on %s: %s; no drive was touched", ", ".join(listen), error_text(e)
+        )
+        return EXIT_ZENOH
+    if problem:
+        log.error("config: zenoh_listen: %s; nothing was started", problem)
+        return EXIT_CONFIG
+    try:
+        for e in listen:
+            endpoints.prepare_for_daemon(e)
+    except endpoints.EndpointError as e:
+        log.error("zenoh: %s; no drive was touched", e)
+        return EXIT_ZENOH
     controller = make_controller(svc.controller, robot, ctrl_cfg, svc.gain_set)
     remove_stale_segments()
     try:
@@ -168,7 +187,7 @@ def run_daemon(
     service = ServiceProcess(
         {
             "names": channels.names.as_dict(),
-            "listen": list(svc.zenoh_listen),
+            "listen": listen,
             "zenoh_config": str(zenoh_file),
             "controller": controller.name,
             "has_pfc": hasattr(controller, "design_t_ref"),
@@ -278,7 +297,7 @@ def _run_on_bus(
             "daemon ready: %s controller, fault reaction %s, zenoh on %s (service process %s)",
             svc.controller,
             svc.supervisor.fault_reaction,
-            ", ".join(svc.zenoh_listen),
+            ", ".join(endpoints.resolve(svc.zenoh_listen)),
             service.pid,
         )
         wd_usec = notifier.watchdog_usec()

@@ -29,7 +29,6 @@ log = logging.getLogger(__name__)
 CMD_PREFIX = "hpfc/cmd"
 TELEMETRY_KEY = "hpfc/telemetry"
 STATUS_KEY = "hpfc/status"
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
 def error_text(e: Exception) -> str:
