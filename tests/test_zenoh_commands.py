@@ -3,6 +3,8 @@ explicit tcp/127.0.0.1 endpoints)."""
 
 from __future__ import annotations
 
+import logging
+
 import pytest
 import zenoh
 from bus_helpers import buses, supervised_lockstep
@@ -124,3 +126,18 @@ def test_bad_commands_are_rejected_with_reasons_and_change_nothing(daemon):
         assert r["ok"] is False and msg in r["error"], (name, body, r)
     loop.run(3)
     assert (loop.supervisor.mode, loop.supervisor.refs) == before
+
+
+def test_every_command_but_status_is_audited_with_its_verdict(daemon, caplog):
+    loop, _, client = daemon
+    with caplog.at_level(logging.INFO, logger="hpfc.audit"):
+        command(client, "status")
+        command(client, "force_on", {"fx": 2.0})  # refused: not settled
+        command(client, "position")
+        loop.run(1)
+        command(client, "stop")
+    lines = [r.getMessage() for r in caplog.records if r.name == "hpfc.audit"]
+    assert len(lines) == 3, lines  # status is not audited
+    assert lines[0].startswith("force_on from ") and "on hpfc/cmd/force_on: refused: force_on:" in lines[0]
+    assert lines[1].startswith("position from ") and lines[1].endswith("accepted (cycle 0)")
+    assert lines[2].startswith("stop from ") and lines[2].endswith("accepted (cycle 1)")

@@ -25,6 +25,7 @@ import zenoh
 from hpfc_hil.config import default_config_dir
 
 log = logging.getLogger(__name__)
+audit = logging.getLogger("hpfc.audit")  #: every command and its verdict
 
 CMD_PREFIX = "hpfc/cmd"
 TELEMETRY_KEY = "hpfc/telemetry"
@@ -89,7 +90,9 @@ class CommandServer:
             )
             return
         if name in self.IMMEDIATE:
-            self._reply(query, self.target.handle(name, payload))
+            reply = self.target.handle(name, payload)
+            self._audit(query, name, reply)
+            self._reply(query, reply)
             return
         try:
             self._work.put_nowait((query, name, payload))
@@ -104,7 +107,30 @@ class CommandServer:
                 query, name, payload = self._work.get(timeout=0.2)
             except queue.Empty:
                 continue
-            self._reply(query, self.target.handle(name, payload))
+            reply = self.target.handle(name, payload)
+            self._audit(query, name, reply)
+            self._reply(query, reply)
+
+    @staticmethod
+    def _audit(query: zenoh.Query, name: str, reply: dict) -> None:
+        """One line per command that can change something (not ``status``): who (the
+        client's Zenoh id where its query carries one; on the local socket every client
+        is of the daemon's user or its group), what, and the verdict."""
+        if name == "status":
+            return
+        who = "a client"
+        try:
+            info = query.source_info
+            if info is not None and info.source_id is not None:
+                who = f"zid {info.source_id.zid}"
+        except Exception:  # this Zenoh gives no source
+            pass
+        verdict = (
+            (f"accepted (cycle {reply['cycle']})" if reply.get("ok") and "cycle" in reply else "accepted")
+            if reply.get("ok")
+            else f"refused: {reply.get('error', '?')}"
+        )
+        audit.info("%s from %s on %s: %s", name, who, query.key_expr, verdict)
 
     @staticmethod
     def _reply(query: zenoh.Query, reply: dict) -> None:
