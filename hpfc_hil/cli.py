@@ -12,6 +12,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import textwrap
@@ -327,6 +328,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="local",
         help="the daemon's Zenoh endpoint: local (its Unix socket, the default) or e.g. tcp/127.0.0.1:7447",
     )
+    db.add_argument(
+        "--credentials",
+        type=Path,
+        default=None,
+        help="NAME.cred from `hpfc auth init` when the daemon has roles (default: $HPFC_CREDENTIALS)",
+    )
     db.add_argument("--spawn", action="store_true", help="start the native Rerun viewer")
     db.add_argument("--viewer", default=None, help="a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     db.add_argument("--serve-web", action="store_true", help="serve the web viewer on 127.0.0.1")
@@ -352,6 +359,17 @@ def build_parser() -> argparse.ArgumentParser:
         default=200.0,
         help="samples per second sent to viewers (default 200; 1000 = every cycle); --save keeps every cycle",
     )
+    au = sub.add_parser(
+        "auth",
+        help="roles on the command channel: `auth init DIR --operator NAME --observer NAME`",
+        description="Write DIR (0700): users.txt (the daemon's dictionary), roles.json and one NAME.cred "
+        "(0600) per user, with new random passwords. Point service.yaml's auth_dir at DIR; give "
+        "each NAME.cred to its user (--credentials FILE or $HPFC_CREDENTIALS).",
+    )
+    au.add_argument("action", choices=("init",), help="init: make the directory")
+    au.add_argument("dir", type=Path, help="the directory to write")
+    au.add_argument("--operator", nargs="*", default=[], help="users who may command the arm")
+    au.add_argument("--observer", nargs="*", default=[], help="users who may only read status and telemetry")
     c = sub.add_parser("watch", help="print the daemon's status twice a second")
     c.add_argument(
         "--seconds",
@@ -370,6 +388,12 @@ def _client_args(c: argparse.ArgumentParser, timeout: float = 2.0) -> None:
         type=_endpoint("--connect"),
         default="local",
         help="the daemon's Zenoh endpoint: local (its Unix socket, the default) or e.g. tcp/127.0.0.1:7447",
+    )
+    c.add_argument(
+        "--credentials",
+        type=Path,
+        default=None,
+        help="NAME.cred from `hpfc auth init` when the daemon has roles (default: $HPFC_CREDENTIALS)",
     )
     c.add_argument("--json", action="store_true", help="print the reply as JSON")
     c.add_argument(
@@ -392,7 +416,7 @@ def _client_zenoh_file() -> Path:
     return zfile
 
 
-def _open_session(verb: str, endpoint: str):
+def _open_session(verb: str, endpoint: str, user_password: tuple[str, str] | None = None):
     """A Zenoh client session to the daemon at ``endpoint`` (already checked by
     :func:`_endpoint`), with ``config/zenoh.json5`` as its base.
 
@@ -406,6 +430,10 @@ def _open_session(verb: str, endpoint: str):
     zfile = _client_zenoh_file()
     try:
         cfg = session_config(connect=[endpoint], path=zfile)
+        if user_password is not None:
+            from hpfc_hil.service.access import apply_client  # noqa: PLC0415
+
+            apply_client(cfg, *user_password)
     except zenoh.ZError as e:
         problem = f"is refused by Zenoh ({error_text(e)})"
         err = ConfigError(str(zfile), NO_VALUE, "a Zenoh JSON5 config file", problem)
@@ -443,7 +471,8 @@ def _client(args: argparse.Namespace, robot) -> int:
             print("hpfc force on: --fx is required (F_x^ref in N)", file=sys.stderr)
             return EXIT_USAGE
         name, payload = ("force_on", {"fx": args.fx}) if args.state == "on" else ("force_off", None)
-    session = _open_session(args.command, args.connect)
+    session = _open_session(args.command, args.connect, args.user_password)
+    user = args.user_password[0] if args.user_password else None
     latest: list[bytes] = []
     if args.command == "watch":
         from hpfc_hil.service.zenoh_io import TELEMETRY_KEY  # noqa: PLC0415
@@ -458,7 +487,7 @@ def _client(args: argparse.Namespace, robot) -> int:
         )
         while True:
             try:
-                reply = command(session, name, payload, timeout=args.timeout)
+                reply = command(session, name, payload, timeout=args.timeout, user=user)
             except zenoh.ZError as e:
                 print(f"hpfc {args.command}: Zenoh failed: {error_text(e)}", file=sys.stderr)
                 return EXIT_NO_DAEMON
@@ -516,6 +545,23 @@ def _nonnegative(name: str, hi: float):
     return _number(name, 0.0, hi, lo_open=False)
 
 
+def _auth(args: argparse.Namespace) -> int:
+    from hpfc_hil.service import access  # noqa: PLC0415
+
+    try:
+        made = access.init(args.dir, args.operator, args.observer)
+    except access.AccessError as e:
+        print(f"hpfc auth: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as e:
+        print(f"hpfc auth: cannot write {args.dir}: {e.strerror or e}", file=sys.stderr)
+        return EXIT_CONFIG
+    for path in made:
+        print(path)
+    print(f"set auth_dir: {args.dir.resolve()} in service.yaml; give each NAME.cred to its user")
+    return EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run ``hpfc`` with ``argv``; return the exit code (:data:`EXIT_CODES`). A usage
     error raises ``SystemExit(2)`` from argparse after printing its message."""
@@ -525,7 +571,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     logging.getLogger("canopen").setLevel(logging.DEBUG if args.verbose else logging.WARNING)
     if getattr(args, "connect", None) is not None:
-        from hpfc_hil.service import endpoints  # noqa: PLC0415
+        from hpfc_hil.service import access, endpoints  # noqa: PLC0415
 
         args.connect = endpoints.resolve([args.connect])[0]
         try:
@@ -533,6 +579,12 @@ def main(argv: list[str] | None = None) -> int:
         except endpoints.EndpointError as e:
             print(f"hpfc {args.command}: {e}", file=sys.stderr)
             return EXIT_NO_DAEMON
+        cred = getattr(args, "credentials", None) or os.environ.get("HPFC_CREDENTIALS")
+        try:
+            args.user_password = access.read_credentials(Path(cred)) if cred else None
+        except access.AccessError as e:
+            print(f"hpfc {args.command}: {e}", file=sys.stderr)
+            return EXIT_CONFIG
     try:
         robot = load_robot(args.config_dir / "robot.yaml" if args.config_dir else None)
         cfg = load_controller(args.config_dir / "controller.yaml" if args.config_dir else None)
@@ -583,6 +635,8 @@ def _run(args: argparse.Namespace, robot, cfg) -> int:
         return _client(args, robot)
     if args.command == "daemon":
         return _daemon(args, robot, cfg)
+    if args.command == "auth":
+        return _auth(args)
     if args.command == "dashboard":
         return _dashboard(args, robot)
     if args.command == "reproduce":
@@ -681,14 +735,14 @@ def _daemon(args: argparse.Namespace, robot, cfg) -> int:
     return run_daemon(robot, cfg, bus, opts)
 
 
-def _daemon_answers(endpoint: str, timeout: float = 2.0) -> bool:
+def _daemon_answers(endpoint: str, timeout: float = 2.0, user_password=None) -> bool:
     """Whether a daemon answers ``status`` at ``endpoint``; :class:`_ExitError` as
     :func:`_open_session`."""
     from hpfc_hil.service.zenoh_io import NoDaemonError, command  # noqa: PLC0415
 
-    session = _open_session("dashboard", endpoint)
+    session = _open_session("dashboard", endpoint, user_password)
     try:
-        command(session, "status", timeout=timeout)
+        command(session, "status", timeout=timeout, user=user_password[0] if user_password else None)
         return True
     except NoDaemonError:
         return False
@@ -726,7 +780,7 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
         print("hpfc dashboard: --spawn and --serve-web each start a viewer; choose one", file=sys.stderr)
         return EXIT_USAGE
     _client_zenoh_file()  # run_live opens its own session on it
-    if not args.wait and not _daemon_answers(args.connect):
+    if not args.wait and not _daemon_answers(args.connect, user_password=args.user_password):
         print(
             f"hpfc dashboard: no daemon answered on {args.connect} (start `hpfc daemon`, "
             "or pass --wait to wait for it)",
@@ -738,6 +792,7 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
 
     opts = LiveOptions(
         connect=args.connect,
+        credentials=args.user_password,
         spawn=args.spawn,
         viewer=args.viewer,
         serve_web=(args.grpc_port, args.web_port) if args.serve_web else None,

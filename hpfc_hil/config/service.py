@@ -100,6 +100,11 @@ class ServiceConfig:
     zenoh_config: str = text(
         default="zenoh.json5", doc="Zenoh config file; relative: from the service file's directory"
     )
+    auth_dir: str = text(
+        default="",
+        doc="roles on the command channel (hpfc auth init DIR); relative: from the service file's "
+        "directory; empty: none (the local socket's directory decides who may connect)",
+    )
     fault_dir: str = text(default="runs/faults", doc="where the ring of the last cycles goes on a fault")
     fault_dumps_keep: int = number(ge=1, le=10_000, default=20, doc="newest fault dumps kept in fault_dir")
     realtime: RealtimeSettings = field(default_factory=RealtimeSettings)

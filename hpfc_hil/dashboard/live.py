@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class LiveOptions:
     connect: str = "tcp/127.0.0.1:7447"  #: the daemon's Zenoh endpoint
+    credentials: tuple[str, str] | None = None  #: (user, password) where the daemon has roles
     spawn: bool = False
     viewer: str | None = None  #: a running viewer/proxy, rerun+http://…/proxy
     serve_web: tuple[int, int] | None = None  #: (gRPC port, web port) on 127.0.0.1
@@ -45,7 +46,12 @@ def run_live(
     """Bridge until ``stop`` is set or ``opts.seconds`` have passed (or Ctrl-C);
     ``announce`` gets the web viewer's URL when one is served."""
     stop = stop or threading.Event()
-    session = zenoh.open(session_config(connect=[opts.connect]))
+    cfg = session_config(connect=[opts.connect])
+    if opts.credentials is not None:
+        from hpfc_hil.service.access import apply_client  # noqa: PLC0415
+
+        apply_client(cfg, *opts.credentials)
+    session = zenoh.open(cfg)
     raw = opts.record_raw.open("wb") if opts.record_raw else None
     bp = blueprint(opts.window)
     sink = open_sink(bp, spawn=opts.spawn, connect=opts.viewer, serve_web=opts.serve_web, save=opts.save)

@@ -66,7 +66,7 @@ from hpfc_hil.config.service import ServiceConfig
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference
 from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, apply_realtime
-from hpfc_hil.service import endpoints
+from hpfc_hil.service import access, endpoints
 from hpfc_hil.service.fault_dumps import FaultDirError, check_writable
 from hpfc_hil.service.loop_channels import LoopChannels, remove_stale_segments, segment_prefix
 from hpfc_hil.service.recovery import recover
@@ -177,6 +177,18 @@ def run_daemon(
     except endpoints.EndpointError as e:
         log.error("zenoh: %s; no drive was touched", e)
         return EXIT_ZENOH
+    auth_dir = (opts.config_dir or default_config_dir()) / svc.auth_dir if svc.auth_dir else None
+    if auth_dir is not None:
+        try:
+            roles = access.load_roles(auth_dir)
+        except access.AccessError as e:
+            log.error("config: auth_dir: %s; nothing was started", e)
+            return EXIT_CONFIG
+        log.info(
+            "roles: operators %s, observers %s",
+            ", ".join(roles.operators) or "none",
+            ", ".join(roles.observers) or "none",
+        )
     controller = make_controller(svc.controller, robot, ctrl_cfg, svc.gain_set)
     remove_stale_segments()
     try:
@@ -189,6 +201,7 @@ def run_daemon(
             "names": channels.names.as_dict(),
             "listen": listen,
             "zenoh_config": str(zenoh_file),
+            "auth_dir": str(auth_dir) if auth_dir is not None else "",
             "controller": controller.name,
             "has_pfc": hasattr(controller, "design_t_ref"),
             "log_level": logging.getLogger().getEffectiveLevel(),

@@ -38,9 +38,10 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
-from hpfc_hil.service import commands
+from hpfc_hil.service import access, commands
 from hpfc_hil.service.loop_channels import ChannelNames
 from hpfc_hil.service.shm_mailbox import MailboxClient
 from hpfc_hil.service.shm_ring import ShmLayoutError, ShmRing
@@ -232,8 +233,20 @@ def serve(spec: dict[str, Any], ready) -> int:
         {"generation": spec.get("generation", 0)},
     )
     listen = list(spec["listen"])
+    roles = None
     try:
-        session = zenoh.open(session_config(listen=listen, path=spec.get("zenoh_config")))
+        cfg = session_config(listen=listen, path=spec.get("zenoh_config"))
+        if spec.get("auth_dir"):
+            roles = access.load_roles(Path(spec["auth_dir"]))
+            access.apply_server(cfg, Path(spec["auth_dir"]), roles)
+    except access.AccessError as e:
+        log.error("service process: auth_dir: %s", e)
+        return EXIT_SPEC
+    except Exception as e:  # zenoh.ZError: the file is not a Zenoh config
+        log.error("zenoh: the config is refused: %s; no drive was touched", error_text(e))
+        return EXIT_ZENOH
+    try:
+        session = zenoh.open(cfg)
     except Exception as e:  # zenoh.ZError: port taken, endpoint refused, bad config file
         log.error(
             "zenoh: the session cannot open on %s: %s; no drive was touched", ", ".join(listen), error_text(e)
@@ -251,7 +264,7 @@ def serve(spec: dict[str, Any], ready) -> int:
             stop.wait(0.01)
         why = ""
         if not stop.is_set():
-            server = CommandServer(session, target).start()
+            server = CommandServer(session, target, access.queryable_keys(roles), roles).start()
             pump = _TelemetryPump(target, server.publish_telemetry).start()
             log.info("service process %d: serving hpfc/cmd/* on %s", os.getpid(), ", ".join(listen))
         while not stop.is_set():

@@ -23,6 +23,7 @@ from pathlib import Path
 import zenoh
 
 from hpfc_hil.config import default_config_dir
+from hpfc_hil.service.access import command_key, parse_key
 
 log = logging.getLogger(__name__)
 audit = logging.getLogger("hpfc.audit")  #: every command and its verdict
@@ -67,11 +68,16 @@ class CommandServer:
     IMMEDIATE = frozenset({"stop", "status"})
     PENDING = 64
 
-    def __init__(self, session: zenoh.Session, target):
+    def __init__(self, session: zenoh.Session, target, keys: list[str] | None = None, roles=None):
+        """``keys``: the queryables to declare (:func:`hpfc_hil.service.access.queryable_keys`;
+        default ``hpfc/cmd/*``); ``roles``: who is who, for the audit log."""
         self.target = target
         self.session = session
+        self.roles = roles
         self._work: queue.Queue = queue.Queue(self.PENDING)
-        self._queryable = session.declare_queryable(f"{CMD_PREFIX}/*", self._on_query)
+        self._queryables = [
+            session.declare_queryable(k, self._on_query) for k in (keys or [f"{CMD_PREFIX}/*"])
+        ]
         self._status_pub = session.declare_publisher(STATUS_KEY)
         self._telemetry_pub = session.declare_publisher(TELEMETRY_KEY)
         self._stop = threading.Event()
@@ -81,7 +87,7 @@ class CommandServer:
     def _on_query(self, query: zenoh.Query) -> None:
         """Every query gets one reply; nothing raised here reaches Zenoh's thread."""
         try:
-            name = str(query.key_expr).rsplit("/", 1)[-1]
+            name, _user = parse_key(str(query.key_expr))
             payload = query.payload.to_bytes() if query.payload is not None else None
         except Exception as e:  # reading the query failed
             log.exception("query on %s", query.key_expr)
@@ -111,18 +117,22 @@ class CommandServer:
             self._audit(query, name, reply)
             self._reply(query, reply)
 
-    @staticmethod
-    def _audit(query: zenoh.Query, name: str, reply: dict) -> None:
+    def _audit(self, query: zenoh.Query, name: str, reply: dict) -> None:
         """One line per command that can change something (not ``status``): who (the
         client's Zenoh id where its query carries one; on the local socket every client
         is of the daemon's user or its group), what, and the verdict."""
         if name == "status":
             return
-        who = "a client"
+        _name, user = parse_key(str(query.key_expr))
+        if user is not None:  # the ACL let only this user use keys ending in its name
+            role = self.roles.role_of(user) if self.roles is not None else None
+            who = f"{user} ({role or 'no role'})"
+        else:
+            who = "a client"
         try:
             info = query.source_info
             if info is not None and info.source_id is not None:
-                who = f"zid {info.source_id.zid}"
+                who += f", zid {info.source_id.zid}"
         except Exception:  # this Zenoh gives no source
             pass
         verdict = (
@@ -156,15 +166,28 @@ class CommandServer:
     def close(self) -> None:
         self._stop.set()
         self._status_thread.join(timeout=2)
-        self._queryable.undeclare()
+        for q in self._queryables:
+            q.undeclare()
         self._worker.join(timeout=5)  # it finishes the command in hand (bounded by its timeout)
 
 
-def command(session: zenoh.Session, name: str, payload: dict | None = None, timeout: float = 2.0) -> dict:
-    """Send one command; raise :class:`NoDaemonError` if nobody answers."""
+def command(
+    session: zenoh.Session,
+    name: str,
+    payload: dict | None = None,
+    timeout: float = 2.0,
+    user: str | None = None,
+) -> dict:
+    """Send one command (as ``user`` where the daemon has roles); raise
+    :class:`NoDaemonError` if nobody answers."""
     body = json.dumps(payload or {})
-    replies = list(session.get(f"{CMD_PREFIX}/{name}", payload=body, timeout=timeout))
+    key = command_key(name, user)
+    replies = list(session.get(key, payload=body, timeout=timeout))
     for r in replies:
         if r.ok is not None:
             return json.loads(r.ok.payload.to_string())
-    raise NoDaemonError(f"no daemon answered {CMD_PREFIX}/{name} within {timeout:g} s")
+    who = f"user {user!r}" if user else "this client (no credentials)"
+    raise NoDaemonError(
+        f"no daemon answered {key} within {timeout:g} s: no daemon there, or {who} is not authorised "
+        "for it (Zenoh drops a query its access control denies without a reply)"
+    )
