@@ -370,6 +370,15 @@ def build_parser() -> argparse.ArgumentParser:
     au.add_argument("dir", type=Path, help="the directory to write")
     au.add_argument("--operator", nargs="*", default=[], help="users who may command the arm")
     au.add_argument("--observer", nargs="*", default=[], help="users who may only read status and telemetry")
+    au.add_argument(
+        "--lab",
+        action="store_true",
+        help="the lab profile: a private CA, the daemon's certificate and one client certificate per user "
+        "(mTLS; identities are certificate names)",
+    )
+    au.add_argument(
+        "--host", nargs="*", default=[], help="--lab: names or addresses the daemon is reached at"
+    )
     c = sub.add_parser("watch", help="print the daemon's status twice a second")
     c.add_argument(
         "--seconds",
@@ -416,7 +425,7 @@ def _client_zenoh_file() -> Path:
     return zfile
 
 
-def _open_session(verb: str, endpoint: str, user_password: tuple[str, str] | None = None):
+def _open_session(verb: str, endpoint: str, user_password: tuple[str, str | dict] | None = None):
     """A Zenoh client session to the daemon at ``endpoint`` (already checked by
     :func:`_endpoint`), with ``config/zenoh.json5`` as its base.
 
@@ -549,7 +558,7 @@ def _auth(args: argparse.Namespace) -> int:
     from hpfc_hil.service import access  # noqa: PLC0415
 
     try:
-        made = access.init(args.dir, args.operator, args.observer)
+        made = access.init(args.dir, args.operator, args.observer, lab=args.lab, hosts=tuple(args.host))
     except access.AccessError as e:
         print(f"hpfc auth: {e}", file=sys.stderr)
         return EXIT_USAGE

@@ -24,7 +24,7 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class LiveOptions:
     connect: str = "tcp/127.0.0.1:7447"  #: the daemon's Zenoh endpoint
-    credentials: tuple[str, str] | None = None  #: (user, password) where the daemon has roles
+    credentials: tuple[str, str | dict] | None = None  #: (user, password or certificate) with roles
     spawn: bool = False
     viewer: str | None = None  #: a running viewer/proxy, rerun+http://…/proxy
     serve_web: tuple[int, int] | None = None  #: (gRPC port, web port) on 127.0.0.1

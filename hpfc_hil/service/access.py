@@ -42,10 +42,14 @@ class AccessError(ValueError):
     """An auth directory or credentials file that cannot be used; the text says why."""
 
 
+DAEMON_CN = "hpfc-daemon"  #: the daemon certificate's common name (lab profile)
+
+
 @dataclass(frozen=True)
 class Roles:
     operators: tuple[str, ...]
     observers: tuple[str, ...]
+    lab: bool = False  #: mTLS: identities are certificate common names, not usrpwd users
 
     def role_of(self, user: str) -> str | None:
         return "operator" if user in self.operators else "observer" if user in self.observers else None
@@ -64,8 +68,17 @@ def _write_private(path: Path, text: str) -> None:
     os.chmod(path, 0o600)
 
 
-def init(directory: Path, operators: list[str], observers: list[str]) -> list[Path]:
-    """Write the dictionary, the roles and one credentials file per user (new passwords)."""
+def init(
+    directory: Path,
+    operators: list[str],
+    observers: list[str],
+    lab: bool = False,
+    hosts: tuple[str, ...] = (),
+) -> list[Path]:
+    """Write the dictionary, the roles and one credentials file per user (new passwords).
+    ``lab``: also a private CA, the daemon's certificate (names localhost, 127.0.0.1 and
+    ``hosts``) and one client certificate per user (common name = the user's name), and
+    the credentials name the certificate instead of a password."""
     ops = [_check_name(n) for n in operators]
     obs = [_check_name(n) for n in observers]
     both = set(ops) & set(obs)
@@ -78,10 +91,25 @@ def init(directory: Path, operators: list[str], observers: list[str]) -> list[Pa
     passwords = {n: secrets.token_urlsafe(24) for n in ops + obs}
     made = [directory / "users.txt", directory / "roles.json"]
     _write_private(made[0], "".join(f"{n}:{pw}\n" for n, pw in passwords.items()))
-    _write_private(made[1], json.dumps({"operators": ops, "observers": obs}, indent=1) + "\n")
+    _write_private(made[1], json.dumps({"operators": ops, "observers": obs, "lab": lab}, indent=1) + "\n")
+    if lab:
+        from hpfc_hil.service.lab_certs import issue, make_ca  # noqa: PLC0415 - the lab profile only
+
+        made += make_ca(directory)
+        made += issue(directory, DAEMON_CN, server=True, hosts=hosts)
     for n, pw in passwords.items():
         path = directory / f"{n}.cred"
-        _write_private(path, json.dumps({"user": n, "password": pw}) + "\n")
+        cred: dict = {"user": n, "password": pw}
+        if lab:
+            cert, key = issue(directory, n, server=False)
+            made += [cert, key]
+            cred = {
+                "user": n,
+                "ca": str((directory / "ca.pem").resolve()),
+                "cert": str(cert.resolve()),
+                "key": str(key.resolve()),
+            }
+        _write_private(path, json.dumps(cred) + "\n")
         made.append(path)
     return made
 
@@ -90,7 +118,11 @@ def load_roles(directory: Path) -> Roles:
     path = directory / "roles.json"
     try:
         d = json.loads(path.read_text())
-        roles = Roles(tuple(map(_check_name, d["operators"])), tuple(map(_check_name, d["observers"])))
+        roles = Roles(
+            tuple(map(_check_name, d["operators"])),
+            tuple(map(_check_name, d["observers"])),
+            bool(d.get("lab")),
+        )
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise AccessError(f"{path}: {e}; accepted: what `hpfc auth init` writes") from None
     if not (directory / "users.txt").is_file():
@@ -98,11 +130,13 @@ def load_roles(directory: Path) -> Roles:
     return roles
 
 
-def read_credentials(path: Path) -> tuple[str, str]:
+def read_credentials(path: Path) -> tuple[str, str | dict]:
+    """(user, password) — or (user, {"ca", "cert", "key"}) for the lab profile."""
     try:
         st = path.stat()
         d = json.loads(path.read_text())
-        user, password = _check_name(d["user"]), str(d["password"])
+        user = _check_name(d["user"])
+        password = {k: str(d[k]) for k in ("ca", "cert", "key")} if "cert" in d else str(d["password"])
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise AccessError(f"credentials {path}: {e}; accepted: a NAME.cred from `hpfc auth init`") from None
     if st.st_mode & 0o077:
@@ -123,11 +157,23 @@ def _rule(rid: str, messages: list[str], keys: list[str]) -> dict:
 
 
 def apply_server(cfg, directory: Path, roles: Roles) -> None:
-    """usrpwd (the dictionary) and the ACL of the table above into the daemon's config."""
-    cfg.insert_json5(
-        "transport/auth/usrpwd",
-        json.dumps({"user": "hpfc-daemon", "password": "", "dictionary_file": str(directory / "users.txt")}),
-    )
+    """usrpwd (the dictionary) — or, for the lab profile, mTLS with the daemon's
+    certificate — and the ACL of the table above into the daemon's config."""
+    if roles.lab:
+        tls = {
+            "root_ca_certificate": str(directory / "ca.pem"),
+            "listen_certificate": str(directory / f"{DAEMON_CN}.pem"),
+            "listen_private_key": str(directory / f"{DAEMON_CN}.key"),
+            "enable_mtls": True,
+        }
+        cfg.insert_json5("transport/link/tls", json.dumps(tls))
+    else:
+        usrpwd = {
+            "user": DAEMON_CN,
+            "password": secrets.token_urlsafe(24),
+            "dictionary_file": str(directory / "users.txt"),
+        }
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
     rules, policies = [], []
     read = ["put", "declare_subscriber"]
     ask = ["query", "reply", "declare_queryable"]
@@ -136,7 +182,7 @@ def apply_server(cfg, directory: Path, roles: Roles) -> None:
     for user in (*roles.operators, *roles.observers):
         keys = [f"{CMD_PREFIX}/*/{user}"] if user in roles.operators else [f"{CMD_PREFIX}/status/{user}"]
         rules.append(_rule(f"cmd-{user}", ask, keys))
-        subjects.append({"id": f"user-{user}", "usernames": [user]})
+        subjects.append({"id": f"user-{user}", ("cert_common_names" if roles.lab else "usernames"): [user]})
         policies.append({"rules": ["read", f"cmd-{user}"], "subjects": [f"user-{user}"]})
     cfg.insert_json5(
         "access_control",
@@ -152,8 +198,20 @@ def apply_server(cfg, directory: Path, roles: Roles) -> None:
     )
 
 
-def apply_client(cfg, user: str, password: str) -> None:
-    cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
+def apply_client(cfg, user: str, password: str | dict) -> None:
+    """usrpwd, or (lab) mTLS with the user's certificate, verifying the daemon's against
+    the lab CA: a daemon with a certificate from another CA gets no connection."""
+    if isinstance(password, dict):
+        tls = {
+            "root_ca_certificate": password["ca"],
+            "connect_certificate": password["cert"],
+            "connect_private_key": password["key"],
+            "enable_mtls": True,
+            "verify_name_on_connect": True,
+        }
+        cfg.insert_json5("transport/link/tls", json.dumps(tls))
+    else:
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
 
 
 def queryable_keys(roles: Roles | None) -> list[str]:

@@ -161,8 +161,25 @@ def run_daemon(
         return EXIT_CONFIG
     zenoh_file = (opts.config_dir or default_config_dir()) / svc.zenoh_config
     listen = endpoints.resolve(svc.zenoh_listen)
+    auth_dir = (opts.config_dir or default_config_dir()) / svc.auth_dir if svc.auth_dir else None
+    roles = None
+    if auth_dir is not None:
+        try:
+            roles = access.load_roles(auth_dir)
+        except access.AccessError as e:
+            log.error("config: auth_dir: %s; nothing was started", e)
+            return EXIT_CONFIG
+        log.info(
+            "roles%s: operators %s, observers %s",
+            " (lab: mTLS, certificate names)" if roles.lab else " (usrpwd)",
+            ", ".join(roles.operators) or "none",
+            ", ".join(roles.observers) or "none",
+        )
     try:
-        problem = endpoints.exposure_problem(listen, session_config(listen=listen, path=zenoh_file))
+        cfg = session_config(listen=listen, path=zenoh_file)
+        if roles is not None:
+            access.apply_server(cfg, auth_dir, roles)  # type: ignore[arg-type]
+        problem = endpoints.exposure_problem(listen, cfg)
     except Exception as e:  # zenoh.ZError: the file is not a Zenoh config
         log.error(
             "zenoh: the session cannot open on %s: %s; no drive was touched", ", ".join(listen), error_text(e)
@@ -177,18 +194,6 @@ def run_daemon(
     except endpoints.EndpointError as e:
         log.error("zenoh: %s; no drive was touched", e)
         return EXIT_ZENOH
-    auth_dir = (opts.config_dir or default_config_dir()) / svc.auth_dir if svc.auth_dir else None
-    if auth_dir is not None:
-        try:
-            roles = access.load_roles(auth_dir)
-        except access.AccessError as e:
-            log.error("config: auth_dir: %s; nothing was started", e)
-            return EXIT_CONFIG
-        log.info(
-            "roles: operators %s, observers %s",
-            ", ".join(roles.operators) or "none",
-            ", ".join(roles.observers) or "none",
-        )
     controller = make_controller(svc.controller, robot, ctrl_cfg, svc.gain_set)
     remove_stale_segments()
     try:
