@@ -270,3 +270,18 @@ def test_rerun_is_never_imported_by_the_control_process():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert r.stdout.strip() == "False"
+
+
+def test_accepted_commands_become_text_log_lines(robot, tmp_path):
+    """The daemon publishes each accepted command on hpfc/audit; the dashboard logs it at
+    the loop time of its cycle. A malformed one is counted, not logged."""
+    with bridged(robot, tmp_path / "a.rrd") as (pub_session, bridge):
+        audit = _matched(pub_session, "hpfc/audit")
+        audit.put('{"command": "position", "from": "alice (operator)", "cycle": 2000}')
+        audit.put('{"command": "stop"}')  # no "from": rejected
+        wait_until(lambda: bridge.counters.audits_rejected >= 1, 30, what="the malformed audit message")
+        assert bridge.counters.audits == 1 and bridge.counters.rejected == 0
+        bridge.stop()
+    ev = read_back(tmp_path / "a.rrd")["/events"]
+    assert ev["text"] == ["position from alice (operator): accepted (cycle 2000)"]
+    assert ev["t"] == [pytest.approx(2.0)]

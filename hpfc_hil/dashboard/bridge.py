@@ -27,7 +27,7 @@ import zenoh
 
 from hpfc_hil.dashboard.columns import TelemetryLogger
 from hpfc_hil.service.telemetry import SAMPLE, decode_many
-from hpfc_hil.service.zenoh_io import STATUS_KEY, TELEMETRY_KEY
+from hpfc_hil.service.zenoh_io import AUDIT_KEY, STATUS_KEY, TELEMETRY_KEY
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +41,8 @@ class BridgeCounters:
     batches: int = 0
     #: status messages received (parsed or not)
     statuses: int = 0
+    audits: int = 0  #: accepted-command messages logged
+    audits_rejected: int = 0  #: audit messages that did not parse
     #: per sample sent, when asked (``keep_times``): cycle, arrival and hand-over [ns, CLOCK_MONOTONIC]
     times: list[np.ndarray] = field(default_factory=list)
 
@@ -66,6 +68,7 @@ class Bridge:
         self._subs = [
             session.declare_subscriber(TELEMETRY_KEY, self._on_sample),
             session.declare_subscriber(STATUS_KEY, self._on_status),
+            session.declare_subscriber(AUDIT_KEY, self._on_audit),
         ]
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -86,6 +89,20 @@ class Bridge:
             for lg in self.loggers:
                 lg.event(t, text, "ERROR")
         self._last_fault = fault
+
+    def _on_audit(self, sample: zenoh.Sample) -> None:
+        """An accepted command (the daemon's audit): one line of the text log."""
+        try:
+            a = json.loads(sample.payload.to_string())
+            cycle = int(a.get("cycle") or 0)
+            text = f"{a['command']} from {a['from']}: accepted" + (f" (cycle {cycle})" if cycle else "")
+        except (ValueError, KeyError, TypeError, AttributeError):
+            self.counters.audits_rejected += 1
+            return
+        self.counters.audits += 1
+        t = cycle * self.loggers[0].robot.sample_time
+        for lg in self.loggers:
+            lg.event(t, text, "INFO")
 
     def start(self) -> Bridge:
         self._thread.start()

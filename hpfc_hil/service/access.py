@@ -6,8 +6,8 @@ Zenoh's ``access_control`` with ``default_permission: deny``:
 
 | role | may query | may receive |
 |---|---|---|
-| operator | ``hpfc/cmd/<any command>/<own name>`` | ``hpfc/status``, ``hpfc/telemetry`` |
-| observer | ``hpfc/cmd/status/<own name>`` | ``hpfc/status``, ``hpfc/telemetry`` |
+| operator | ``hpfc/cmd/<any command>/<own name>`` | ``hpfc/status``, ``hpfc/telemetry``, ``hpfc/audit`` |
+| observer | ``hpfc/cmd/status/<own name>`` | ``hpfc/status``, ``hpfc/telemetry``, ``hpfc/audit`` |
 
 A client names itself in the key (``hpfc/cmd/force_on/alice``), and the ACL lets user
 ``alice`` use only keys ending in ``/alice``: so the daemon knows who sent each command
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 CMD_PREFIX = "hpfc/cmd"
-READ_KEYS = ("hpfc/status", "hpfc/telemetry")
+READ_KEYS = ("hpfc/status", "hpfc/telemetry", "hpfc/audit")
 _NAME = re.compile(r"^[a-z][a-z0-9_-]{0,31}$")
 
 

@@ -31,6 +31,7 @@ audit = logging.getLogger("hpfc.audit")  #: every command and its verdict
 CMD_PREFIX = "hpfc/cmd"
 TELEMETRY_KEY = "hpfc/telemetry"
 STATUS_KEY = "hpfc/status"
+AUDIT_KEY = "hpfc/audit"  #: accepted commands, JSON {command, from, cycle}: the dashboard's text log
 
 
 def error_text(e: Exception) -> str:
@@ -80,6 +81,7 @@ class CommandServer:
         ]
         self._status_pub = session.declare_publisher(STATUS_KEY)
         self._telemetry_pub = session.declare_publisher(TELEMETRY_KEY)
+        self._audit_pub = session.declare_publisher(AUDIT_KEY)
         self._stop = threading.Event()
         self._status_thread = threading.Thread(target=self._status_loop, name="status", daemon=True)
         self._worker = threading.Thread(target=self._work_loop, name="commands", daemon=True)
@@ -141,6 +143,11 @@ class CommandServer:
             else f"refused: {reply.get('error', '?')}"
         )
         audit.info("%s from %s on %s: %s", name, who, query.key_expr, verdict)
+        if reply.get("ok"):
+            try:
+                self._audit_pub.put(json.dumps({"command": name, "from": who, "cycle": reply.get("cycle")}))
+            except Exception:  # the session is closing
+                log.debug("audit not published", exc_info=True)
 
     @staticmethod
     def _reply(query: zenoh.Query, reply: dict) -> None:
