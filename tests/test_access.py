@@ -1,8 +1,7 @@
 """Who can reach the daemon (issue 14, first steps): the default channel is the daemon's
 Unix socket in a directory only its user can write; an impostor on that path stops the
 daemon before any drive is touched; listening off loopback without mTLS and access
-control is refused at start; the shipped systemd unit passes `systemd-analyze verify`
-and scores "OK" on `systemd-analyze security`.
+control is refused at start. (The unit's `systemd-analyze security`: tests/test_daemon.py.)
 
 Real processes (``hpfc daemon --sim``, the ``hpfc`` CLI), real Unix sockets; each
 process is killed with its group at the end (``procs``), every wait is bounded."""
@@ -11,8 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
-import shutil
 import socket
 import stat
 import subprocess
@@ -100,34 +97,3 @@ def test_listening_off_loopback_without_mtls_and_acl_is_refused_at_start(procs, 
     assert ("not encrypted" in err) == endpoint.startswith("tcp/")
     assert ("lacks mTLS" in err) == endpoint.startswith("tls/")
     assert "bring-up" not in err and "service process" not in err and "Traceback" not in err
-
-
-def _unit_here(tmp_path: Path) -> Path:
-    unit = (
-        (ROOT / "config" / "hpfc.service")
-        .read_text()
-        .replace("/opt/hpfc-hil/.venv/bin/hpfc", str(Path(sys.executable).parent / "hpfc"))
-        .replace("/opt/hpfc-hil", str(ROOT))
-    )
-    path = tmp_path / "hpfc.service"
-    path.write_text(unit)
-    return path
-
-
-@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
-def test_the_unit_is_hardened_and_scores_ok(tmp_path):
-    path = _unit_here(tmp_path)
-    text = path.read_text()
-    # the loop thread alone asks for FIFO: no process-wide policy in the unit
-    assert "CPUSchedulingPolicy" not in text and "User=hpfc" in text
-    assert "AmbientCapabilities=CAP_SYS_NICE CAP_IPC_LOCK" in text and "RuntimeDirectory=hpfc" in text
-    r = subprocess.run(
-        ["systemd-analyze", "security", "--offline=yes", str(path)],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    m = re.search(r"Overall exposure level for \S+: ([0-9.]+) (\w+)", r.stdout)
-    assert m is not None, r.stdout[-2000:] + r.stderr
-    print(f"systemd-analyze security: exposure {m[1]} {m[2]}")
-    assert float(m[1]) <= 3.0 and m[2] == "OK", r.stdout[-1500:]

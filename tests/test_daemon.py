@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import signal
 import socket
@@ -101,8 +102,7 @@ def test_daemon_notifies_and_stops_cleanly_on_sigterm(tmp_path, procs):
     print(f"SIGTERM to exit: {stop_s:.3f} s")  # reported; no wall-clock assertion
 
 
-@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
-def test_unit_file_passes_systemd_analyze_verify(tmp_path):
+def _unit_here(tmp_path: Path) -> Path:
     """The shipped unit, with its /opt/hpfc-hil prefix pointed at this checkout."""
     unit = (
         (ROOT / "config" / "hpfc.service")
@@ -112,6 +112,32 @@ def test_unit_file_passes_systemd_analyze_verify(tmp_path):
     )
     path = tmp_path / "hpfc.service"
     path.write_text(unit)
+    return path
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_unit_file_passes_systemd_analyze_verify(tmp_path):
+    path = _unit_here(tmp_path)
+    unit = path.read_text()
     r = subprocess.run(["systemd-analyze", "verify", str(path)], capture_output=True, text=True, check=False)
     assert r.returncode == 0, r.stderr
     assert "Type=notify" in unit and "WatchdogSec=" in unit and "LimitMEMLOCK=infinity" in unit
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_the_unit_is_hardened_and_scores_ok(tmp_path):
+    path = _unit_here(tmp_path)
+    text = path.read_text()
+    # the loop thread alone asks for FIFO: no process-wide policy in the unit
+    assert "CPUSchedulingPolicy" not in text and "User=hpfc" in text
+    assert "AmbientCapabilities=CAP_SYS_NICE CAP_IPC_LOCK" in text and "RuntimeDirectory=hpfc" in text
+    r = subprocess.run(
+        ["systemd-analyze", "security", "--offline=yes", str(path)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    m = re.search(r"Overall exposure level for \S+: ([0-9.]+) (\w+)", r.stdout)
+    assert m is not None, r.stdout[-2000:] + r.stderr
+    print(f"systemd-analyze security: exposure {m[1]} {m[2]}")
+    assert float(m[1]) <= 3.0 and m[2] == "OK", r.stdout[-1500:]

@@ -222,21 +222,30 @@ def run_daemon(
             log.error("the service process did not start: %s; no drive was touched", e)
             return EXIT_INTERNAL if code is None else code
         service.watch()
-        return _run_with_service(robot, ctrl_cfg, bus_cfg, opts, controller, channels, service)
+        return _run_with_service(
+            _Setup(robot, ctrl_cfg, bus_cfg, opts, controller, channels, service, listen)
+        )
     finally:
         service.close()
         channels.close()
 
 
-def _run_with_service(
-    robot: RobotConfig,
-    ctrl_cfg: ControllerConfig,
-    bus_cfg: BusConfig,
-    opts: DaemonOptions,
-    controller,
-    channels: LoopChannels,
-    service: ServiceProcess,
-) -> int:
+@dataclass(frozen=True)
+class _Setup:
+    """What the daemon has made before it opens the bus."""
+
+    robot: RobotConfig
+    ctrl_cfg: ControllerConfig
+    bus_cfg: BusConfig
+    opts: DaemonOptions
+    controller: object
+    channels: LoopChannels
+    service: ServiceProcess
+    listen: list[str]  #: the resolved endpoints
+
+
+def _run_with_service(setup: _Setup) -> int:
+    robot, ctrl_cfg, bus_cfg, opts = setup.robot, setup.ctrl_cfg, setup.bus_cfg, setup.opts
     sim: _Sim | None = None
     try:
         if opts.sim:
@@ -251,24 +260,16 @@ def _run_with_service(
             sim.close()
         return EXIT_BUS
     try:
-        return _run_on_bus(robot, ctrl_cfg, bus_cfg, opts, controller, channels, service, bus, sim)
+        return _run_on_bus(setup, bus, sim)
     finally:
         bus.shutdown()
         if sim is not None:
             sim.close()
 
 
-def _run_on_bus(
-    robot: RobotConfig,
-    ctrl_cfg: ControllerConfig,
-    bus_cfg: BusConfig,
-    opts: DaemonOptions,
-    controller,
-    channels: LoopChannels,
-    service: ServiceProcess,
-    bus: can.BusABC,
-    sim: _Sim | None,
-) -> int:
+def _run_on_bus(setup: _Setup, bus: can.BusABC, sim: _Sim | None) -> int:
+    robot, ctrl_cfg, bus_cfg, opts = setup.robot, setup.ctrl_cfg, setup.bus_cfg, setup.opts
+    controller, channels, service = setup.controller, setup.channels, setup.service
     svc = opts.service
     # SDO answers come within milliseconds on a real bus; 1 s leaves room for a loaded
     # controller PC, 5 s with --sim for a VM that freezes for a second or two (both
@@ -315,7 +316,7 @@ def _run_on_bus(
             "daemon ready: %s controller, fault reaction %s, zenoh on %s (service process %s)",
             svc.controller,
             svc.supervisor.fault_reaction,
-            ", ".join(endpoints.resolve(svc.zenoh_listen)),
+            ", ".join(setup.listen),
             service.pid,
         )
         wd_usec = notifier.watchdog_usec()
