@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from hpfc_base.kinematics import PlanarArm3
+from hpfc_base.kinematics import PlanarArm3, UnreachableError
 from hpfc_hil.control.inverse_kinematics import LevenbergMarquardtIK, lm_step_numpy
 
 ARM = PlanarArm3(0.2, 0.2, 0.2)
@@ -56,8 +56,12 @@ def test_plain_sugihara_lm_cannot_leave_the_exact_singularity():
 @settings(max_examples=15, deadline=None)
 def test_elbow_choice_is_respected(elbow, X):
     """Started on a branch (a pose near the solution on that branch), LM converges to the
-    closed-form solution of that branch."""
-    q_star = ARM.ik_closed_form(X, elbow)
+    closed-form solution of that branch. (The box of X holds a corner the arm cannot
+    reach, e.g. (0.5, -0.125, 0.5625): wrist 0.404 m out of 0.4; those are skipped.)"""
+    try:
+        q_star = ARM.ik_closed_form(X, elbow)
+    except UnreachableError:
+        assume(False)
     ik = make(step=0.05)
     ik.reset(tuple(v + 0.2 * (-1) ** i for i, v in enumerate(q_star)))
     for _ in range(5000):

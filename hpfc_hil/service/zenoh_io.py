@@ -115,9 +115,14 @@ class CommandServer:
                 query, name, payload = self._work.get(timeout=0.2)
             except queue.Empty:
                 continue
-            reply = self.target.handle(name, payload)
-            self._audit(query, name, reply)
-            self._reply(query, reply)
+            try:
+                reply = self.target.handle(name, payload)
+                self._audit(query, name, reply)
+                self._reply(query, reply, final=True)
+            except Exception:  # a bug of ours: the worker must go on serving
+                log.exception("command %s", name)
+            finally:
+                del query  # no reference kept until the next command
 
     def _audit(self, query: zenoh.Query, name: str, reply: dict) -> None:
         """One line per command that can change something (not ``status``): who (the
@@ -150,13 +155,20 @@ class CommandServer:
                 log.debug("audit not published", exc_info=True)
 
     @staticmethod
-    def _reply(query: zenoh.Query, reply: dict) -> None:
+    def _reply(query: zenoh.Query, reply: dict, final: bool = False) -> None:
+        """``final`` (the worker's replies, after Zenoh's callback has returned): finalise
+        the query now, so that the client's get() ends here and not when the object is
+        collected. In the callback Zenoh finalises it itself on return."""
         try:
             query.reply(query.key_expr, json.dumps(reply))
         except Exception:  # the client went away
             log.warning("reply to %s not sent", query.key_expr, exc_info=True)
         finally:
-            query.drop()  # the reply is final: the client's get() ends here, not at garbage collection
+            if final:
+                try:
+                    query.drop()
+                except Exception:
+                    log.debug("query %s already finalised", query.key_expr, exc_info=True)
 
     def publish_telemetry(self, data: bytes) -> None:
         self._telemetry_pub.put(data)
