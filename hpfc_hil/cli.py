@@ -301,7 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("fault-reset", "leave fault for idle once the cause is gone (bus faults: bring-up first)"),
     ):
         c = sub.add_parser(name, help=help_)
-        _client_args(c, timeout=10.0 if name == "fault-reset" else 2.0)
+        _client_args(c, timeout=30.0 if name == "fault-reset" else 5.0)
     c = sub.add_parser("ref", help="workspace reference X Y PHI, or --joint Q1 Q2 Q3")
     c.add_argument("values", type=_finite("ref value"), nargs=3, metavar="V")
     c.add_argument("--joint", action="store_true", help="the three values are joint angles [rad]")
@@ -390,7 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _client_args(c: argparse.ArgumentParser, timeout: float = 2.0) -> None:
+def _client_args(c: argparse.ArgumentParser, timeout: float = 5.0) -> None:
     """--connect, --json and --timeout of the client commands, each checked on parsing."""
     c.add_argument(
         "--connect",

@@ -33,7 +33,7 @@ in_private_netns = pytest.mark.skipif(
 START = 90  #: seconds a daemon may take to load PyBullet and bring the bus up on a loaded machine
 
 
-def _cli(*args: str, endpoint: str, timeout: float = 2.0) -> tuple[int, dict]:
+def _cli(*args: str, endpoint: str, timeout: float = 5.0) -> tuple[int, dict]:
     r = subprocess.run(
         [
             sys.executable,

@@ -50,7 +50,9 @@ from hpfc_hil.service.status_block import STALE_AFTER, StatusReader
 log = logging.getLogger("hpfc_hil.service.service_process")  # __main__ when run with -m
 
 EXIT_OK, EXIT_SPEC, EXIT_ZENOH, EXIT_LOOP_GONE = 0, 3, 6, 8
-VERDICT_TIMEOUT = 2.0  #: s the loop has to take a request (it looks every ms); later: expired
+#: s the loop has to take a request (it looks every ms; a loaded VM stalls it for seconds);
+#: a request it takes later is answered "expired" and not applied
+VERDICT_TIMEOUT = 4.0
 GRACE = 0.5  #: s more to collect a verdict posted right at the deadline
 RECOVERY_TIMEOUT = 30.0  #: s a fault_reset may wait (a bus recovery: bring-up again)
 STOP_CONFIRM = 0.05  #: s a stop's reply waits for the loop to report it has seen it
