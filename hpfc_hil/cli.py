@@ -791,8 +791,9 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
     _client_zenoh_file()  # run_live opens its own session on it
     if not args.wait and not _daemon_answers(args.connect, user_password=args.user_password):
         print(
-            f"hpfc dashboard: no daemon answered on {args.connect} (start `hpfc daemon`, "
-            "or pass --wait to wait for it)",
+            f"hpfc dashboard: no daemon answered on {args.connect}: no daemon there (start `hpfc daemon`, "
+            "or pass --wait to wait for it), or this client is not authorised (--credentials: "
+            "Zenoh drops a query its access control denies without a reply)",
             file=sys.stderr,
         )
         return EXIT_NO_DAEMON

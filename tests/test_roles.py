@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
 import subprocess
 import sys
@@ -138,3 +139,23 @@ def test_the_cli_uses_its_credentials_and_says_what_silence_may_mean(daemon_with
     r = cli("status")
     assert r.returncode == 4 and "this client (no credentials) is not authorised" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_the_dashboard_of_an_observer_receives_telemetry_with_its_credentials(
+    daemon_with_roles, procs, tmp_path
+):
+    """An observer's dashboard gets the stream; without credentials it gets no answer
+    from the daemon and says so (exit 4)."""
+    _dm, auth, _alice = daemon_with_roles
+    rrd = tmp_path / "bob.rrd"
+    dash = procs.hpfc(
+        "dashboard", "--credentials", str(auth / "bob.cred"), "--save", str(rrd), "--seconds", "3"
+    )
+    assert dash.wait(120) == 0, dash.log(tail=20)
+    m = re.search(r"dashboard: (\d+) samples received", dash.stderr_text)
+    assert m is not None and int(m[1]) > 100, dash.log(tail=20)
+    assert rrd.stat().st_size > 0
+    anon = procs.hpfc("dashboard", "--save", str(tmp_path / "anon.rrd"), "--seconds", "3")
+    assert anon.wait(120) == 4, anon.log(tail=20)
+    assert "hpfc dashboard: no daemon answered on unixsock-stream/" in anon.stderr_text
+    assert "or this client is not authorised (--credentials" in anon.stderr_text
