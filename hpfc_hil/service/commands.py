@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Callable
 from typing import Any
 
 from hpfc_hil.config.controller import T_REF_MAX, T_REF_MIN
@@ -56,6 +57,16 @@ FIELDS: dict[str, tuple[str, ...]] = {
 
 def _err(msg: str) -> dict[str, Any]:
     return {"ok": False, "error": msg}
+
+
+def guarded(name: str, handler: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    """``handler()``'s reply, or, if it raised (a bug of ours), an error reply naming the
+    exception: the client always gets an answer, the daemon's log the traceback."""
+    try:
+        return handler()
+    except Exception as e:
+        log.exception("command %r: internal error", name)
+        return _err(f"{name}: internal error ({type(e).__name__}: {str(e)[:200]}); see the daemon's log")
 
 
 def _number(name: str, v: Any) -> float:
@@ -123,11 +134,7 @@ def parse(name: str, payload: bytes | str | None) -> dict[str, Any]:
 def handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
     """Validate and hand one command to the loop's supervisor (or controller); always a
     reply, never an exception."""
-    try:
-        return _handle(loop, name, payload)
-    except Exception as e:  # a bug of ours: the client still gets an answer
-        log.exception("command %r: internal error", name)
-        return _err(f"{name}: internal error ({type(e).__name__}: {str(e)[:200]}); see the daemon's log")
+    return guarded(name, lambda: _handle(loop, name, payload))
 
 
 def request_of(name: str, d: dict[str, Any]) -> Request:

@@ -20,6 +20,7 @@
 from __future__ import annotations
 
 import ipaddress
+import json
 import os
 import pwd
 import re
@@ -95,8 +96,6 @@ def exposure_problem(endpoints: list[str], zenoh_config) -> str | None:
         )
 
     def get(key: str):
-        import json  # noqa: PLC0415
-
         try:
             return json.loads(zenoh_config.get_json(key))
         except Exception:  # a key this Zenoh does not know

@@ -208,7 +208,6 @@ class LoopChannels:
         self._designer = _Designer(controller)
         #: a fault_reset that needs a bus recovery: its sequence number, until the daemon ran it
         self.recovery_seq: int | None = None
-        self.refused = 0  #: requests refused here before the supervisor saw them
 
     # --- on the loop thread ------------------------------------------------------------
     def boundary(self, loop) -> None:
@@ -234,7 +233,6 @@ class LoopChannels:
         mb, k = self.mailbox, loop.stats.cycles
         want = VALUE_COUNTS.get(req.kind)
         if want is None or len(req.values) != want:
-            self.refused += 1
             mb.answer(req.seq, False, f"request {req.seq}: {req.kind} with {len(req.values)} values", k)
         elif req.kind == "tref":
             if self._designer.busy:

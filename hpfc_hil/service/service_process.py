@@ -28,7 +28,8 @@ import contextlib
 import os
 
 # first, before the imports below take their time: only the loop thread is real-time,
-# whatever policy this process was started with (the loop process's thread that started it)
+# whatever policy this process was started with (the loop process's thread that started it);
+# sched_other.become_sched_other() does the same, but a call here would not be an import
 with contextlib.suppress(OSError, AttributeError):
     os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
@@ -83,7 +84,6 @@ class MailboxTarget:
         self.loop_gone = ""  #: why the loop is gone, once it is
         self._request_lock = threading.Lock()
         self._stop_lock = threading.Lock()
-        self.late_verdicts = 0  #: verdicts that came after their request had timed out
 
     def status(self) -> dict[str, Any]:
         st = self.reader.read()
@@ -104,11 +104,7 @@ class MailboxTarget:
         return st
 
     def handle(self, name: str, payload: bytes | str | None) -> dict[str, Any]:
-        try:
-            return self._handle(name, payload)
-        except Exception as e:  # a bug of ours: the client still gets an answer
-            log.exception("command %r: internal error", name)
-            return _err(f"{name}: internal error ({type(e).__name__}: {str(e)[:200]}); see the daemon's log")
+        return commands.guarded(name, lambda: self._handle(name, payload))
 
     def _handle(self, name: str, payload: bytes | str | None) -> dict[str, Any]:
         try:
@@ -166,7 +162,6 @@ class MailboxTarget:
                     if not v.ok:
                         return _err(v.message)
                     return {"ok": True} if kind == "tref" else {"ok": True, "cycle": v.cycle}
-                self.late_verdicts += 1
                 log.warning("verdict for request %d came after it timed out: %s", v.seq, v.message or "ok")
             if self.loop_gone:
                 return _err(f"{name}: {self.loop_gone}")
