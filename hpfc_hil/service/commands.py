@@ -196,6 +196,11 @@ def _handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
     return {"ok": True, "cycle": loop.stats.cycles} if v.ok else _err(v.error)
 
 
+def deadline_met_share(overruns: int, cycles: int) -> float:
+    """The share of cycles that met their deadline (1 before the first)."""
+    return 1.0 - overruns / cycles if cycles else 1.0
+
+
 def status(loop) -> dict[str, Any]:
     s, sup = loop.stats, loop.supervisor
     out = {
@@ -207,7 +212,7 @@ def status(loop) -> dict[str, Any]:
         "cycles": s.cycles,
         "overruns": s.overruns,
         "deadline_met_last_100": s.last100_met,
-        "deadline_met_share": 1.0 - s.overruns / s.cycles if s.cycles else 1.0,
+        "deadline_met_share": deadline_met_share(s.overruns, s.cycles),
         "incomplete_reads": s.incomplete_reads,
         "missed": s.missed,
         "stalls": s.stalls,

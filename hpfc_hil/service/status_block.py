@@ -18,6 +18,7 @@ import struct
 import time
 from typing import Any
 
+from hpfc_hil.service.commands import deadline_met_share
 from hpfc_hil.service.shm_ring import ShmBlock
 from hpfc_hil.service.telemetry import MODES
 
@@ -133,7 +134,7 @@ def decode_status(raw: bytes) -> dict[str, Any]:
         "cycles": cycles,
         "overruns": overruns,
         "deadline_met_last_100": last100,
-        "deadline_met_share": 1.0 - overruns / cycles if cycles else 1.0,
+        "deadline_met_share": deadline_met_share(overruns, cycles),
         "incomplete_reads": incomplete,
         "missed": missed,
         "stalls": stalls,
