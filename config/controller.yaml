@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=schema/controller.schema.json
 # Controller parameters of the paper, Section IV-A.
 idob:
   # Pole placement of the identity DOB, eqs. (10)-(11) [1/s].

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=schema/robot.schema.json
 # Planar 3-link arm of the paper (Section IV, Fig. 5). SI units.
 sample_time: 0.001            # T_s [s], 1 kHz
 links:

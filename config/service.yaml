@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=schema/service.schema.json
 # hpfc daemon: controller, Zenoh, real-time settings, supervisor limits and fault reaction.
 # `hpfc daemon --config config/service.yaml`; flags of `hpfc daemon` override single values.
 controller: proposed          # proposed | hpfc | drac

@@ -1,4 +1,4 @@
-"""The ``hpfc`` command line.
+"""The ``hpfc`` command line: demo, emulator, experiments, the control daemon and its clients.
 
 Bad input ends with one message naming the value and the accepted range, and a documented
 exit code (:data:`EXIT_CODES`, also in ``hpfc --help``), never a traceback: flags and
@@ -148,21 +148,93 @@ def _epilog() -> str:
     return f"exit codes (clients: status ... watch, dashboard; daemon: hpfc daemon):\n{rows}"
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version  # noqa: PLC0415
+
+    try:
+        return f"hpfc-hil {version('hpfc-hil')}"
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "hpfc-hil (not installed)"
+
+
+DESCRIPTION = (
+    "Run the robust hybrid position/force controller (IDOB + PFC with torque constraints + implicit "
+    "force law + LM IK) of a planar 3-link arm over CANopen: a demo on the nominal plant or through the "
+    "emulated CAN bus, the emulator itself, the paper's experiments, the 1 kHz control daemon, the "
+    "clients that command it, its Rerun dashboard and the bus tools. `hpfc VERB --help` tells more."
+)
+
+
+def _global_flags(defaults: bool) -> argparse.ArgumentParser:
+    """--config-dir and -v, accepted before the verb (``defaults``: the top parser) and after
+    it (no defaults there, so that a flag given before the verb is not reset)."""
+    g = argparse.ArgumentParser(add_help=False)
+    keep = {} if defaults else {"default": argparse.SUPPRESS}
+    g.add_argument(
+        "--config-dir",
+        type=Path,
+        help="directory with robot.yaml, controller.yaml, bus.yaml, service.yaml "
+        "(default: the shipped config/)",
+        **({"default": None} if defaults else keep),
+    )
+    g.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="debug logging (also canopen's and python-can's)",
+        **({"default": False} if defaults else keep),
+    )
+    return g
+
+
+class _Parser(argparse.ArgumentParser):
+    """The top parser: the three positionals of ``ref`` and ``tref`` (:func:`_three`) are
+    read back as one list, ``args.values``."""
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        ns, rest = super().parse_known_args(args, namespace)
+        if hasattr(ns, "_value0"):
+            ns.values = [getattr(ns, f"_value{i}") for i in range(3)]
+            for i in range(3):
+                delattr(ns, f"_value{i}")
+        return ns, rest
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="hpfc",
-        description="The hpfc command line: demo, emulator, experiments, the control daemon and its clients.",
+        description=DESCRIPTION,
         epilog=_epilog(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
+        parents=[_global_flags(defaults=True)],
     )
-    p.add_argument("--config-dir", type=Path, default=None, help="directory with robot.yaml, controller.yaml")
-    p.add_argument("-v", "--verbose", action="store_true")
-    sub = p.add_subparsers(dest="command", required=True)
+    p.add_argument("--version", action="version", version=_version())
+    top_sub = p.add_subparsers(dest="command", required=True, metavar="VERB")
+    flags_after = _global_flags(defaults=False)
+
+    class _Sub:
+        """``add_subparsers()`` whose every verb also takes the global flags after it."""
+
+        def add_parser(self, name: str, **kw):
+            kw.setdefault("description", kw.get("help"))
+            return top_sub.add_parser(name, parents=[flags_after], **kw)
+
+    sub = _Sub()
     demo_help = "run a controller on the in-process nominal plant (IV-B in short) and print figures"
     d = sub.add_parser("demo", help=demo_help, description=demo_help)
-    d.add_argument("--controller", choices=CONTROLLER_NAMES, default="proposed")
+    d.add_argument(
+        "--controller",
+        choices=CONTROLLER_NAMES,
+        default="proposed",
+        help="proposed (the paper's), hpfc (conventional HPFC) or drac (DOB-based RAC); default proposed",
+    )
     d.add_argument("--fx", type=_positive("--fx", 50.0), default=2.0, help="F_x^ref [N] (default 2)")
-    d.add_argument("--position-seconds", type=_positive("--position-seconds", 600.0), default=4.0)
+    d.add_argument(
+        "--position-seconds",
+        type=_positive("--position-seconds", 600.0),
+        default=4.0,
+        help="the joint move to q0_ref before force control [s] (default 4)",
+    )
     d.add_argument(
         "--force-seconds",
         type=_positive("--force-seconds", 600.0),
@@ -247,7 +319,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="service config (default: service.yaml in the config dir); the flags below override it",
     )
-    dm.add_argument("--controller", choices=CONTROLLER_NAMES, default=None)
+    dm.add_argument(
+        "--controller",
+        choices=CONTROLLER_NAMES,
+        default=None,
+        help="proposed, hpfc or drac (default: service.yaml's controller)",
+    )
     dm.add_argument("--gain-set", choices=("2N", "5N"), default=None, help="baseline gains (hpfc, drac)")
     dm.add_argument(
         "--listen",
@@ -302,17 +379,33 @@ def build_parser() -> argparse.ArgumentParser:
     ):
         c = sub.add_parser(name, help=help_)
         _client_args(c, timeout=30.0 if name == "fault-reset" else 5.0)
-    c = sub.add_parser("ref", help="workspace reference X Y PHI, or --joint Q1 Q2 Q3")
-    c.add_argument("values", type=_finite("ref value"), nargs=3, metavar="V")
+    c = sub.add_parser("ref", help="workspace reference X Y PHI [m, m, rad], or --joint Q1 Q2 Q3 [rad]")
+    _three(
+        c,
+        ("X|Q1", "Y|Q2", "PHI|Q3"),
+        _finite("ref value"),
+        (
+            "x [m] of the tip; with --joint q1 [rad]",
+            "y [m]; with --joint q2 [rad]",
+            "phi [rad]; with --joint q3 [rad]",
+        ),
+    )
     c.add_argument("--joint", action="store_true", help="the three values are joint angles [rad]")
     _client_args(c)
     c = sub.add_parser("force", help="force control: `force on --fx N` or `force off`")
-    c.add_argument("state", choices=("on", "off"))
+    c.add_argument(
+        "state", choices=("on", "off"), help="on: force control along x with --fx; off: back to hold"
+    )
     c.add_argument("--fx", type=_finite("--fx"), default=None, help="F_x^ref [N] (with on)")
     _client_args(c)
     t_ref = field_bounds(PfcConfig, "t_ref")  # exactly controller.yaml's range for pfc.t_ref
     c = sub.add_parser("tref", help=f"PFC target response times T1 T2 T3 [s], each {t_ref.describe()}")
-    c.add_argument("values", type=_bounded("T_ref", t_ref, unit="s"), nargs=3, metavar="T")
+    _three(
+        c,
+        ("T1", "T2", "T3"),
+        _bounded("T_ref", t_ref, unit="s"),
+        tuple(f"target response time of joint {i} [s]" for i in (1, 2, 3)),
+    )
     _client_args(c)
     db = sub.add_parser(
         "dashboard",
@@ -387,7 +480,34 @@ def build_parser() -> argparse.ArgumentParser:
         help="stop after this long (default: until Ctrl-C)",
     )
     _client_args(c)
+    cf = sub.add_parser(
+        "config",
+        help="config files: `config schema [--out DIR]` writes a JSON Schema for each",
+        description="Write NAME.schema.json for each config file (robot, controller, bus, service and the "
+        "scenario files), generated from the same definitions the loader checks with; YAML language "
+        "servers complete and check a config file whose first line names its schema.",
+    )
+    cf_sub = cf.add_subparsers(dest="config_command", required=True, metavar="ACTION")
+    cs = cf_sub.add_parser(
+        "schema",
+        help="write the schemas (default: schema/ in the config dir)",
+        description="Write the JSON Schemas (default: schema/ in the config dir) and print their paths.",
+    )
+    cs.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="directory to write the schemas to (default: CONFIG_DIR/schema)",
+    )
     return p
+
+
+def _three(c: argparse.ArgumentParser, names: tuple[str, ...], kind, helps: tuple[str, ...]) -> None:
+    """Three positionals, each with its own name in the usage (``X|Q1 Y|Q2 PHI|Q3``), read
+    back as ``args.values`` (:func:`main`). One ``nargs=3`` argument would show ``V V V``,
+    and a tuple metavar breaks Python 3.11's help for positionals."""
+    for i, (name, help_) in enumerate(zip(names, helps, strict=True)):
+        c.add_argument(f"_value{i}", type=kind, metavar=name, help=help_)
 
 
 def _client_args(c: argparse.ArgumentParser, timeout: float = 5.0) -> None:
@@ -578,7 +698,13 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
-    logging.getLogger("canopen").setLevel(logging.DEBUG if args.verbose else logging.WARNING)
+    # canopen logs every SDO timeout at ERROR ("Transfer aborted by client"); bring-up
+    # reports the one that matters with its node and object, so the rest is for -v only
+    logging.getLogger("canopen").setLevel(logging.DEBUG if args.verbose else logging.CRITICAL)
+    if args.command == "config":  # before robot.yaml is loaded: a broken one must not block it
+        from hpfc_hil.config.schemas import run_config_schema  # noqa: PLC0415
+
+        return run_config_schema(args.out or (args.config_dir / "schema" if args.config_dir else None))
     if getattr(args, "connect", None) is not None:
         from hpfc_hil.service import access, endpoints  # noqa: PLC0415
 
@@ -605,6 +731,10 @@ def main(argv: list[str] | None = None) -> int:
     except _ExitError as e:
         print(e.message, file=sys.stderr)
         return e.code
+    except BrokenPipeError:  # `hpfc watch --json | head`: the reader has all it wanted
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # the interpreter's final flush must not fail too
+        return EXIT_OK
 
 
 #: the optional extras (pyproject.toml) and the module each brings
@@ -667,8 +797,19 @@ def _run(args: argparse.Namespace, robot, cfg) -> int:
                 f"then F_x^ref = {args.fx:g} N for {args.force_seconds:g} s"
             )
             for k, v in figures.items():
-                print(f"  {k:28s} {v:10.4f}")
+                print(f"  {k:28s} {_figure(k, v)}")
     return EXIT_OK
+
+
+#: demo figures that are counts (printed without decimals)
+COUNT_FIGURES = frozenset({"frames_received", "frames_sent", "cycles_with_missing_tpdo"})
+
+
+def _figure(name: str, v: float) -> str:
+    """One demo figure: a count as a whole number, anything else with four decimals."""
+    if name in COUNT_FIGURES or isinstance(v, int):
+        return f"{int(v):10d}"
+    return f"{v:10.4f}"
 
 
 def service_config(args: argparse.Namespace):
@@ -858,7 +999,21 @@ def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
         return EXIT_USAGE
     runs = [(e, r) for e in experiments for r in e.runs if not args.only or r.label in args.only]
     if not runs:
-        print(f"hpfc reproduce: no run matches --only {' '.join(args.only or [])}", file=sys.stderr)
+        labels = sorted({r.label for e in experiments for r in e.runs})
+        print(
+            f"hpfc reproduce: no run of {', '.join(names)} matches --only {' '.join(args.only or [])}; "
+            f"accepted: {', '.join(labels)}",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
+    unknown = sorted(set(args.only or []) - {r.label for e in experiments for r in e.runs})
+    if unknown:
+        labels = sorted({r.label for e in experiments for r in e.runs})
+        print(
+            f"hpfc reproduce: --only {' '.join(unknown)}: no such run in {', '.join(names)}; "
+            f"accepted: {', '.join(labels)}",
+            file=sys.stderr,
+        )
         return EXIT_USAGE
     jobs = args.jobs or default_jobs()
     print(f"{len(runs)} run(s), {min(jobs, len(runs))} at a time", file=sys.stderr, flush=True)
@@ -922,13 +1077,18 @@ def _sim(args: argparse.Namespace, robot) -> int:
         ),
         faults=scenario.fault_plan(),
     )
+    import can  # noqa: PLC0415
+
+    from hpfc_hil.bus_hints import open_failure  # noqa: PLC0415
+
     try:
         run_emulator(robot, bus, opts)
     except UnsafeNetworkError as e:
         print(f"hpfc sim: {e}", file=sys.stderr)
         return EXIT_USAGE
-    except OSError as e:
-        print(f"hpfc sim: cannot open the bus: {e}", file=sys.stderr)
+    except (OSError, can.CanError) as e:
+        interface, channel = args.interface or bus.interface, args.channel or bus.channel
+        print(f"hpfc sim: {open_failure(interface, channel, e)}", file=sys.stderr)
         return EXIT_BUS
     return EXIT_OK
 

@@ -105,6 +105,11 @@ def apply_realtime(s: RealtimeSettings) -> list[str]:
     return out
 
 
+#: the modes whose torque is the controller's (the others send zero torque)
+_CONTROLLER_TORQUE = frozenset({Mode.POSITION, Mode.FORCE, Mode.HOLD})
+_NO_SATURATION = (False, False, False)
+
+
 class LockstepClock:
     """Simulated time: no waiting; ``pump`` lets the plant answer after SYNC."""
 
@@ -409,7 +414,8 @@ class ControlLoop:
                         s.cycles,
                         (s.cycles + s.missed) * self.period,
                         sup.mode.value,
-                        it.saturated,
+                        # idle, stopped, fault send zero torque: no joint is at its limit
+                        it.saturated if sup.mode in _CONTROLLER_TORQUE else _NO_SATURATION,
                         it.q_hat,
                         it.dq_hat,
                         it.tau_d_hat,

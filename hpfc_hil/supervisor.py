@@ -144,6 +144,18 @@ def _where(X: Vec3) -> str:
     return f"({X[0]:.3f}, {X[1]:.3f}, {X[2]:.3f})"
 
 
+#: the names of a request's values, for messages
+_VALUE_NAMES = {"joint": ("q1", "q2", "q3"), "workspace": ("x", "y", "phi"), "force_on": ("fx",)}
+
+
+def _named_values(kind: str, v: tuple[float, ...]) -> str:
+    """The request's values that are not finite, by name: ``fx = inf``, ``q2 = nan``."""
+    names = _VALUE_NAMES.get(kind, ())
+    if len(names) != len(v):
+        names = tuple(f"value {i + 1}" for i in range(len(v)))
+    return ", ".join(f"{n} = {x:g}" for n, x in zip(names, v, strict=True) if not math.isfinite(x))
+
+
 class Supervisor:
     def __init__(self, robot: RobotConfig, q0_ref: Vec3, limits: SupervisorLimits | None = None):
         self.robot = robot
@@ -219,7 +231,7 @@ class Supervisor:
     def _validate(self, req: Request) -> str:
         v = req.values
         if any(not math.isfinite(x) for x in v):
-            return f"{req.kind}: {list(v)} has a non-finite value; accepted: finite numbers"
+            return f"{req.kind}: {_named_values(req.kind, v)} is not finite; accepted: finite numbers"
         mode = self.mode
         if req.kind == "fault_reset":
             if mode != Mode.FAULT:

@@ -43,7 +43,7 @@ def test_a_refused_request_changes_nothing_and_says_why(sup):
     for req, msg in [
         (Request("joint", (0.0, 0.0)), "joint: 2 values; accepted: 3 joint angles [rad]"),
         (Request("joint", (0.0, 3.5, 0.0)), "joint: q2 = 3.5; accepted: [-2.9, 2.9] rad"),
-        (Request("joint", (0.0, math.nan, 0.0)), "has a non-finite value"),
+        (Request("joint", (0.0, math.nan, 0.0)), "q2 = nan is not finite"),
         (Request("workspace", (0.7, 0.0, 0.0)), "workspace: x = 0.7; accepted: [-0.05, 0.61]"),
         (Request("force_on", (80.0,)), "accepted: one value in (0, 20] N"),
         (Request("dance"), "unknown request 'dance'"),

@@ -295,7 +295,7 @@ def test_force_off_is_refused_outside_force_mode(robot, ctrl_cfg):
 def test_a_non_finite_value_is_refused_with_the_values(robot, ctrl_cfg):
     s = make(robot, ctrl_cfg)
     v = s.submit(Request("joint", (0.0, math.inf, 0.0)))
-    assert v == Verdict(False, "joint: [0.0, inf, 0.0] has a non-finite value; accepted: finite numbers")
+    assert v == Verdict(False, "joint: q2 = inf is not finite; accepted: finite numbers")
 
 
 def test_requests_in_fault_name_the_fault_and_the_way_out(robot, ctrl_cfg):

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schema/emulator_scenario.schema.json
 # Example fault-injection scenario for the emulator (`hpfc sim --scenario ...`).
 # Cycles are SYNC counts (1 ms each); push times are simulated seconds.
 faults:

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schema/experiment.schema.json
 # IV-B: hybrid position/force control against the steel mount, 2 N and 5 N, for the
 # proposed method and both baselines with the paper's gains (Section IV-A).
 # X(0) = [0.6, 0, 0] (stretched, singular) -> joint move to q0_ref (X0_ref = [0.45, 0, 0])

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schema/experiment.schema.json
 # IV-C: guaranteed motion against external forces. After the joint move, the arm holds
 # X0_ref = [0.45, 0, 0] as a workspace reference (the paper: "the initial values were set as
 # the workspace position references"); a hand pushes, then pulls, one link, perpendicular to

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schema/experiment.schema.json
 # IV-D: the proposed method with modified PFC target response times (redundancy use):
 # T_ref = (1.0, 1.0, 0.7) s at 2 N, (1.2, 0.5, 0.7) s at 5 N; otherwise as IV-B.
 name: iv_d

@@ -61,6 +61,7 @@ from drivers.bring_up import BringUpError, Master
 from drivers.bus_config import BusConfig
 from drivers.bus_open import UnsafeNetworkError, open_bus
 from drivers.shutdown import POWER_OFF_STATES, disable_drives
+from hpfc_hil.bus_hints import open_failure, silent_bus
 from hpfc_hil.config import ControllerConfig, RobotConfig, default_config_dir
 from hpfc_hil.config.service import ServiceConfig
 from hpfc_hil.control import make_controller
@@ -254,8 +255,8 @@ def _run_with_service(setup: _Setup) -> int:
         else:
             bus = open_bus(bus_cfg, "master", opts.interface, opts.channel)
     except (OSError, can.CanError, UnsafeNetworkError, ValueError) as e:
-        where = f"{opts.interface or bus_cfg.interface} {opts.channel or bus_cfg.channel}"
-        log.error("bus: cannot open %s: %s", where, e)
+        interface, channel = opts.interface or bus_cfg.interface, opts.channel or bus_cfg.channel
+        log.error("bus: %s", open_failure(interface, channel, e))
         if sim is not None:
             sim.close()
         return EXIT_BUS
@@ -281,6 +282,8 @@ def _run_on_bus(setup: _Setup, bus: can.BusABC, sim: _Sim | None) -> int:
             report = master.bring_up()
     except (BringUpError, OSError, can.CanError) as e:
         log.error("bring-up failed: %s%s", "" if isinstance(e, BringUpError) else "the bus: ", e)
+        if isinstance(e, BringUpError) and e.cause.startswith("no SDO response") and sim is None:
+            log.error("%s", silent_bus(opts.interface or bus_cfg.interface, opts.channel or bus_cfg.channel))
         _safe_shutdown(master, None, bus_cfg, "bring-up failed", serving)  # some drives may be enabled
         return EXIT_BUS
     log.debug("bring-up: %s", report)

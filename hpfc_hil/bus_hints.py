@@ -1,0 +1,46 @@
+"""What to do when a bus cannot be opened or answers nothing: one sentence per case, for
+the messages of ``hpfc daemon``, ``hpfc sim`` and ``hpfc bus`` (no traceback, the cause and
+the next step).
+
+The recipes here are the ones the README's quick start and ``tools/netns_session.sh`` use.
+"""
+
+from __future__ import annotations
+
+#: the one line that makes a private network namespace fit for python-can's udp_multicast:
+#: lo up, multicast on lo and a route for the multicast range on it
+NETNS_SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
+
+
+def open_failure(interface: str, channel: str, exc: BaseException) -> str:
+    """Why the bus ``interface``/``channel`` did not open, and how to get one."""
+    text = f"cannot open the bus ({interface} {channel}): {exc}"
+    if interface == "udp_multicast":
+        return (
+            f"{text}. udp_multicast runs inside a private network namespace whose lo has multicast "
+            f"on and a route for 224.0.0.0/4, every process of the bus in that same namespace: "
+            f"`sudo unshare -n sh -c '{NETNS_SETUP} && exec hpfc ...'`, or tools/netns_session.sh"
+        )
+    if interface == "socketcan":
+        return (
+            f"{text}. Is {channel} up? `ip link show {channel}`; a real adapter: "
+            f"`sudo ip link set {channel} up type can bitrate 1000000`; a virtual one where the kernel "
+            f"has vcan: `sudo modprobe vcan && sudo ip link add dev {channel} type vcan && "
+            f"sudo ip link set {channel} up`"
+        )
+    return text
+
+
+def silent_bus(interface: str, channel: str) -> str:
+    """The next step when nothing answers on an open bus."""
+    if interface == "virtual":
+        return (
+            f"nothing answers on the virtual bus {channel!r}: python-can's virtual bus joins only "
+            "buses of this one process; use --sim for the emulator in this process, or run `hpfc sim` "
+            "and this command on udp_multicast in one network namespace (tools/netns_session.sh)"
+        )
+    return (
+        f"nothing answers on {interface} {channel}: are the drives powered and wired, is the bitrate "
+        "right (bus.yaml bitrate), and are the node ids those of bus.yaml? `hpfc bus scan` lists the "
+        "nodes that answer"
+    )

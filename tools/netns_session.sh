@@ -1,0 +1,127 @@
+#!/bin/sh
+# The emulated arm, the daemon and the CLI together in a private network namespace.
+#
+#   tools/netns_session.sh                 a shell in the namespace, emulator and daemon running
+#   tools/netns_session.sh --tour          a scripted tour (status, position, force, watch, a
+#                                          dashboard recording, stop), then exit; non-zero if a step fails
+#   tools/netns_session.sh -- CMD [ARG...] run CMD in the namespace with both running, then exit
+#   options: --profile soft|paper-hardware (the emulator's physics, default soft)
+#            --keep DIR                    write the logs and recordings to DIR (default: a new temp dir)
+#
+# Why a namespace: `hpfc sim` (the emulator) and `hpfc daemon` are two processes, so they need a
+# bus between them. Without vcan in the kernel that bus is python-can's udp_multicast, which
+# must never reach a real network: inside `unshare -n` the only interface is lo, with
+# multicast on and a route for 224.0.0.0/4. As root this uses `unshare -n`; as a user
+# `unshare -rn` (an unprivileged user namespace), so no sudo is needed. The daemon's command
+# socket is a Unix socket in HPFC_RUNTIME_DIR: a client outside the namespace reaches it too
+# (path sockets are not bound to a network namespace), e.g. the dashboard in another terminal:
+#   HPFC_RUNTIME_DIR=<the dir printed> .venv/bin/hpfc dashboard --serve-web
+# Exit codes: 0 ok; 2 bad option; 5 the emulator or daemon did not come up; else the failing
+# step's own code.
+set -eu
+
+here=$(cd "$(dirname "$0")/.." && pwd)
+if [ -x "$here/.venv/bin/hpfc" ]; then HPFC="$here/.venv/bin/hpfc"; else HPFC=hpfc; fi
+
+if [ "${HPFC_IN_NETNS:-}" != 1 ]; then  # outer half: make the namespace, run the inner half
+  for a in "$@"; do
+    case "$a" in -h|--help) sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;; esac
+  done
+  if [ "$(id -u)" = 0 ]; then flags=-n; else flags=-rn; fi
+  HPFC_IN_NETNS=1 exec unshare $flags --kill-child=SIGTERM sh "$0" "$@"
+fi
+
+# inner half, in the namespace
+mode=shell profile=soft dir=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --tour) mode=tour ;;
+    --profile) shift; profile=${1:?--profile needs soft or paper-hardware} ;;
+    --keep) shift; dir=${1:?--keep needs a directory} ;;
+    --) shift; mode=command; break ;;
+    *) echo "netns_session: unknown option $1; accepted: --tour, --profile P, --keep DIR, -- CMD" >&2; exit 2 ;;
+  esac
+  shift
+done
+case "$profile" in soft|paper-hardware) ;; *) echo "netns_session: --profile $profile; accepted: soft, paper-hardware" >&2; exit 2 ;; esac
+if [ "$mode" = command ] && [ $# -eq 0 ]; then echo "netns_session: -- needs a command" >&2; exit 2; fi
+
+ip link set lo up
+ip link set lo multicast on
+ip route add 224.0.0.0/4 dev lo
+
+if [ -z "$dir" ]; then dir=$(mktemp -d /tmp/hpfc-session.XXXXXX); fi
+mkdir -p "$dir"
+chmod 700 "$dir"
+export HPFC_RUNTIME_DIR="$dir"
+echo "netns_session: logs, socket and recordings in $dir"
+
+"$HPFC" sim --interface udp_multicast --profile "$profile" >"$dir/sim.log" 2>&1 &
+sim=$!
+# limits as `hpfc daemon --sim` relaxes them: here the emulator and the daemon share a desktop's
+# scheduler, with no real-time priority; on the real arm service.yaml's limits stand
+"$HPFC" daemon --interface udp_multicast --overrun-limit 1000 --missing-cycles 50 --missed-limit 100000 \
+  >"$dir/daemon.log" 2>&1 &
+daemon=$!
+
+cleanup() {
+  kill -TERM "$daemon" 2>/dev/null || true
+  i=0
+  while kill -0 "$daemon" 2>/dev/null && [ $i -lt 100 ]; do sleep 0.1; i=$((i + 1)); done
+  kill -KILL "$daemon" 2>/dev/null || true
+  kill -TERM "$sim" 2>/dev/null || true
+  i=0
+  while kill -0 "$sim" 2>/dev/null && [ $i -lt 50 ]; do sleep 0.1; i=$((i + 1)); done
+  kill -KILL "$sim" 2>/dev/null || true
+}
+trap cleanup EXIT
+trap 'exit 130' INT TERM
+
+# the daemon answers `status` once the bus is up (bounded: 90 s on a loaded 2-core machine)
+i=0
+until "$HPFC" status --timeout 2 >/dev/null 2>&1; do
+  i=$((i + 1))
+  if ! kill -0 "$daemon" 2>/dev/null || [ $i -ge 45 ]; then
+    echo "netns_session: the daemon did not come up; its log ($dir/daemon.log) ends:" >&2
+    tail -n 5 "$dir/daemon.log" >&2
+    exit 5
+  fi
+  sleep 1
+done
+echo "netns_session: emulator (pid $sim) and daemon (pid $daemon) are up"
+
+step() {  # print a command, run it; a failing step ends the tour with its code
+  echo "\$ $*"
+  "$@"
+}
+
+case "$mode" in
+  tour)
+    step "$HPFC" status
+    step "$HPFC" position
+    # force control starts from a settled position: the daemon says when it is not yet
+    i=0
+    until out=$("$HPFC" force on --fx 2 2>&1); do
+      i=$((i + 1))
+      case "$out" in *"not settled"*|*"mode is position"*) ;; *) echo "$out" >&2; exit 1 ;; esac
+      [ $i -lt 60 ] || { echo "netns_session: the position did not settle in 30 s" >&2; exit 1; }
+      sleep 0.5
+    done
+    echo "\$ $HPFC force on --fx 2"
+    echo "$out"
+    step "$HPFC" watch --seconds 2
+    step "$HPFC" dashboard --save "$dir/run.rrd" --seconds 3
+    step "$HPFC" stop
+    step "$HPFC" status
+    echo "netns_session: the tour is done; the recording is $dir/run.rrd (open it with: rerun $dir/run.rrd)"
+    ;;
+  command)
+    "$@"
+    ;;
+  shell)
+    echo "netns_session: a shell in the namespace; try: hpfc status, hpfc position, hpfc force on --fx 2,"
+    echo "  hpfc watch, hpfc stop. From another terminal: HPFC_RUNTIME_DIR=$dir $HPFC dashboard --serve-web"
+    echo "  Leave with exit: the daemon and the emulator stop with the shell."
+    PATH="$(dirname "$HPFC"):$PATH" PS1="(hpfc netns) \$ " sh -i || true
+    ;;
+esac
