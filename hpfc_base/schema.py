@@ -233,7 +233,7 @@ def build(cls: type[T], data: Any, path: str = "") -> T:
         if name not in data:
             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
                 tp = hints[name]
-                raise ConfigError(p, None, _describe_type(tp, f.metadata), "is missing")
+                raise ConfigError(p, NO_VALUE, _describe_type(tp, f.metadata), "is missing")
             continue
         kwargs[name] = _convert(p, data[name], hints[name], f.metadata)
     try:

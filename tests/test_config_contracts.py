@@ -439,8 +439,8 @@ def test_a_missing_key_says_what_it_accepts(name, accepted):
     del full[name]
     with pytest.raises(ConfigError) as ei:
         build(Required, full)
-    assert str(ei.value) == f"{name} = None is missing; accepted: {accepted}"
-    assert (ei.value.path, ei.value.value) == (name, None)
+    assert str(ei.value) == f"{name} is missing; accepted: {accepted}"
+    assert (ei.value.path, ei.value.value) == (name, NO_VALUE)
 
 
 def test_a_missing_key_of_a_nested_mapping_names_the_full_path():
@@ -448,7 +448,7 @@ def test_a_missing_key_of_a_nested_mapping_names_the_full_path():
     data = {"ratio": 1, "count": 1, "fixed": [0, 0, 0], "ints": [], "tags": ["a", "b"], "parts": [{}]}
     assert (
         _err(Required, data)
-        == "parts[0].kp = None is missing; accepted: a list of exactly 2 finite numbers > 0 and <= 10"
+        == "parts[0].kp is missing; accepted: a list of exactly 2 finite numbers > 0 and <= 10"
     )
 
 
