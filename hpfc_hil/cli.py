@@ -434,6 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
     db.add_argument("--grpc-port", type=int, default=9876, help="--serve-web: gRPC port (default 9876)")
     db.add_argument("--save", type=Path, default=None, help="write the recording to this .rrd")
     db.add_argument("--record-raw", type=Path, default=None, help="also write the raw samples to this .bin")
+    db.add_argument("--mcap", type=Path, default=None, help="write every sample to this .mcap (Foxglove)")
     db.add_argument("--from", dest="source", type=Path, default=None, help="offline: a .csv or .bin")
     db.add_argument(
         "--window", type=_positive("--window", 3600.0), default=10.0, help="seconds the plots show (10)"
@@ -907,23 +908,30 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
             print(f"hpfc dashboard: {flag} = {port}; accepted: 1-65535", file=sys.stderr)
             return EXIT_USAGE
     if args.source is not None:
-        if args.save is None or args.spawn or args.viewer or args.serve_web:
-            print("hpfc dashboard --from FILE: give --save OUT.rrd (and no live sink)", file=sys.stderr)
+        if (args.save is None and args.mcap is None) or args.spawn or args.viewer or args.serve_web:
+            msg = "hpfc dashboard --from FILE: give --save OUT.rrd and/or --mcap OUT.mcap (and no live sink)"
+            print(msg, file=sys.stderr)
             return EXIT_USAGE
         if not args.source.is_file():
             print(f"hpfc dashboard: --from {args.source}: no such file", file=sys.stderr)
             return EXIT_USAGE
-        from hpfc_hil.dashboard.offline import to_rrd  # noqa: PLC0415 - Rerun loads only here
+        from hpfc_hil.dashboard.offline import convert  # noqa: PLC0415 - Rerun loads only here
 
         try:
-            n = to_rrd(args.source, args.save, robot, args.window, mount)
+            out = convert(
+                args.source, robot, rrd=args.save, mcap=args.mcap, window=args.window, mount_x=mount
+            )
         except ValueError as e:
             print(f"hpfc dashboard: {e}", file=sys.stderr)
             return EXIT_USAGE
-        print(f"{n} cycles of {args.source} written to {args.save}")
+        written = " and ".join(str(p) for p in (args.save, args.mcap) if p is not None)
+        print(f"{out.rows} cycles of {args.source} written to {written}")
         return EXIT_OK
-    if not (args.spawn or args.viewer or args.serve_web or args.save):
-        msg = "hpfc dashboard: choose --spawn, --viewer URL, --serve-web and/or --save FILE.rrd"
+    if not (args.spawn or args.viewer or args.serve_web or args.save or args.mcap):
+        msg = (
+            "hpfc dashboard: choose --spawn, --viewer URL, --serve-web, --save FILE.rrd "
+            "and/or --mcap FILE.mcap"
+        )
         print(msg, file=sys.stderr)
         return EXIT_USAGE
     if args.spawn and args.serve_web:
@@ -953,6 +961,7 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
         seconds=args.seconds,
         mount_x=mount,
         live_rate=args.live_rate,
+        mcap=args.mcap,
     )
     try:
         stop = threading.Event()
@@ -961,8 +970,9 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
     except (ViewerError, FileNotFoundError) as e:
         print(f"hpfc dashboard: the Rerun viewer could not be started: {e}", file=sys.stderr)
         return EXIT_REFUSED
+    sinks = [name for name, on in (("Rerun", opts.rerun), (str(args.mcap), args.mcap is not None)) if on]
     print(
-        f"{counters.received} samples received, {counters.sent} sent to Rerun, "
+        f"{counters.received} samples received, {counters.sent} sent to {' and '.join(sinks)}, "
         f"{counters.gaps} missing in the stream, {counters.rejected} rejected"
     )
     return EXIT_OK

@@ -2,12 +2,14 @@
 
 Zenoh's callback only appends the sample's bytes (and, when asked, its arrival time) to
 a deque; a flush thread wakes every ``batch_period`` seconds, decodes everything that
-arrived in one go (:func:`hpfc_hil.service.telemetry.decode_many`) and hands it to
-:class:`~hpfc_hil.dashboard.columns.TelemetryLogger` — one ``send_columns`` per entity
-per batch, which is what keeps up with 1 kHz. The status JSON (10 Hz) is watched for
-fault reasons, which go to the text log.
+arrived in one go (:func:`hpfc_hil.service.telemetry.decode_many`) and hands the same
+rows to each of its loggers (:class:`RowSink`):
+:class:`~hpfc_hil.dashboard.columns.TelemetryLogger` — one ``send_columns`` per entity per
+batch, which is what keeps up with 1 kHz — and :class:`~hpfc_hil.dashboard.mcap_sink.McapSink`
+for an MCAP file. The status JSON (10 Hz) is watched for fault reasons, which go to the
+text log.
 
-Counters: ``received`` (samples in), ``sent`` (rows handed to Rerun), ``gaps`` (cycle
+Counters: ``received`` (samples in), ``sent`` (rows handed to the loggers), ``gaps`` (cycle
 numbers missing in the stream, i.e. lost before the bridge), ``rejected`` (samples of
 the wrong size or version, counted and skipped, never sent).
 """
@@ -20,16 +22,30 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import BinaryIO
+from typing import BinaryIO, Protocol
 
 import numpy as np
 import zenoh
 
-from hpfc_hil.dashboard.columns import TelemetryLogger
+from hpfc_hil.config import RobotConfig
 from hpfc_hil.service.telemetry import SAMPLE, decode_many
 from hpfc_hil.service.zenoh_io import AUDIT_KEY, STATUS_KEY, TELEMETRY_KEY
 
 log = logging.getLogger(__name__)
+
+
+class RowSink(Protocol):
+    """What the bridge hands the decoded rows and the text events to."""
+
+    robot: RobotConfig
+
+    def send(self, rows: np.ndarray) -> None:
+        """One batch of telemetry rows (:data:`~hpfc_hil.service.telemetry.DTYPE`), cycle order."""
+        ...
+
+    def event(self, t: float, text: str, level: str = "INFO") -> None:
+        """One line of text at loop time ``t`` [s]."""
+        ...
 
 
 @dataclass
@@ -51,7 +67,7 @@ class Bridge:
     def __init__(
         self,
         session: zenoh.Session,
-        loggers: TelemetryLogger | list[TelemetryLogger],
+        loggers: RowSink | list[RowSink],
         batch_period: float = 0.05,
         raw_out: BinaryIO | None = None,
         keep_times: bool = False,
@@ -171,7 +187,7 @@ class Bridge:
             try:
                 self.flush()
             except Exception:  # a bad batch must not end the bridge
-                log.exception("telemetry batch could not be sent to Rerun")
+                log.exception("telemetry batch could not be sent to the dashboard's sinks")
 
     def stop(self) -> BridgeCounters:
         """Stop, after sending whatever is still queued."""

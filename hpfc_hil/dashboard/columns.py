@@ -16,7 +16,7 @@ import rerun as rr
 
 from hpfc_hil.config import RobotConfig
 from hpfc_hil.dashboard import layout as lay
-from hpfc_hil.service.telemetry import MODES
+from hpfc_hil.dashboard.events import mode_changes
 
 #: joint colours (1, 2, 3), reference in a lighter shade of the same
 RGB = ((31, 119, 180), (214, 39, 40), (44, 160, 44))
@@ -26,10 +26,6 @@ GREY, ORANGE, ARM_BLUE = (150, 150, 150), (255, 127, 14), (70, 90, 200)
 FORCE_ARROW_M_PER_N = 0.01  #: arrow length per newton on the load cell [m/N]
 #: Rerun's 2D views have y pointing down (image coordinates); the arm is drawn with y up
 FLIP = np.array([1.0, -1.0])
-
-
-def _level(mode: str) -> str:
-    return "ERROR" if mode == "fault" else "WARN" if mode == "stopped" else "INFO"
 
 
 class TelemetryLogger:
@@ -88,23 +84,16 @@ class TelemetryLogger:
         )
 
     def _mode_changes(self, rows: np.ndarray) -> None:
-        modes = rows["mode"].astype(int)
-        prev = np.concatenate([[modes[0] if self.last_mode is None else self.last_mode], modes[:-1]])
-        idx = np.flatnonzero(modes != prev)
-        if self.last_mode is None:
-            idx = np.concatenate([[0], idx])
-        if idx.size:
-            texts, levels = [], []
-            for i in idx:
-                before = "" if (i == 0 and self.last_mode is None) else f"{MODES[prev[i]]} → "
-                texts.append(f"cycle {int(rows['cycle'][i])}: mode {before}{MODES[modes[i]]}")
-                levels.append(_level(MODES[modes[i]]))
+        changes, self.last_mode = mode_changes(rows, self.last_mode)
+        if changes:
+            idx = [i for i, _, _ in changes]
             self.rec.send_columns(
                 lay.EVENTS,
                 indexes=[rr.TimeColumn(lay.TIMELINE, duration=rows["t"][idx])],
-                columns=rr.TextLog.columns(text=texts, level=levels),
+                columns=rr.TextLog.columns(
+                    text=[t for _, t, _ in changes], level=[lv for _, _, lv in changes]
+                ),
             )
-        self.last_mode = int(modes[-1])
 
     # --- the batch --------------------------------------------------------------------------
     def send(self, rows: np.ndarray) -> None:

@@ -1,4 +1,8 @@
-"""``hpfc dashboard``: the daemon's telemetry, live, into Rerun."""
+"""``hpfc dashboard``: the daemon's telemetry, live, into Rerun and/or an MCAP file.
+
+Rerun is imported only when a Rerun sink is asked for (viewer, web viewer or ``.rrd``);
+an MCAP-only dashboard does without it.
+"""
 
 from __future__ import annotations
 
@@ -12,10 +16,8 @@ from pathlib import Path
 import zenoh
 
 from hpfc_hil.config import RobotConfig
-from hpfc_hil.dashboard.bridge import Bridge, BridgeCounters
-from hpfc_hil.dashboard.columns import TelemetryLogger
-from hpfc_hil.dashboard.layout import blueprint
-from hpfc_hil.dashboard.sinks import open_sink
+from hpfc_hil.dashboard.bridge import Bridge, BridgeCounters, RowSink
+from hpfc_hil.dashboard.mcap_sink import McapSink
 from hpfc_hil.service.zenoh_io import session_config
 
 log = logging.getLogger(__name__)
@@ -35,6 +37,12 @@ class LiveOptions:
     mount_x: float | None = 0.48
     batch_period: float = 0.05
     live_rate: float | None = 200.0  #: samples per second to viewers (None: all); the .rrd gets all
+    mcap: Path | None = None  #: also write every sample to this .mcap (Foxglove)
+
+    @property
+    def rerun(self) -> bool:
+        """Whether a Rerun sink is asked for."""
+        return bool(self.spawn or self.viewer or self.serve_web or self.save)
 
 
 def run_live(
@@ -42,9 +50,13 @@ def run_live(
     opts: LiveOptions,
     stop: threading.Event | None = None,
     announce: Callable[[str], None] = log.info,
+    on_bridge: Callable[[Bridge], None] | None = None,
 ) -> BridgeCounters:
     """Bridge until ``stop`` is set or ``opts.seconds`` have passed (or Ctrl-C);
-    ``announce`` gets the web viewer's URL when one is served."""
+    ``announce`` gets the web viewer's URL when one is served; ``on_bridge`` is given the
+    running bridge (its counters), e.g. to wait for samples."""
+    if not (opts.rerun or opts.mcap):
+        raise ValueError("dashboard: choose at least one of spawn, connect, serve_web, save, mcap")
     stop = stop or threading.Event()
     cfg = session_config(connect=[opts.connect])
     if opts.credentials is not None:
@@ -53,24 +65,45 @@ def run_live(
         apply_client(cfg, *opts.credentials)
     session = zenoh.open(cfg)
     raw = opts.record_raw.open("wb") if opts.record_raw else None
-    bp = blueprint(opts.window)
-    sink = open_sink(bp, spawn=opts.spawn, connect=opts.viewer, serve_web=opts.serve_web, save=opts.save)
+    sink = None
+    mcap: McapSink | None = None
     try:
-        if sink.web_url:
-            announce(f"web viewer: {sink.web_url}")
-        loggers = []
-        if sink.live is not None:
-            loggers.append(TelemetryLogger(sink.live, robot, rate=opts.live_rate))
-        if sink.file is not None:
-            loggers.append(TelemetryLogger(sink.file, robot))
-        for lg in loggers:
-            lg.static(opts.mount_x)
+        loggers: list[RowSink] = []
+        if opts.rerun:
+            from hpfc_hil.dashboard.columns import TelemetryLogger  # noqa: PLC0415 - Rerun loads only here
+            from hpfc_hil.dashboard.layout import blueprint  # noqa: PLC0415
+            from hpfc_hil.dashboard.sinks import open_sink  # noqa: PLC0415
+
+            sink = open_sink(
+                blueprint(opts.window),
+                spawn=opts.spawn,
+                connect=opts.viewer,
+                serve_web=opts.serve_web,
+                save=opts.save,
+            )
+            if sink.web_url:
+                announce(f"web viewer: {sink.web_url}")
+            rerun_loggers = []
+            if sink.live is not None:
+                rerun_loggers.append(TelemetryLogger(sink.live, robot, rate=opts.live_rate))
+            if sink.file is not None:
+                rerun_loggers.append(TelemetryLogger(sink.file, robot))
+            for lg in rerun_loggers:
+                lg.static(opts.mount_x)
+            loggers += rerun_loggers
+        if opts.mcap is not None:
+            mcap = McapSink(opts.mcap, robot, source=opts.connect)
+            loggers.append(mcap)  # last: the Rerun loggers get a batch first, as without it
         bridge = Bridge(session, loggers, batch_period=opts.batch_period, raw_out=raw).start()
-        with contextlib.suppress(KeyboardInterrupt):
-            stop.wait(opts.seconds)
-        counters = bridge.stop()
+        try:
+            if on_bridge is not None:
+                on_bridge(bridge)
+            with contextlib.suppress(KeyboardInterrupt):
+                stop.wait(opts.seconds)
+        finally:
+            counters = bridge.stop()
         log.info(
-            "dashboard: %d samples received, %d sent to Rerun, %d missing in the stream, %d rejected",
+            "dashboard: %d samples received, %d sent to the sinks, %d missing in the stream, %d rejected",
             counters.received,
             counters.sent,
             counters.gaps,
@@ -78,7 +111,11 @@ def run_live(
         )
         return counters
     finally:
-        sink.close()
+        if mcap is not None:
+            s = mcap.close()
+            log.info("dashboard: %d samples and %d events written to %s", s.rows, s.events, s.path)
+        if sink is not None:
+            sink.close()
         session.close()
         if raw is not None:
             raw.close()

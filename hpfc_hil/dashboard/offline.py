@@ -1,4 +1,4 @@
-"""A run's record → ``.rrd`` with the dashboard's blueprint.
+"""A run's record → ``.rrd`` with the dashboard's blueprint, and/or ``.mcap`` for Foxglove.
 
 Inputs:
 
@@ -9,18 +9,20 @@ Inputs:
   (shown as 0);
 * a raw telemetry file (``.bin``: concatenated samples of ``telemetry.SAMPLE.size`` bytes, as ``hpfc dashboard
   --record-raw`` writes them from a live stream).
+
+:func:`convert` reads the input once into telemetry rows and feeds both sinks from them;
+Rerun is imported only when a ``.rrd`` is asked for (the MCAP path does without it).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from hpfc_hil.config import RobotConfig
-from hpfc_hil.dashboard.columns import TelemetryLogger
-from hpfc_hil.dashboard.layout import blueprint
-from hpfc_hil.dashboard.sinks import open_sink
+from hpfc_hil.dashboard.mcap_sink import McapSink, McapSummary
 from hpfc_hil.service.telemetry import DTYPE, MODES, VERSION, decode_many
 
 #: RefMode (0 joint, 1 workspace, 2 force) → supervisor mode index
@@ -71,6 +73,53 @@ def read_rows(path: Path, sample_time: float) -> np.ndarray:
     raise ValueError(f"{path}: accepted: a reproduction .csv or a raw telemetry .bin")
 
 
+@dataclass(frozen=True)
+class Converted:
+    rows: int  #: telemetry rows read (and written to each output)
+    mcap: McapSummary | None = None  #: what the .mcap holds, if one was written
+
+
+def convert(
+    src: Path,
+    robot: RobotConfig,
+    *,
+    rrd: Path | None = None,
+    mcap: Path | None = None,
+    window: float = 10.0,
+    mount_x: float | None = 0.48,
+    batch: int = 10_000,
+) -> Converted:
+    """Read ``src`` once and write it to ``rrd`` and/or ``mcap`` (at least one)."""
+    if rrd is None and mcap is None:
+        raise ValueError(f"{src}: no output; accepted: a .rrd, a .mcap or both")
+    rows = read_rows(src, robot.sample_time)
+    outputs: list = []
+    sink = None
+    try:
+        if rrd is not None:
+            from hpfc_hil.dashboard.columns import TelemetryLogger  # noqa: PLC0415 - Rerun loads only here
+            from hpfc_hil.dashboard.layout import blueprint  # noqa: PLC0415
+            from hpfc_hil.dashboard.sinks import open_sink  # noqa: PLC0415
+
+            sink = open_sink(blueprint(window), save=rrd, recording_name=src.stem)
+            logger = TelemetryLogger(sink.file, robot)  # type: ignore[arg-type]
+            logger.static(mount_x)
+            outputs.append(logger)
+        mcap_sink = McapSink(mcap, robot, source=src.name) if mcap is not None else None
+        if mcap_sink is not None:
+            outputs.append(mcap_sink)
+        try:
+            for i in range(0, rows.size, batch):
+                for out in outputs:
+                    out.send(rows[i : i + batch])
+        finally:
+            summary = mcap_sink.close() if mcap_sink is not None else None
+    finally:
+        if sink is not None:
+            sink.close()
+    return Converted(int(rows.size), summary)
+
+
 def to_rrd(
     src: Path,
     dst: Path,
@@ -80,13 +129,11 @@ def to_rrd(
     batch: int = 10_000,
 ) -> int:
     """Write ``src`` to ``dst`` (.rrd); returns the rows written."""
-    rows = read_rows(src, robot.sample_time)
-    sink = open_sink(blueprint(window), save=dst, recording_name=src.stem)
-    try:
-        logger = TelemetryLogger(sink.file, robot)  # type: ignore[arg-type]
-        logger.static(mount_x)
-        for i in range(0, rows.size, batch):
-            logger.send(rows[i : i + batch])
-    finally:
-        sink.close()
-    return int(rows.size)
+    return convert(src, robot, rrd=dst, window=window, mount_x=mount_x, batch=batch).rows
+
+
+def to_mcap(src: Path, dst: Path, robot: RobotConfig, batch: int = 10_000) -> McapSummary:
+    """Write ``src`` (a reproduction .csv or a raw .bin) to ``dst`` (.mcap)."""
+    summary = convert(src, robot, mcap=dst, batch=batch).mcap
+    assert summary is not None
+    return summary
