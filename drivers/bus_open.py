@@ -9,6 +9,15 @@
 
 :class:`BusTap` also records every frame sent and received, in candump format
 (python-can's ``CanutilsLogWriter``), when asked to; ``can.LogReader`` replays it.
+
+A tap's log, as ``candump -L`` writes one: one line per frame,
+``(timestamp) CHANNEL ID#DATA DIR``. ``CHANNEL`` is one name for the whole log (the
+``log_channel`` of :class:`BusTap`; :func:`open_bus` gives the channel it opened, e.g.
+``can0``; an in-process bus, whose own channel names are internal, is logged as
+:data:`IN_PROCESS_LOG_CHANNEL`). ``DIR`` is the direction seen from the side that records:
+``T`` for a frame this side sent (``can.Message.is_rx`` False when read back), ``R`` for one
+it received (``is_rx`` True). The master's log so has its SYNC, RPDOs, NMT, SDO requests
+and heartbeat as ``T`` and the devices' frames as ``R``.
 """
 
 from __future__ import annotations
@@ -16,6 +25,7 @@ from __future__ import annotations
 import logging
 import socket
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -67,15 +77,52 @@ def produced_ids(cfg: BusConfig, role: str) -> frozenset[int]:
     raise ValueError(f"role = {role!r}; accepted: 'master', 'devices'")
 
 
+#: the channel name in the log of a bus with no name of its own for candump (python-can's
+#: virtual bus, :func:`drivers.direct_bus.direct_pair`): what ``canplayer`` replays
+#: onto ``can0`` as it stands
+IN_PROCESS_LOG_CHANNEL = "can0"
+
+
+def check_log_channel(name: str) -> str:
+    """A channel name as a candump log can carry it: one word, not empty."""
+    if not isinstance(name, str) or not name or any(c.isspace() for c in name):
+        raise ValueError(f"log channel = {name!r}; accepted: a non-empty name without spaces, e.g. can0")
+    return name
+
+
+class _Logged:
+    """A frame as the log writes it: the frame's own fields, with the log's channel name
+    and the direction seen from the recording side (no copy of the frame; the sender's
+    object is not touched — socketcan sends on ``msg.channel`` if it is set)."""
+
+    __slots__ = ("_msg", "channel", "is_rx", "timestamp")
+
+    def __init__(self, msg: can.Message, channel: str, is_rx: bool, timestamp: float):
+        self._msg, self.channel, self.is_rx, self.timestamp = msg, channel, is_rx, timestamp
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._msg, name)
+
+
 class BusTap(can.BusABC):
     """A bus that wraps another: drops looped-back own frames (by COB-ID) and records
-    traffic in candump format."""
+    traffic in candump format (``record``): every frame under one channel name,
+    ``log_channel`` (default :data:`IN_PROCESS_LOG_CHANNEL`), frames sent through the tap
+    marked ``T`` and stamped with the time of sending, frames received marked ``R`` with
+    their receive timestamp."""
 
-    def __init__(self, inner: can.BusABC, drop_ids: frozenset[int] = frozenset(), record: Path | None = None):
+    def __init__(
+        self,
+        inner: can.BusABC,
+        drop_ids: frozenset[int] = frozenset(),
+        record: Path | None = None,
+        log_channel: str = IN_PROCESS_LOG_CHANNEL,
+    ):
         self.inner = inner
         self.drop_ids = drop_ids
         self.dropped_own = 0
-        self.writer = can.CanutilsLogWriter(str(record), channel="can0") if record else None
+        self.log_channel = check_log_channel(log_channel) if record else log_channel
+        self.writer = can.CanutilsLogWriter(str(record), channel=self.log_channel) if record else None
         #: the writer is one text file: sends (the caller's thread) and receives (a notifier
         #: thread) must not write into it at the same time
         self._write_lock = threading.Lock()
@@ -84,12 +131,14 @@ class BusTap(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.inner.send(msg, timeout)
-        self._record(msg)
+        if self.writer is not None:
+            self._record(msg, False, time.time())
 
-    def _record(self, msg: can.Message) -> None:
+    def _record(self, msg: can.Message, is_rx: bool, timestamp: float) -> None:
+        logged = _Logged(msg, self.log_channel, is_rx, timestamp)
         with self._write_lock:
             if self.writer is not None:
-                self.writer.on_message_received(msg)
+                self.writer.on_message_received(logged)  # type: ignore[arg-type]  # read as a Message
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         while True:
@@ -100,7 +149,8 @@ class BusTap(can.BusABC):
                 self.dropped_own += 1
                 timeout = 0.0 if timeout is not None else None
                 continue
-            self._record(msg)
+            if self.writer is not None:
+                self._record(msg, True, msg.timestamp or time.time())
             return msg, False
 
     def shutdown(self) -> None:
@@ -139,12 +189,17 @@ def open_bus(
     interface: str | None = None,
     channel: str | None = None,
     record: str | Path | None = None,
+    log_channel: str | None = None,
 ) -> can.BusABC:
     """Open the bus of ``cfg`` (or ``interface``/``channel``) for ``role``
-    ("master" or "devices")."""
+    ("master" or "devices"). ``record``: a candump log of the traffic, every line under
+    ``log_channel`` (default: the channel opened, ``cfg.channel`` unless overridden)."""
     interface = interface or cfg.interface
     channel = channel or cfg.channel
+    log_channel = log_channel or channel
     produced = produced_ids(cfg, role)
+    if record:
+        check_log_channel(log_channel)  # before an interface is opened
     kwargs: dict[str, Any] = {}
     if interface == "udp_multicast":
         ok, names = only_loopback()
@@ -154,12 +209,12 @@ def open_bus(
                 f"{', '.join(names) or 'no readable interface list'} (run inside `unshare -n` with lo up)"
             )
         inner = can.Bus(interface="udp_multicast", channel=UDP_GROUP, port=UDP_PORT, fd=False)
-        return BusTap(inner, produced, Path(record) if record else None)
+        return BusTap(inner, produced, Path(record) if record else None, log_channel)
     if interface == "virtual":
         kwargs["receive_own_messages"] = False
     elif interface != "socketcan":
         raise ValueError(f"interface = {interface!r}; accepted: virtual, socketcan, udp_multicast")
     inner = can.Bus(interface=interface, channel=channel, **kwargs)
     if record:
-        return BusTap(inner, frozenset(), Path(record))
+        return BusTap(inner, frozenset(), Path(record), log_channel)
     return inner

@@ -12,7 +12,7 @@ from __future__ import annotations
 NETNS_SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
 
 
-def open_failure(interface: str, channel: str, exc: BaseException) -> str:
+def open_failure(interface: str, channel: str, exc: BaseException | str) -> str:
     """Why the bus ``interface``/``channel`` did not open, and how to get one."""
     text = f"cannot open the bus ({interface} {channel}): {exc}"
     if interface == "udp_multicast":
@@ -31,13 +31,15 @@ def open_failure(interface: str, channel: str, exc: BaseException) -> str:
     return text
 
 
-def silent_bus(interface: str, channel: str) -> str:
-    """The next step when nothing answers on an open bus."""
+def silent_bus(interface: str, channel: str, sim_flag: str = "") -> str:
+    """The next step when nothing answers on an open bus; ``sim_flag``: the command's own
+    option for an emulator in its process (``--sim``), if it has one."""
     if interface == "virtual":
+        own = f"use {sim_flag} for the emulator in this process, or " if sim_flag else ""
         return (
             f"nothing answers on the virtual bus {channel!r}: python-can's virtual bus joins only "
-            "buses of this one process; use --sim for the emulator in this process, or run `hpfc sim` "
-            "and this command on udp_multicast in one network namespace (tools/netns_session.sh)"
+            f"buses of this one process; {own}run `hpfc sim` and this command on udp_multicast in one "
+            "network namespace (tools/netns_session.sh -- COMMAND)"
         )
     return (
         f"nothing answers on {interface} {channel}: are the drives powered and wired, is the bitrate "

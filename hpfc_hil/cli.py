@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from hpfc_base.schema import ENDPOINT_FORMS, NO_VALUE, Bounds, endpoint_problem, field_bounds, read_text
+from hpfc_hil.bus_cli import add_bus_parser, run_bus
 from hpfc_hil.config import ConfigError, default_config_dir, load_controller, load_robot
 from hpfc_hil.config.controller import PfcConfig
 from hpfc_hil.control import CONTROLLER_NAMES
@@ -44,10 +45,14 @@ EXIT_CODES = (
         EXIT_CONFIG,
         "config: a config or scenario file is missing, unreadable, not UTF-8, not YAML or has a bad "
         "value; the daemon also: the Zenoh config file, a fault dir that is not writable; any command: "
-        "the optional extra it needs is not installed",
+        "the optional extra it needs is not installed; bus dbc, config schema: the output cannot be written",
     ),
     (EXIT_NO_DAEMON, "no daemon: none answered on --connect, or no Zenoh session could be opened"),
-    (EXIT_BUS, "daemon: bus or bring-up (no CAN interface, empty bus, a drive in fault); sim: no bus"),
+    (
+        EXIT_BUS,
+        "daemon: bus or bring-up (no CAN interface, empty bus, a drive in fault); sim: no bus; "
+        "bus scan: the bus cannot be opened or used, or no node answered",
+    ),
     (EXIT_ZENOH, "daemon: the Zenoh session cannot open (port taken, bad endpoint)"),
     (EXIT_INTERNAL, "daemon: internal error, after a fail-safe shutdown (torque off)"),
 )
@@ -284,6 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="simulated time when the mount is put in place [s]",
     )
+    add_bus_parser(sub)
     r = sub.add_parser(
         "reproduce",
         help="run the paper's experiments (config/scenarios/iv_*.yaml) through the CAN stack",
@@ -783,6 +789,8 @@ def _run(args: argparse.Namespace, robot, cfg) -> int:
         return _reproduce(args, robot, cfg)
     if args.command == "sim":
         return _sim(args, robot)
+    if args.command == "bus":
+        return run_bus(args, args.config_dir)
     if args.command == "demo":
         if args.record and not args.bus:
             print("hpfc demo: --record needs --bus (the nominal plant has no bus)", file=sys.stderr)

@@ -6,11 +6,12 @@ import re
 
 import can
 import numpy as np
+import pytest
 from bus_helpers import bring_up, buses, channel, emulator
 
 from drivers.arm_io import ArmIO
 from drivers.bus_config import load_bus
-from drivers.bus_open import BusTap
+from drivers.bus_open import IN_PROCESS_LOG_CHANNEL, BusTap, open_bus, produced_ids
 from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference, standard_phases
@@ -39,7 +40,11 @@ def test_record_then_replay_gives_the_same_rpdos(robot, ctrl_cfg, tmp_path):
         )
         tap.shutdown()  # flushes and closes the log
     text = log.read_text().splitlines()
-    assert text[0].startswith("(") and "#" in text[0]  # candump -L: "(ts) can0 ID#DATA"
+    assert text[0].startswith("(") and "#" in text[0]  # candump -L: "(ts) can0 ID#DATA T"
+    logged = list(can.LogReader(str(log)))
+    assert {m.channel for m in logged} == {IN_PROCESS_LOG_CHANNEL}
+    master_ids = produced_ids(cfg, "master")
+    assert [m.is_rx for m in logged] == [m.arbitration_id not in master_ids for m in logged]
     dev, mas = frames_by_cycle(log, cfg)
     n = len(first.trace.t)
     assert len(dev) == n + 1
@@ -109,9 +114,45 @@ def test_a_tap_recording_sends_and_receives_from_two_threads_keeps_every_line_wh
     assert len(got) == n
     lines = log.read_text().splitlines()  # raises on a torn multi-byte sequence
     assert len(lines) == 2 * n
+    # one channel name; the tap's own sends (0x60x) are T, what it received (0x58x) R
     bad = [
         line
         for line in lines
-        if not re.fullmatch(r"\(\d+\.\d{6}\) \S+ [0-9A-F]{3}#[0-9A-F]{16}( [RT])?", line)
+        if not re.fullmatch(
+            r"\(\d+\.\d{6}\) can0 (6[0-9A-F]{2}#[0-9A-F]{16} T|58[0-9A-F]#[0-9A-F]{16} R)", line
+        )
     ]
     assert bad == []
+    assert sum(line.endswith(" T") for line in lines) == n
+
+
+def test_a_log_has_the_channel_name_of_the_bus_opened_and_the_direction_of_each_frame(tmp_path):
+    """``open_bus(record=...)`` logs under the channel it opened (or ``log_channel``);
+    ``can.LogReader`` gives back the channel and is_rx: False for sent, True for received."""
+    cfg = load_bus()
+    ch = channel()
+    peer = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    try:
+        for log_channel, want in ((None, ch), ("vcan7", "vcan7")):
+            log = tmp_path / f"{want}.log"
+            bus = open_bus(cfg, "master", "virtual", ch, record=log, log_channel=log_channel)
+            sync = can.Message(arbitration_id=0x080, data=b"", is_extended_id=False)
+            bus.send(sync)
+            peer.send(can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False))
+            assert bus.recv(5.0).arbitration_id == 0x181
+            bus.shutdown()
+            assert peer.recv(5.0).arbitration_id == 0x080
+            assert sync.channel is None and sync.is_rx  # the sender's message is not touched
+            got = [(m.channel, m.arbitration_id, m.is_rx) for m in can.LogReader(str(log))]
+            assert got == [(want, 0x080, False), (want, 0x181, True)]
+            lines = log.read_text().splitlines()
+            assert [line.split()[1] for line in lines] == [want, want]
+            assert [line.split()[-1] for line in lines] == ["T", "R"]
+    finally:
+        peer.shutdown()
+
+
+@pytest.mark.parametrize("name", ["", "can 0", "a\tb"])
+def test_a_log_channel_that_a_candump_line_cannot_carry_is_refused(tmp_path, name):
+    with buses(1) as (bus,), pytest.raises(ValueError, match=r"log channel = .*; accepted: a non-empty name"):
+        BusTap(bus, record=tmp_path / "x.log", log_channel=name)

@@ -283,7 +283,10 @@ def _run_on_bus(setup: _Setup, bus: can.BusABC, sim: _Sim | None) -> int:
     except (BringUpError, OSError, can.CanError) as e:
         log.error("bring-up failed: %s%s", "" if isinstance(e, BringUpError) else "the bus: ", e)
         if isinstance(e, BringUpError) and e.cause.startswith("no SDO response") and sim is None:
-            log.error("%s", silent_bus(opts.interface or bus_cfg.interface, opts.channel or bus_cfg.channel))
+            log.error(
+                "%s",
+                silent_bus(opts.interface or bus_cfg.interface, opts.channel or bus_cfg.channel, "--sim"),
+            )
         _safe_shutdown(master, None, bus_cfg, "bring-up failed", serving)  # some drives may be enabled
         return EXIT_BUS
     log.debug("bring-up: %s", report)
