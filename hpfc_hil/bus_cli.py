@@ -56,7 +56,9 @@ def add_bus_parser(sub: Any) -> Any:
         help="the CAN bus without the daemon: scan for CANopen nodes, write a DBC of the cyclic traffic",
         description="Look at the CAN bus of bus.yaml: which nodes answer, and a DBC of its PDOs.",
     )
-    verbs = b.add_subparsers(dest="bus_command", required=True)
+    verbs = b.add_subparsers(
+        dest="bus_command", required=True, metavar="ACTION", help="what to do on the bus"
+    )
     s = verbs.add_parser(
         "scan",
         help="list the CANopen nodes that answer (device type, identity, NMT state); writes nothing",

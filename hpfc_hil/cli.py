@@ -214,7 +214,9 @@ def build_parser() -> argparse.ArgumentParser:
         parents=[_global_flags(defaults=True)],
     )
     p.add_argument("--version", action="version", version=_version())
-    top_sub = p.add_subparsers(dest="command", required=True, metavar="VERB")
+    top_sub = p.add_subparsers(
+        dest="command", required=True, metavar="VERB", help="`hpfc VERB --help` for each"
+    )
     flags_after = _global_flags(defaults=False)
 
     class _Sub:
@@ -494,7 +496,9 @@ def build_parser() -> argparse.ArgumentParser:
         "scenario files), generated from the same definitions the loader checks with; YAML language "
         "servers complete and check a config file whose first line names its schema.",
     )
-    cf_sub = cf.add_subparsers(dest="config_command", required=True, metavar="ACTION")
+    cf_sub = cf.add_subparsers(
+        dest="config_command", required=True, metavar="ACTION", help="schema: the JSON Schemas"
+    )
     cs = cf_sub.add_parser(
         "schema",
         help="write the schemas (default: schema/ in the config dir)",

@@ -346,7 +346,7 @@ def test_hpfc_bus_scan_of_a_silent_bus_says_so_and_exits_5(capsys):
     assert code == bus_cli.EXIT_BUS == 5
     assert out.out.strip() == "no node answered"
     assert out.err.strip().splitlines() == [out.err.strip()]  # one line
-    assert "no node answered on virtual" in out.err and "within 0.3 s" in out.err
+    assert "no node answered within 0.3 s: nothing answers on the virtual bus" in out.err
 
 
 def test_hpfc_bus_scan_of_an_interface_that_is_not_there_is_one_line_and_exit_5(capsys):

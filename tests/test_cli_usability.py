@@ -4,6 +4,7 @@ where a torque is at its limit, and messages that list what is accepted."""
 
 from __future__ import annotations
 
+import argparse
 import math
 import subprocess
 import sys
@@ -38,11 +39,20 @@ def test_global_flags_are_accepted_before_and_after_the_verb(tmp_path):
 
 def test_every_option_and_positional_has_help(capsys):
     parser = build_parser()
-    verbs = parser._subparsers._group_actions[0].choices  # the verbs argparse knows
-    assert {"demo", "daemon", "ref", "tref", "watch"} <= set(verbs)
-    for name, sub in verbs.items():
-        for action in sub._actions:
-            assert action.help, f"hpfc {name}: {action.option_strings or action.metavar} has no help"
+
+    def walk(p: argparse.ArgumentParser, name: str) -> set[str]:
+        seen = {name}
+        for action in p._actions:
+            assert action.help, (
+                f"{name}: {action.option_strings or action.metavar or action.dest} has no help"
+            )
+            if isinstance(action, argparse._SubParsersAction):
+                for verb, sub in action.choices.items():
+                    seen |= walk(sub, f"{name} {verb}")
+        return seen
+
+    seen = walk(parser, "hpfc")
+    assert {"hpfc demo", "hpfc daemon", "hpfc bus scan", "hpfc bus dbc", "hpfc config schema"} <= seen
     assert parser.description and not parser.description.startswith("The ``hpfc``")
 
 
