@@ -1,15 +1,26 @@
 """Bring-up of the drives and the load cell over NMT and SDO (canopen's SDO client).
 
+Each node's remote object dictionary is its EDS (``bus.yaml`` names one per device,
+:meth:`drivers.bus_config.BusConfig.eds_for`); what the device must be is checked against
+that EDS and against ``bus.yaml``.
+
 Sequence (each step checked; a failure raises :class:`BringUpError` naming the node, the
 object and the abort code or the timeout):
 
 1. NMT *enter pre-operational* to all nodes.
-2. Each drive: device type 0x1000 (profile 402), identity 0x1018, rated torque 0x6076
-   against ``bus.yaml``, mode of operation 0x6060 = 10 (CST) read back through 0x6061,
-   max torque 0x6072, RPDO1 and TPDO1 mapping and COB-IDs (CiA 301 procedure: disable,
-   count 0, entries, count, enable; transmission type 1 = every SYNC), producer heartbeat
-   0x1017, consumer heartbeat 0x1016 on the master.
-3. The load cell: device type (profile 404), identity, TPDO1 mapping, heartbeat.
+2. Each drive: device type 0x1000 (profile 402, and the EDS's DefaultValue), identity
+   0x1018 (vendor id and product code against the EDS's ``[DeviceInfo]`` VendorNumber and
+   ProductNumber; revision and serial number reported, not checked), supported drive modes
+   0x6502 (bit 9, CST, must be set), rated torque 0x6076, position encoder resolution
+   0x608F and gear ratio 0x6091 against ``bus.yaml`` (0x6091 only if the EDS declares it:
+   a drive that does not know the gear mounted on its motor need not have the object; the
+   check is then skipped and says so in :attr:`NodeReport.skipped`), mode of operation
+   0x6060 = 10 (CST) read back through 0x6061, max torque 0x6072, RPDO1 and TPDO1 mapping
+   and COB-IDs (CiA 301 procedure: disable, count 0, entries, count, enable; transmission
+   type 1 = every SYNC), producer heartbeat 0x1017, consumer heartbeat 0x1016 on the
+   master.
+3. The load cell: device type (profile 404, and the EDS's), identity (against its EDS),
+   TPDO1 mapping, heartbeat.
 4. NMT *start* to all nodes.
 5. Each drive's statusword: a drive found in *fault* is reset here only if its fault is
    one that the restart of a master explains (below); any other fault refuses the
@@ -49,21 +60,29 @@ the cyclic path (:mod:`drivers.arm_io`) is then the only reader.
 from __future__ import annotations
 
 import logging
+import math
 import struct
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import can
 import canopen
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from drivers import cia402 as ds
-from drivers.bus_config import BusConfig
+from drivers.bus_config import BusConfig, DriveConfig, load_eds
 from drivers.pdo import BusLayouts, PdoLayout, layouts_for
 
 log = logging.getLogger(__name__)
 
 DRIVE_PROFILE, LOAD_CELL_PROFILE = 402, 404
 COB_INVALID = 1 << 31
+SUPPORTED_MODES = 0x6502  #: CiA 402 supported drive modes
+MODE_BIT_CST = 1 << 9  #: 0x6502 bit 9: cyclic synchronous torque
+ENCODER_RESOLUTION = 0x608F  #: CiA 402: sub 1 encoder increments, sub 2 motor revolutions
+GEAR_RATIO = 0x6091  #: CiA 402: sub 1 motor revolutions, sub 2 shaft revolutions
+#: relative tolerance of the gear-ratio check (bus.yaml's gear_ratio is a float)
+GEAR_RATIO_RTOL = 1e-9
 
 #: Error codes (0x603F / EMCY) of faults that the restart of a master explains: the drive's
 #: own watchdogs on the master fired because the previous master process stopped. Bring-up
@@ -149,20 +168,45 @@ class Identity:
 
 
 @dataclass(frozen=True)
+class NodeReport:
+    """What bring-up read from one node and checked against its EDS and bus.yaml."""
+
+    eds: Path  #: the EDS the node was checked against
+    identity: Identity
+    device_type: int  #: 0x1000
+    supported_modes: int | None = None  #: 0x6502 (drives)
+    encoder_resolution: tuple[int, int] | None = None  #: 0x608F: (increments, motor revolutions)
+    gear_ratio: tuple[int, int] | None = None  #: 0x6091: (motor revolutions, shaft revolutions)
+    #: checks not made, and why (e.g. "gear ratio 0x6091: not in the EDS, ...")
+    skipped: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
 class BringUpReport:
     identities: dict[int, Identity]
     rated_torque_mnm: dict[int, int]
     #: drives this bring-up found in fault and reset (node id -> error code); every other
     #: drive was found out of fault
     fault_resets: dict[int, int] = field(default_factory=dict)
+    #: per node (drives and load cell): what was read
+    nodes: dict[int, NodeReport] = field(default_factory=dict)
 
 
 class SdoPort:
     """SDO access to one node with errors that name the node and the object."""
 
-    def __init__(self, network: canopen.Network, node_id: int, timeout: float):
+    def __init__(
+        self,
+        network: canopen.Network,
+        node_id: int,
+        timeout: float,
+        object_dictionary: canopen.ObjectDictionary | None = None,
+        eds: Path | None = None,
+    ):
+        """``object_dictionary``: the node's, from ``eds`` (empty if not given)."""
         self.node_id = node_id
-        self.node = canopen.RemoteNode(node_id, canopen.ObjectDictionary())
+        self.eds = eds
+        self.node = canopen.RemoteNode(node_id, object_dictionary or canopen.ObjectDictionary())
         network.add_node(self.node)
         self.node.sdo.RESPONSE_TIMEOUT = timeout
         #: the state of the last statusword read through :meth:`read_state` (None: never)
@@ -238,11 +282,97 @@ def _program_pdo(port: SdoPort, comm: int, mapping: int, layout: PdoLayout) -> N
     port.write(comm, 1, "I", layout.cob_id)  # pragma: no mutate (equivalent: an 11-bit COB-ID < 2**31)
 
 
-def _check_profile(port: SdoPort, profile: int) -> Identity:
-    dt = port.read(ds.DEVICE_TYPE, 0, "I")  # pragma: no mutate (equivalent: only dt & 0xFFFF is used)
+def _eds_name(port: SdoPort) -> str:
+    return f"its EDS {port.eds.name}" if port.eds else "its EDS"
+
+
+def _check_profile(port: SdoPort, profile: int) -> tuple[Identity, int]:
+    """Device type 0x1000 (the profile, then the EDS's value) and identity 0x1018 (vendor
+    id and product code against the EDS's [DeviceInfo]): (identity, device type)."""
+    dt = port.read(ds.DEVICE_TYPE, 0, "I")
     if dt & 0xFFFF != profile:
         raise BringUpError(port.node_id, "device type 0x1000", f"profile {dt & 0xFFFF}, expected {profile}")
-    return Identity(*(port.read(ds.IDENTITY, i, "I") for i in range(1, 5)))
+    od = port.node.object_dictionary
+    declared = od.get_variable(ds.DEVICE_TYPE)
+    if declared is not None and declared.default is not None and dt != declared.default:
+        raise BringUpError(
+            port.node_id, "device type 0x1000", f"0x{dt:08X}, {_eds_name(port)} says 0x{declared.default:08X}"
+        )
+    identity = Identity(*(port.read(ds.IDENTITY, i, "I") for i in range(1, 5)))
+    info = od.device_information
+    for sub, what, got, want in (
+        (1, "vendor id", identity.vendor_id, info.vendor_number),
+        (2, "product code", identity.product_code, info.product_number),
+    ):
+        if want is not None and got != want:
+            raise BringUpError(
+                port.node_id,
+                f"identity 0x1018:{sub:02X} ({what})",
+                f"0x{got:08X}, {_eds_name(port)} says 0x{want:08X} ([DeviceInfo]): another device "
+                "than the one bus.yaml names, or the wrong EDS",
+            )
+    log.info(
+        "node %d: vendor 0x%08X product 0x%08X revision 0x%08X serial %d",
+        port.node_id,
+        identity.vendor_id,
+        identity.product_code,
+        identity.revision,
+        identity.serial,
+    )
+    return identity, dt
+
+
+def _check_drive(port: SdoPort, d: DriveConfig) -> NodeReport:
+    """Bring-up step 2 for one drive up to the mode: 0x1000 and 0x1018 against the EDS,
+    0x6502 has CST, 0x6076, 0x608F and 0x6091 against bus.yaml."""
+    n = port.node_id
+    identity, device_type = _check_profile(port, DRIVE_PROFILE)
+    modes = port.read(SUPPORTED_MODES, 0, "I")
+    if not modes & MODE_BIT_CST:
+        raise BringUpError(
+            n,
+            "supported drive modes 0x6502",
+            f"0x{modes:08X} has no bit 9 (cyclic synchronous torque): the loop needs CST",
+        )
+    rated = port.read(ds.RATED_TORQUE, 0, "I")
+    if rated != d.motor_rated_torque_mnm:
+        raise BringUpError(
+            n, "rated torque 0x6076", f"{rated} mN m, bus.yaml says {d.motor_rated_torque_mnm} mN m"
+        )
+    increments, revs = (port.read(ENCODER_RESOLUTION, s, "I") for s in (1, 2))
+    if revs == 0 or increments != d.encoder_counts_per_motor_rev * revs:
+        raise BringUpError(
+            n,
+            "position encoder resolution 0x608F",
+            f"{increments} increments per {revs} motor revolution(s), bus.yaml says "
+            f"{d.encoder_counts_per_motor_rev} (encoder_counts_per_motor_rev)",
+        )
+    gear: tuple[int, int] | None = None
+    skipped: list[str] = []
+    if port.node.object_dictionary.get_variable(GEAR_RATIO, 1) is None:
+        skipped.append(
+            f"gear ratio 0x6091: not in {_eds_name(port)}; bus.yaml's gear_ratio {d.gear_ratio:g} unchecked"
+        )
+        log.warning("node %d: %s", n, skipped[-1])
+    else:
+        motor, shaft = (port.read(GEAR_RATIO, s, "I") for s in (1, 2))
+        if shaft == 0 or not math.isclose(motor / shaft, d.gear_ratio, rel_tol=GEAR_RATIO_RTOL):
+            raise BringUpError(
+                n,
+                "gear ratio 0x6091",
+                f"{motor} motor revolutions per {shaft} shaft revolution(s), bus.yaml says "
+                f"{d.gear_ratio:g} (gear_ratio)",
+            )
+        gear = (motor, shaft)
+    return NodeReport(
+        port.eds or Path(),
+        identity,
+        device_type,
+        supported_modes=modes,
+        encoder_resolution=(increments, revs),
+        gear_ratio=gear,
+        skipped=tuple(skipped),
+    )
 
 
 def enable_drive(port: SdoPort, max_steps: int = 6) -> ds.State:
@@ -325,10 +455,10 @@ class Master:
         self.bus, self.cfg = bus, cfg
         self.layouts: BusLayouts = layouts_for(cfg)
         self.network = canopen.Network(bus)
-        self.ports = {
-            n: SdoPort(self.network, n, sdo_timeout)
-            for n in [d.node_id for d in cfg.drives] + [cfg.load_cell.node_id]
-        }
+        self.ports: dict[int, SdoPort] = {}
+        for n in [d.node_id for d in cfg.drives] + [cfg.load_cell.node_id]:
+            eds = cfg.eds_for(n)
+            self.ports[n] = SdoPort(self.network, n, sdo_timeout, load_eds(eds, n), eds)
         self._notifier: can.Notifier | None = None
 
     @property
@@ -366,16 +496,12 @@ class Master:
         hb = cfg.heartbeat_period_ms
         consumer = (cfg.master_node_id << 16) | min(0xFFFF, hb * cfg.heartbeat_misses)
         self.nmt(0x80)
-        identities, rated = {}, {}
+        identities, rated, nodes = {}, {}, {}
         for i, d in enumerate(cfg.drives):
             port = self.ports[d.node_id]
-            identities[d.node_id] = _check_profile(port, DRIVE_PROFILE)
-            rated[d.node_id] = port.read(ds.RATED_TORQUE, 0, "I")
-            want = d.motor_rated_torque_mnm
-            if rated[d.node_id] != want:
-                raise BringUpError(
-                    d.node_id, "rated torque 0x6076", f"{rated[d.node_id]} mN m, bus.yaml says {want} mN m"
-                )
+            nodes[d.node_id] = _check_drive(port, d)
+            identities[d.node_id] = nodes[d.node_id].identity
+            rated[d.node_id] = d.motor_rated_torque_mnm  # read from 0x6076 and checked equal
             port.write(ds.MODES_OF_OPERATION, 0, "b", ds.MODE_CST)
             mode = port.read(ds.MODES_DISPLAY, 0, "b")
             if mode != ds.MODE_CST:
@@ -388,7 +514,9 @@ class Master:
             port.write(ds.PRODUCER_HEARTBEAT, 0, "H", hb)
             port.write(ds.CONSUMER_HEARTBEAT, 1, "I", consumer)
         cell = self.ports[cfg.load_cell.node_id]
-        identities[cfg.load_cell.node_id] = _check_profile(cell, LOAD_CELL_PROFILE)
+        identity, device_type = _check_profile(cell, LOAD_CELL_PROFILE)
+        identities[cell.node_id] = identity
+        nodes[cell.node_id] = NodeReport(cell.eds or Path(), identity, device_type)
         _program_pdo(cell, 0x1800, 0x1A00, lay.load_cell_tpdo)
         cell.write(ds.PRODUCER_HEARTBEAT, 0, "H", hb)
         self.nmt(0x01)
@@ -404,4 +532,4 @@ class Master:
             len(cfg.drives),
             f" ({len(resets)} reset from a restart fault: {sorted(resets)})" if resets else "",
         )
-        return BringUpReport(identities, rated, resets)
+        return BringUpReport(identities, rated, resets, nodes)

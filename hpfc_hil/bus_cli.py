@@ -27,7 +27,7 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 #: exit codes, the numbers of hpfc_hil.cli (which imports this module: not imported back)
-EXIT_OK, EXIT_USAGE, EXIT_CONFIG, EXIT_BUS = 0, 2, 3, 5
+EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_CONFIG, EXIT_BUS = 0, 1, 2, 3, 5
 
 INTERFACES = ("virtual", "socketcan", "udp_multicast")
 #: accepted ``--timeout`` of ``bus scan`` [s]
@@ -84,7 +84,37 @@ def add_bus_parser(sub: Any) -> Any:
         "candump logs (hpfc demo --bus --record, hpfc sim --record) in DBC tools.",
     )
     d.add_argument("-o", "--output", type=Path, default=None, help="the DBC file (default: stdout)")
+    i = verbs.add_parser(
+        "info",
+        help="read back every object of a node's EDS over SDO (reads only)",
+        description="Read every readable object of NODE's EDS (bus.yaml's eds: of that node) over SDO "
+        "and print index, name, type, access and value, or the node's abort. Reads only. Exit 5 if "
+        "the bus cannot be opened or the node does not answer, 1 if it refused some objects.",
+    )
+    i.add_argument("node", type=_node_id, help="the node id (one of bus.yaml's drives or the load cell)")
+    i.add_argument(
+        "--interface", choices=INTERFACES, default=None, help="python-can interface (default: bus.yaml)"
+    )
+    i.add_argument("--channel", default=None, help="bus channel, e.g. can0 (default: bus.yaml)")
+    i.add_argument(
+        "--timeout",
+        type=_scan_timeout,
+        default=0.3,
+        help="how long each SDO read may wait [s] (default 0.3; three unanswered reads in a row end it)",
+    )
+    i.add_argument("--json", action="store_true", help="print the objects as JSON")
     return verbs
+
+
+def _node_id(text: str) -> int:
+    """argparse type: a CANopen node id, 1-127."""
+    try:
+        v = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"NODE = {text!r} is not a whole number; accepted: 1-127") from None
+    if not 1 <= v <= 127:
+        raise argparse.ArgumentTypeError(f"NODE = {text!r} is out of range; accepted: 1-127")
+    return v
 
 
 def _fail(verb: str, code: int, message: str) -> int:
@@ -106,7 +136,65 @@ def run_bus(args: argparse.Namespace, config_dir: Path | None) -> int:
         return _scan(args, cfg)
     if args.bus_command == "dbc":
         return _dbc(args, cfg, config_dir)
-    return _fail(args.bus_command, EXIT_USAGE, "unknown sub-verb; accepted: scan, dbc")
+    if args.bus_command == "info":
+        return _info(args, cfg)
+    return _fail(args.bus_command, EXIT_USAGE, "unknown sub-verb; accepted: scan, info, dbc")
+
+
+def _info(args: argparse.Namespace, cfg: Any) -> int:
+    import json  # noqa: PLC0415
+
+    import can  # noqa: PLC0415
+
+    from drivers.bus_info import format_info, read_back  # noqa: PLC0415
+    from drivers.bus_open import UnsafeNetworkError, open_bus  # noqa: PLC0415
+    from hpfc_base.schema import ConfigError  # noqa: PLC0415
+    from hpfc_hil.bus_hints import open_failure, silent_bus  # noqa: PLC0415
+
+    known = [d.node_id for d in cfg.drives] + [cfg.load_cell.node_id]
+    if args.node not in known:
+        accepted = ", ".join(str(n) for n in known)
+        return _fail("info", EXIT_USAGE, f"NODE = {args.node} is not in bus.yaml; accepted: {accepted}")
+    interface = args.interface or cfg.interface
+    channel = args.channel or cfg.channel
+    try:
+        bus = open_bus(cfg, "master", interface, channel)
+    except (UnsafeNetworkError, ValueError) as e:
+        return _fail("info", EXIT_USAGE, str(e))
+    except (OSError, can.CanError) as e:
+        return _fail("info", EXIT_BUS, open_failure(interface, channel, _error_text(e)))
+    try:
+        readings = read_back(bus, cfg, args.node, timeout=args.timeout)
+    except ConfigError as e:
+        return _fail("info", EXIT_CONFIG, str(e))
+    except (OSError, can.CanError) as e:
+        return _fail("info", EXIT_BUS, f"the bus ({interface} {channel}) failed: {_error_text(e)}")
+    finally:
+        bus.shutdown()
+    if args.json:
+        rows = [
+            {
+                "index": r.index,
+                "subindex": r.subindex,
+                "name": r.name,
+                "type": r.data_type_name,
+                "access": r.access,
+                "value": r.value if not isinstance(r.value, bytes) else r.value.hex(),
+                "error": r.error,
+            }
+            for r in readings
+        ]
+        print(json.dumps(rows, indent=1))
+    else:
+        print(format_info(readings))
+    if not any(r.ok for r in readings):
+        return _fail("info", EXIT_BUS, f"node {args.node} did not answer: {silent_bus(interface, channel)}")
+    refused = sum(not r.ok for r in readings)
+    if refused:
+        return _fail(
+            "info", EXIT_REFUSED, f"node {args.node} answered, but {refused} object(s) were not read (above)"
+        )
+    return EXIT_OK
 
 
 def _scan(args: argparse.Namespace, cfg: Any) -> int:

@@ -227,6 +227,25 @@ def build_parser() -> argparse.ArgumentParser:
             return top_sub.add_parser(name, parents=[flags_after], **kw)
 
     sub = _Sub()
+    _build_verbs(sub)
+    _flags_on_nested(p, flags_after)
+    return p
+
+
+def _flags_on_nested(p: argparse.ArgumentParser, flags: argparse.ArgumentParser) -> None:
+    """Give the parsers of sub-verbs (``bus scan``, ``config schema``) the global flags too."""
+    for action in p._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                if not any("--config-dir" in a.option_strings for a in child._actions):
+                    for a in flags._actions:
+                        if a.option_strings and a.option_strings != ["-h", "--help"]:
+                            child._add_action(a)
+                _flags_on_nested(child, flags)
+
+
+def _build_verbs(sub) -> None:
+    """Every verb of ``hpfc`` on ``sub`` (the verbs' ``add_subparsers``)."""
     demo_help = "run a controller on the in-process nominal plant (IV-B in short) and print figures"
     d = sub.add_parser("demo", help=demo_help, description=demo_help)
     d.add_argument(
@@ -510,7 +529,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="directory to write the schemas to (default: CONFIG_DIR/schema)",
     )
-    return p
 
 
 def _three(c: argparse.ArgumentParser, names: tuple[str, ...], kind, helps: tuple[str, ...]) -> None:

@@ -1,33 +1,46 @@
 """Emulated CANopen devices: a CiA 402 drive and the load cell.
 
-Each device has an :class:`~sim_bus.object_store.ObjectStore` served over SDO, a PDO
-configuration that the master programs through the standard objects (0x1400/0x1600 for
-the RPDO, 0x1800/0x1A00 for the TPDO) following CiA 301's procedure (disable the PDO
-with bit 31 of its COB-ID, set the mapping count to 0, write the entries, write the
-count, enable), and the device-side state it needs. The emulator (:mod:`sim_bus.emulator`)
-moves frames and time; the devices decide what the frames mean.
+Each device's object dictionary is imported from its EDS (the file ``config/bus.yaml``
+names, :meth:`drivers.bus_config.BusConfig.eds_for`) into an
+:class:`~sim_bus.object_store.ObjectStore` served over SDO: objects, data types, access
+types, limits (0x6072: 0-3000 ‰ in the shipped EDS) and power-on values are the EDS's.
+What the device reports about itself — identity 0x1018 (the serial number is set per
+device after the import), device type 0x1000, supported drive modes 0x6502, motor rated
+torque 0x6076, encoder resolution 0x608F, gear ratio 0x6091 — is therefore the EDS's too,
+and the drive's physics follows it (counts per radian from 0x608F × 0x6091, N m per ‰
+from 0x6076 × 0x6091): an EDS that disagrees with ``bus.yaml`` gives a device that
+bring-up refuses.
 
-Factory defaults differ from the project's layout on purpose (a vendor default of
-controlword + target torque in RPDO1, statusword + position in TPDO1), so that bring-up
-has to program the mapping for the loop to work.
+Each device has a PDO configuration that the master programs through the standard
+objects (0x1400/0x1600 for the RPDO, 0x1800/0x1A00 for the TPDO) following CiA 301's
+procedure (disable the PDO with bit 31 of its COB-ID, set the mapping count to 0, write
+the entries, write the count, enable), and the device-side state it needs. The emulator
+(:mod:`sim_bus.emulator`) moves frames and time; the devices decide what the frames mean.
+
+Factory defaults (the EDS's DefaultValues) differ from the project's layout on purpose (a
+vendor default of controlword + target torque in RPDO1, statusword + position in TPDO1),
+so that bring-up has to program the mapping for the loop to work. Dummy mapping is
+offered for the dummy objects the EDS declares in ``[DummyUsage]``.
 """
 
 from __future__ import annotations
 
+import math
 import struct
+from pathlib import Path
 
-from canopen.objectdictionary import INTEGER8, INTEGER16, INTEGER32, UNSIGNED8, UNSIGNED16, UNSIGNED32
+from canopen.objectdictionary import INTEGER8, INTEGER16, INTEGER32
 from canopen.sdo.exceptions import SdoAbortedError
 
 from drivers import cia402 as ds
-from drivers.bus_config import DriveConfig, LoadCellConfig
+from drivers.bus_config import DriveConfig, LoadCellConfig, load_eds, resolve_eds
 from sim_bus.ds402_device import Ds402Device
 from sim_bus.object_store import (
     ABORT_CANNOT_MAP,
     ABORT_PDO_LENGTH,
     ABORT_RANGE,
     ABORT_STATE,
-    Entry,
+    FIRST_OBJECT_INDEX,
     ObjectStore,
 )
 
@@ -35,9 +48,16 @@ COB_INVALID = 1 << 31
 EMCY_RPDO_TIMEOUT = 0x8250
 EMCY_HEARTBEAT = 0x8130
 EMCY_INJECTED = 0x5000  #: "device hardware" — a fault raised by a scenario
-VENDOR_ID = 0x000004D2
 
-_DUMMIES = {0x0002: 8, 0x0003: 16, 0x0004: 32, 0x0005: 8, 0x0006: 16, 0x0007: 32}
+ERROR_REGISTER = 0x1001  #: CiA 301 error register; bit 0: generic error (any fault)
+SUPPORTED_MODES = 0x6502  #: CiA 402 supported drive modes
+MODE_BIT_CST = 1 << 9  #: 0x6502 bit 9: cyclic synchronous torque
+ENCODER_RESOLUTION, GEAR_RATIO = 0x608F, 0x6091  #: CiA 402: sub 1 / sub 2 each
+
+#: the device types the shipped EDS files declare (tests/test_eds.py checks them)
+DRIVE_DEVICE_TYPE = 0x00020192  #: CiA 402, servo drive
+LOAD_CELL_DEVICE_TYPE = 0x00000194  #: CiA 404 measuring device
+
 _SIGNED = {INTEGER8, INTEGER16, INTEGER32}
 _CODES = {
     (8, True): "b",
@@ -48,20 +68,56 @@ _CODES = {
     (32, False): "I",
 }
 
-
-def _comm_and_mapping(comm: int, mapping: int, cob_id: int, entries: list[int], name: str) -> list[Entry]:
-    out = [
-        Entry(comm, 1, f"{name} COB-ID", UNSIGNED32, "rw", cob_id),
-        Entry(comm, 2, f"{name} transmission type", UNSIGNED8, "rw", 1),
-        Entry(mapping, 0, f"{name} mapped objects", UNSIGNED8, "rw", len(entries)),
-    ]
-    out += [
-        Entry(
-            mapping, i + 1, f"{name} entry {i + 1}", UNSIGNED32, "rw", entries[i] if i < len(entries) else 0
+_PDO_OBJECTS = [(c, s) for c in (0x1400, 0x1800) for s in (1, 2)] + [
+    (m, s) for m in (0x1600, 0x1A00) for s in range(9)
+]
+#: the objects the emulated drive works with; an EDS without one of them is refused
+DRIVE_NEEDS = [
+    (ds.DEVICE_TYPE, 0),
+    (ERROR_REGISTER, 0),
+    *((ds.IDENTITY, s) for s in range(1, 5)),
+    (ds.PRODUCER_HEARTBEAT, 0),
+    (ds.CONSUMER_HEARTBEAT, 1),
+    *_PDO_OBJECTS,
+    *(
+        (i, 0)
+        for i in (
+            ds.ERROR_CODE,
+            ds.CONTROLWORD,
+            ds.STATUSWORD,
+            ds.MODES_OF_OPERATION,
+            ds.MODES_DISPLAY,
+            ds.POSITION_ACTUAL,
+            ds.TARGET_TORQUE,
+            ds.MAX_TORQUE,
+            ds.RATED_TORQUE,
+            ds.TORQUE_ACTUAL,
         )
-        for i in range(8)
-    ]
-    return out
+    ),
+]
+LOAD_CELL_NEEDS = [
+    (ds.DEVICE_TYPE, 0),
+    *((ds.IDENTITY, s) for s in range(1, 5)),
+    (ds.PRODUCER_HEARTBEAT, 0),
+    *(k for k in _PDO_OBJECTS if k[0] in (0x1800, 0x1A00)),
+    (0x2000, 0),
+    (0x2001, 0),
+    (0x2002, 0),
+]
+
+
+def _store_from_eds(
+    eds: Path, node_id: int, serial: int, needs: list[tuple[int, int]], kind: str
+) -> ObjectStore:
+    """The device's store from its EDS, with its own serial number in 0x1018:4."""
+    store = ObjectStore.from_od(load_eds(eds, node_id), node_id)
+    missing = [f"0x{i:04X}:{s:02X}" for i, s in needs if not store.has(i, s)]
+    if missing:
+        raise ValueError(
+            f"{eds}: the emulated {kind} needs objects the EDS does not declare: {', '.join(missing)}"
+        )
+    store[ds.IDENTITY, 4] = serial
+    return store
 
 
 class PdoChannel:
@@ -77,7 +133,19 @@ class PdoChannel:
         store.on_write(mapping, 0, self._on_count)
         for i in range(1, 9):
             store.on_write(mapping, i, self._on_entry)
-        self._rebuild(self._entries(store[mapping, 0]))
+        factory = self._entries(store[mapping, 0])
+        for e in factory:
+            index, sub, bits = e >> 16, (e >> 8) & 0xFF, e & 0xFF
+            if index < FIRST_OBJECT_INDEX:
+                known = store.dummy_bits(index)
+            else:
+                known = store.bits(index, sub) if store.has(index, sub) else None
+            if known != bits:
+                raise ValueError(
+                    f"node {store.node_id}: factory mapping 0x{mapping:04X} entry 0x{e:08X} maps no object "
+                    "of the EDS with that length"
+                )
+        self._rebuild(factory)
 
     @property
     def cob_id(self) -> int:
@@ -95,8 +163,8 @@ class PdoChannel:
         if self.enabled or self.store[self.mapping, 0] != 0:
             raise SdoAbortedError(ABORT_STATE)
         index, sub, bits = value >> 16, (value >> 8) & 0xFF, value & 0xFF
-        if index in _DUMMIES:
-            if bits != _DUMMIES[index]:
+        if index < FIRST_OBJECT_INDEX:  # a dummy: only those the EDS declares, with their length
+            if bits != self.store.dummy_bits(index):
                 raise SdoAbortedError(ABORT_CANNOT_MAP)
         elif not self.store.has(index, sub) or self.store.bits(index, sub) != bits:
             raise SdoAbortedError(ABORT_CANNOT_MAP)
@@ -121,7 +189,7 @@ class PdoChannel:
         fmt, objs = "<", []
         for e in entries:
             index, sub, bits = e >> 16, (e >> 8) & 0xFF, e & 0xFF
-            if index in _DUMMIES:
+            if index < FIRST_OBJECT_INDEX:  # dummy
                 fmt += "x" * (bits // 8)
             else:
                 signed = self.store.data_type(index, sub) in _SIGNED
@@ -148,75 +216,55 @@ class PdoChannel:
         return True
 
 
-def _identity(product: int, serial: int) -> list[Entry]:
-    return [
-        Entry(ds.IDENTITY, 0, "identity count", UNSIGNED8, "const", 4),
-        Entry(ds.IDENTITY, 1, "vendor id", UNSIGNED32, "const", VENDOR_ID),
-        Entry(ds.IDENTITY, 2, "product code", UNSIGNED32, "const", product),
-        Entry(ds.IDENTITY, 3, "revision", UNSIGNED32, "const", 0x00010000),
-        Entry(ds.IDENTITY, 4, "serial", UNSIGNED32, "const", serial),
-    ]
-
-
-DRIVE_DEVICE_TYPE = 0x00020192  #: CiA 402, servo drive
-LOAD_CELL_DEVICE_TYPE = 0x00000194  #: CiA 404 measuring device
-DRIVE_PRODUCT, LOAD_CELL_PRODUCT = 0x00000402, 0x00000404
-
-
 class EmulatedDrive:
-    """A CiA 402 drive in cyclic synchronous torque mode (0x6060 = 10)."""
+    """A CiA 402 drive in cyclic synchronous torque mode (0x6060 = 10), from its EDS."""
 
-    def __init__(self, cfg: DriveConfig, serial: int):
+    def __init__(self, cfg: DriveConfig, serial: int, eds: str | Path | None = None):
+        """``eds``: the drive's EDS (default: ``cfg.eds``, relative to the config dir if not
+        absolute); ``serial``: its serial number (0x1018:4)."""
         self.cfg = cfg
         n = cfg.node_id
-        rated_mnm = cfg.motor_rated_torque_mnm
-        entries = [
-            Entry(ds.DEVICE_TYPE, 0, "device type", UNSIGNED32, "const", DRIVE_DEVICE_TYPE),
-            *_identity(DRIVE_PRODUCT, serial),
-            Entry(ds.PRODUCER_HEARTBEAT, 0, "producer heartbeat time", UNSIGNED16, "rw"),
-            Entry(ds.CONSUMER_HEARTBEAT, 0, "consumer heartbeat count", UNSIGNED8, "const", 1),
-            Entry(ds.CONSUMER_HEARTBEAT, 1, "consumer heartbeat time", UNSIGNED32, "rw"),
-            *_comm_and_mapping(0x1400, 0x1600, 0x200 + n, [0x60400010, 0x60710010], "RPDO1"),
-            *_comm_and_mapping(0x1800, 0x1A00, 0x180 + n, [0x60410010, 0x60640020], "TPDO1"),
-            Entry(ds.CONTROLWORD, 0, "controlword", UNSIGNED16, "rw"),
-            Entry(ds.STATUSWORD, 0, "statusword", UNSIGNED16, "ro"),
-            Entry(ds.ERROR_CODE, 0, "error code", UNSIGNED16, "ro"),  # CiA 402: the active fault's code
-            Entry(ds.MODES_OF_OPERATION, 0, "modes of operation", INTEGER8, "rw"),
-            Entry(ds.MODES_DISPLAY, 0, "modes of operation display", INTEGER8, "ro"),
-            Entry(ds.POSITION_ACTUAL, 0, "position actual value", INTEGER32, "ro"),
-            Entry(ds.TARGET_TORQUE, 0, "target torque", INTEGER16, "rw"),
-            Entry(ds.MAX_TORQUE, 0, "max torque", UNSIGNED16, "rw", 1000),
-            Entry(ds.RATED_TORQUE, 0, "motor rated torque", UNSIGNED32, "ro", rated_mnm),
-            Entry(ds.TORQUE_ACTUAL, 0, "torque actual value", INTEGER16, "ro"),
-        ]
-        self.store = ObjectStore(n, entries)
+        self.eds = resolve_eds(cfg.eds if eds is None else eds)
+        self.store = _store_from_eds(self.eds, n, serial, DRIVE_NEEDS, "drive")
         self.rpdo = PdoChannel(self.store, 0x1400, 0x1600)
         self.tpdo = PdoChannel(self.store, 0x1800, 0x1A00)
         self.sm = Ds402Device()
         self.store.on_write(ds.CONTROLWORD, 0, self._on_controlword)
         self.store.on_write(ds.MODES_OF_OPERATION, 0, self._on_mode)
-        self.store.on_write(ds.MAX_TORQUE, 0, self._on_max_torque)
+        s = self.store
+        #: this emulated drive implements CST only, and only if its EDS says it supports it
+        self.cst_supported = s.has(SUPPORTED_MODES, 0) and bool(s[SUPPORTED_MODES, 0] & MODE_BIT_CST)
+        counts = self._ratio(ENCODER_RESOLUTION, cfg.encoder_counts_per_motor_rev)
+        gear = self._ratio(GEAR_RATIO, cfg.gear_ratio)
+        #: joint torque [N m] of one ‰ of 0x6071, from the drive's own 0x6076 and gear
+        self.joint_torque_per_permille = s[ds.RATED_TORQUE, 0] * 1e-3 * gear / 1000.0
         self.applied_permille = 0
         self.rpdo_age = 0  #: SYNC cycles since the last RPDO
-        self._counts_per_rad = cfg.counts_per_rad
+        self._counts_per_rad = counts * gear / (2.0 * math.pi)
         self._sync_statusword()
+
+    def _ratio(self, index: int, fallback: float) -> float:
+        """sub 1 / sub 2 of 0x608F or 0x6091; ``fallback`` (bus.yaml's value) when the EDS
+        does not declare the object or sub 2 is 0 (bring-up refuses such a drive)."""
+        s = self.store
+        if s.has(index, 1) and s.has(index, 2) and s[index, 2]:
+            return s[index, 1] / s[index, 2]
+        return fallback
 
     def _on_controlword(self, cw: int) -> None:
         self.sm.on_controlword(cw)
         self._sync_statusword()
 
     def _on_mode(self, mode: int) -> None:
-        if mode != ds.MODE_CST:
+        if mode != ds.MODE_CST or not self.cst_supported:
             raise SdoAbortedError(ABORT_RANGE)  # this emulated drive only does CST
         self.store[ds.MODES_DISPLAY, 0] = mode
 
-    def _on_max_torque(self, v: int) -> None:
-        if v > 3000:
-            raise SdoAbortedError(ABORT_RANGE)
-
     def _sync_statusword(self) -> None:
-        self.store[ds.STATUSWORD, 0] = self.sm.statusword
-        self.store[ds.ERROR_CODE, 0] = self.sm.fault_code
+        v = self.store.values
+        v[ds.STATUSWORD, 0] = self.sm.statusword
+        v[ds.ERROR_CODE, 0] = code = self.sm.fault_code
+        v[ERROR_REGISTER, 0] = 1 if code else 0
 
     def receive_rpdo(self, data: bytes) -> bool:
         ok = self.rpdo.unpack_into_store(data)
@@ -239,31 +287,24 @@ class EmulatedDrive:
         return self.applied_permille
 
     def joint_torque(self) -> float:
-        return self.applied_permille * self.cfg.joint_torque_per_permille
+        return self.applied_permille * self.joint_torque_per_permille
 
     def sample(self, q: float) -> None:
-        """At SYNC: position actual (encoder quantisation) and statusword."""
+        """At SYNC: position actual (encoder quantisation), statusword, error code and
+        error register."""
         v = self.store.values
         v[ds.POSITION_ACTUAL, 0] = round(q * self._counts_per_rad)
-        v[ds.STATUSWORD, 0] = self.sm.statusword
-        v[ds.ERROR_CODE, 0] = self.sm.fault_code
+        self._sync_statusword()
 
 
 class EmulatedLoadCell:
-    """A one-axis load cell: force INTEGER32 in counts, a counter and a status byte."""
+    """A one-axis load cell from its EDS: force INTEGER32 in counts, a counter and a
+    status byte."""
 
-    def __init__(self, cfg: LoadCellConfig, serial: int):
+    def __init__(self, cfg: LoadCellConfig, serial: int, eds: str | Path | None = None):
         self.cfg = cfg
-        entries = [
-            Entry(ds.DEVICE_TYPE, 0, "device type", UNSIGNED32, "const", LOAD_CELL_DEVICE_TYPE),
-            *_identity(LOAD_CELL_PRODUCT, serial),
-            Entry(ds.PRODUCER_HEARTBEAT, 0, "producer heartbeat time", UNSIGNED16, "rw"),
-            *_comm_and_mapping(0x1800, 0x1A00, 0x180 + cfg.node_id, [0x20000020], "TPDO1"),
-            Entry(0x2000, 0, "force", INTEGER32, "ro"),
-            Entry(0x2001, 0, "counter", UNSIGNED8, "ro"),
-            Entry(0x2002, 0, "status", UNSIGNED8, "ro"),
-        ]
-        self.store = ObjectStore(cfg.node_id, entries)
+        self.eds = resolve_eds(cfg.eds if eds is None else eds)
+        self.store = _store_from_eds(self.eds, cfg.node_id, serial, LOAD_CELL_NEEDS, "load cell")
         self.tpdo = PdoChannel(self.store, 0x1800, 0x1A00)
         self.frozen = False
 

@@ -74,8 +74,11 @@ class _SdoSink:
 class ArmEmulator:
     def __init__(self, bus: can.BusABC, cfg: BusConfig, plant: Plant, faults: FaultPlan | None = None):
         self.bus, self.cfg, self.plant = bus, cfg, plant
-        self.drives = [EmulatedDrive(d, serial=1000 + i) for i, d in enumerate(cfg.drives)]
-        self.load_cell = EmulatedLoadCell(cfg.load_cell, serial=2000)
+        # each device's dictionary from its EDS; the serial number is the device's own
+        self.drives = [
+            EmulatedDrive(d, serial=1000 + i, eds=cfg.eds_for(d.node_id)) for i, d in enumerate(cfg.drives)
+        ]
+        self.load_cell = EmulatedLoadCell(cfg.load_cell, serial=2000, eds=cfg.eds_for(cfg.load_cell.node_id))
         self.faults = FaultInjector(faults)
         self.stats = EmulatorStats()
         self.cycle = 0
@@ -272,8 +275,9 @@ class ArmEmulator:
             node = dev.store.node_id
             if period and k % period == node % period:
                 self._send(HEARTBEAT_BASE + node, bytes([nmt[node]]))
-        # latch targets, fault reaction completes, physics
-        tau = tuple(d.latch() * d.cfg.joint_torque_per_permille for d in self.drives)
+        # latch targets, fault reaction completes, physics (N m per ‰: each drive's own
+        # 0x6076 and 0x6091, from its EDS)
+        tau = tuple(d.latch() * d.joint_torque_per_permille for d in self.drives)
         for d in self.drives:
             d.sm.tick()
         self.plant.step(tau)  # type: ignore[arg-type]

@@ -55,7 +55,8 @@ def expected_master_frames(cfg) -> list[tuple[int, bytes]]:
     for i, d in enumerate(cfg.drives):
         n, sdo = d.node_id, 0x600 + d.node_id
         rpdo = [0x60710010 if j == i else 0x00030010 for j in range(3)]
-        reqs = [up(0x1000, 0), *(up(0x1018, s) for s in (1, 2, 3, 4)), up(0x6076, 0)]
+        reqs = [up(0x1000, 0), *(up(0x1018, s) for s in (1, 2, 3, 4)), up(0x6502, 0), up(0x6076, 0)]
+        reqs += [up(0x608F, 1), up(0x608F, 2), up(0x6091, 1), up(0x6091, 2)]  # encoder, gear
         reqs += [down(0x6060, 0, "b", 10), up(0x6061, 0), down(0x6072, 0, "H", 1440)]
         reqs += pdo(0x1400, 0x1600, 0x200, rpdo)
         reqs += pdo(0x1800, 0x1A00, 0x180 + n, [0x60410010, 0x60640020, 0x60770010])

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import shutil
 import struct
 import threading
 from contextlib import contextmanager
@@ -538,15 +539,16 @@ def test_a_mode_display_other_than_cst_is_refused_and_read_as_integer8(robot, cf
 def test_bring_up_with_values_at_the_top_of_their_unsigned_ranges(robot, cfg, caplog):
     """0x1017 producer heartbeat (UNSIGNED16) of 40000 ms; 0x1016:1 consumer time saturated
     at 0xFFFF ms (40000 × 3 does not fit 16 bits): node 127 in bits 16-23, 0xFFFF in 0-15;
-    an identity (0x1018, UNSIGNED32) with bit 31 set."""
+    an identity entry (0x1018, UNSIGNED32) with bit 31 set (the revision: vendor id and
+    product code are checked against the EDS)."""
     wide = dataclasses.replace(cfg, heartbeat_period_ms=40000, heartbeat_misses=3)
     with pre_operational(robot, wide) as (master, emu, _), caplog.at_level(logging.INFO, "drivers.bring_up"):
         emu.drives[0].store[0x1018, 4] = 0xDEADBEEF
-        emu.drives[1].store[0x1018, 1] = 0x80000001
+        emu.drives[1].store[0x1018, 3] = 0x80000001
         with emu.serving(), master:
             report = master.bring_up()
     assert report.identities[1].serial == 0xDEADBEEF
-    assert report.identities[2].vendor_id == 0x80000001
+    assert report.identities[2].revision == 0x80000001
     for d in emu.drives:
         assert d.store[0x1017, 0] == 40000
         assert d.store[0x1016, 1] == 0x007FFFFF
@@ -755,8 +757,10 @@ def test_load_bus_reads_the_given_file(tmp_path):
     text = (default_config_dir() / "bus.yaml").read_text()
     p = tmp_path / "bus.yaml"
     p.write_text(text.replace("channel: hpfc ", "channel: other"))
+    shutil.copytree(default_config_dir() / "eds", tmp_path / "eds")  # bus.yaml names its EDS files
     assert load_bus(p).channel == "other"
     assert load_bus(str(p)).channel == "other"
+    assert load_bus(p).eds_for(1) == tmp_path / "eds" / "hds_servo_144.eds"  # relative to the file
     assert load_bus().channel == "hpfc"
 
 

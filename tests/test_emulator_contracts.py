@@ -9,19 +9,24 @@ mapping rules, little-endian encoding) and CiA 402 (statusword bits, controlword
 commands, the state machine's transitions), or hand computations from the
 configuration given in the test (counts per radian, N m per ‰), never values read back
 from the code under test. The devices are built from literal configurations, not from
-config/bus.yaml, so the expected numbers do not move when the shipped file changes.
+config/bus.yaml, so the expected numbers do not move when the shipped file changes; their
+object dictionaries come from the shipped EDS files, the drive's with its rated torque,
+encoder and gear set to this test's literals (:data:`DRIVE_EDS`).
 """
 
 from __future__ import annotations
 
 import math
 import struct
+import tempfile
+from pathlib import Path
 
 import pytest
 
 from drivers import pdo as master_pdo
 from drivers.bus_config import DriveConfig, LoadCellConfig
 from drivers.cia402 import State
+from hpfc_base.paths import default_config_dir
 from sim_bus.devices import EmulatedDrive, EmulatedLoadCell
 from sim_bus.ds402_device import Ds402Device
 from sim_bus.faults import DriveFault, FaultInjector, FaultPlan, NodeWindow, Window
@@ -120,6 +125,42 @@ COB_INVALID = 0x80000000  #: CiA 301 PDO COB-ID bit 31: PDO does not exist / is 
 
 # --- literal configurations ------------------------------------------------------------
 
+
+def eds_with(src: Path, changes: dict[tuple[str, str], str]) -> str:
+    """The text of EDS ``src`` with ``changes[(section, key)] = value`` applied; each key
+    must be found in its section."""
+    out, section, done = [], "", set()
+    for line in src.read_text().splitlines():
+        stripped = line.strip()
+        if stripped.startswith("["):
+            section = stripped[1:-1]
+        key = stripped.split("=", 1)[0]
+        if (section, key) in changes:
+            done.add((section, key))
+            out.append(f"{key}={changes[section, key]}")
+        else:
+            out.append(line)
+    assert done == set(changes), set(changes) - done
+    return "\n".join(out) + "\n"
+
+
+SHIPPED_EDS = default_config_dir() / "eds"
+_EDS_DIR = tempfile.TemporaryDirectory(prefix="hpfc-test-eds-")  # removed when the run ends
+#: the shipped HDS-144 EDS with this test's rated torque (200 mN m), encoder (4000 counts
+#: per motor revolution) and gear (50:1)
+DRIVE_EDS = Path(_EDS_DIR.name) / "drive_200.eds"
+DRIVE_EDS.write_text(
+    eds_with(
+        SHIPPED_EDS / "hds_servo_144.eds",
+        {
+            ("6076", "DefaultValue"): "200",
+            ("608Fsub1", "DefaultValue"): "4000",
+            ("6091sub1", "DefaultValue"): "50",
+        },
+    )
+)
+DRIVE_PRODUCT = 0x00010144  #: the shipped HDS-144 EDS's [DeviceInfo] ProductNumber
+
 #: counts/rad = 4000 × 50 / 2π = 31830.988...; N m per ‰ = 200 mN m × 1e-3 × 50 / 1000 = 0.01
 DRIVE = DriveConfig(
     node_id=5,
@@ -127,10 +168,11 @@ DRIVE = DriveConfig(
     gear_ratio=50.0,
     motor_rated_torque_mnm=200,
     max_torque_permille=1000,
+    eds=str(DRIVE_EDS),
 )
 COUNTS_PER_RAD = 4000 * 50 / (2 * math.pi)
 NM_PER_PERMILLE = 0.01
-CELL = LoadCellConfig(node_id=12, newton_per_count=0.01)
+CELL = LoadCellConfig(node_id=12, newton_per_count=0.01, eds=str(SHIPPED_EDS / "load_cell_lc50.eds"))
 
 
 # =====================================================================================
@@ -383,15 +425,16 @@ def test_the_load_cell_answers_0x1000_as_a_cia_404_device():
 
 @pytest.mark.parametrize("kind", ["drive", "cell"])
 def test_the_identity_object_0x1018_has_four_entries_and_the_serial_given(kind):
-    """0x1018:0 = 4 (UNSIGNED8, 1 byte: response 4F), vendor id, product code (0x402 for
-    the drive, 0x404 for the cell), revision 1.0 (0x00010000), serial number; all
-    read-only (a download aborts 0x06010002)."""
+    """0x1018:0 = 4 (UNSIGNED8, 1 byte: response 4F), vendor id, product code (the EDS's:
+    0x00010144 for the HDS-144 drive, 0x404 for the cell), revision 1.0 (0x00010000),
+    serial number (the device's own, not the EDS's 0); all read-only (a download aborts
+    0x06010002)."""
     dev = EmulatedDrive(DRIVE, serial=4242) if kind == "drive" else EmulatedLoadCell(CELL, serial=4242)
     resp = _sdo(dev, bytes.fromhex("4018100000000000"))
     assert resp == bytes.fromhex("4F18100004000000")
     # regression pin: the vendor id 0x4D2 is the emulator's own, CiA assigns none to it
     assert _u32(dev, 0x1018, 1) == 0x000004D2
-    assert _u32(dev, 0x1018, 2) == (0x402 if kind == "drive" else 0x404)
+    assert _u32(dev, 0x1018, 2) == (DRIVE_PRODUCT if kind == "drive" else 0x404)
     assert _u32(dev, 0x1018, 3) == 0x00010000
     assert _u32(dev, 0x1018, 4) == 4242
     for sub in range(5):
@@ -403,6 +446,7 @@ def test_the_identity_object_0x1018_has_four_entries_and_the_serial_given(kind):
 #: drive objects: (index, sub, bytes, writable, value after power-on)
 DRIVE_OBJECTS = [
     (0x1000, 0, 4, False, 0x00020192),
+    (0x1001, 0, 1, False, 0),
     (0x1017, 0, 2, True, 0),
     (0x1016, 0, 1, False, 1),
     (0x1016, 1, 4, True, 0),
@@ -429,6 +473,11 @@ DRIVE_OBJECTS = [
     (0x6072, 0, 2, True, 1000),
     (0x6076, 0, 4, False, 200),
     (0x6077, 0, 2, False, 0),
+    (0x608F, 1, 4, False, 4000),
+    (0x608F, 2, 4, False, 1),
+    (0x6091, 1, 4, False, 50),
+    (0x6091, 2, 4, False, 1),
+    (0x6502, 0, 4, False, 0x00000200),  # CiA 402 bit 9: CST, the only mode
 ]
 
 
@@ -437,8 +486,9 @@ def test_each_drive_object_uploads_its_power_on_value_with_its_size(index, sub, 
     """Expedited upload of every object: the size bits of the response (1, 2 or 4 bytes,
     CiA 301 n = 4 - size) and the value little-endian. Power-on values: factory PDOs
     (RPDO1 0x200 + 5 = controlword + target torque, TPDO1 0x180 + 5 = statusword +
-    position, transmission type 1), heartbeat off, 0x6076 = 200 mN m from the config,
-    0x6072 = 1000 ‰. Catches a wrong index or sub-index, a wrong data type or default."""
+    position, transmission type 1), heartbeat off, 0x6076 = 200 mN m, 4000 increments per
+    motor revolution and gear 50:1 from the test's EDS, 0x6072 = 1000 ‰, supported modes
+    CST only. Catches a wrong index or sub-index, a wrong data type or default."""
     drive = EmulatedDrive(DRIVE, serial=1)
     data = _upload(drive, index, sub)
     assert len(data) == size
@@ -1157,43 +1207,50 @@ def test_a_fault_cause_lasts_exactly_cause_cycles_from_at_cycle():
 # sim_bus/devices: object names an SDO client browsing the object dictionary sees
 # =====================================================================================
 
-#: CiA 301 / 402 object names, in lower case as the emulator spells every name
+#: CiA 301 / 402 object names, as the shipped EDS files spell them (the standards' names)
 CIA_NAMES = {
-    (0x1000, 0): "device type",
-    (0x1017, 0): "producer heartbeat time",
-    (0x1016, 1): "consumer heartbeat time",
-    (0x1018, 2): "product code",
-    (0x6040, 0): "controlword",
-    (0x6041, 0): "statusword",
-    (0x603F, 0): "error code",
-    (0x6060, 0): "modes of operation",
-    (0x6061, 0): "modes of operation display",
-    (0x6064, 0): "position actual value",
-    (0x6071, 0): "target torque",
-    (0x6072, 0): "max torque",
-    (0x6076, 0): "motor rated torque",
-    (0x6077, 0): "torque actual value",
+    (0x1000, 0): "Device type",
+    (0x1001, 0): "Error register",
+    (0x1017, 0): "Producer heartbeat time",
+    (0x1016, 0): "Highest sub-index supported",
+    (0x1016, 1): "Consumer heartbeat time",
+    (0x1018, 0): "Highest sub-index supported",
+    (0x1018, 1): "Vendor-ID",
+    (0x1018, 2): "Product code",
+    (0x1018, 3): "Revision number",
+    (0x1018, 4): "Serial number",
+    (0x6040, 0): "Controlword",
+    (0x6041, 0): "Statusword",
+    (0x603F, 0): "Error code",
+    (0x6060, 0): "Modes of operation",
+    (0x6061, 0): "Modes of operation display",
+    (0x6064, 0): "Position actual value",
+    (0x6071, 0): "Target torque",
+    (0x6072, 0): "Max torque",
+    (0x6076, 0): "Motor rated torque",
+    (0x6077, 0): "Torque actual value",
+    (0x608F, 1): "Encoder increments",
+    (0x608F, 2): "Motor revolutions",
+    (0x6091, 1): "Motor revolutions",
+    (0x6091, 2): "Shaft revolutions",
+    (0x6502, 0): "Supported drive modes",
 }
-# regression pin: CiA 301 has long names here ("Vendor-ID", "Revision number", "Highest
-# sub-index supported", "COB-ID used by RPDO", "Application object n"); the emulator's
-# short names have no independent source
-SHORT_NAMES = {
-    (0x1018, 0): "identity count",
-    (0x1018, 1): "vendor id",
-    (0x1018, 3): "revision",
-    (0x1018, 4): "serial",
-    (0x1016, 0): "consumer heartbeat count",
-    (0x1400, 1): "RPDO1 COB-ID",
-    (0x1400, 2): "RPDO1 transmission type",
-    (0x1600, 0): "RPDO1 mapped objects",
-    **{(0x1600, i): f"RPDO1 entry {i}" for i in range(1, 9)},
-    (0x1800, 1): "TPDO1 COB-ID",
-    (0x1800, 2): "TPDO1 transmission type",
-    (0x1A00, 0): "TPDO1 mapped objects",
-    **{(0x1A00, i): f"TPDO1 entry {i}" for i in range(1, 9)},
+#: CiA 301 PDO parameter names: communication (0x1400 RPDO, 0x1800 TPDO) and mapping
+PDO_NAMES = {
+    **{
+        k: v
+        for c, pdo in ((0x1400, "RPDO"), (0x1800, "TPDO"))
+        for k, v in (
+            ((c, 0), "Highest sub-index supported"),
+            ((c, 1), f"COB-ID used by {pdo}"),
+            ((c, 2), "Transmission type"),
+        )
+    },
+    **{(m, 0): "Number of mapped application objects in PDO" for m in (0x1600, 0x1A00)},
+    **{(m, i): f"Application object {i}" for m in (0x1600, 0x1A00) for i in range(1, 9)},
 }
 # regression pin: manufacturer-specific objects of the load cell (0x2000-0x2002)
-CELL_NAMES = {(0x2000, 0): "force", (0x2001, 0): "counter", (0x2002, 0): "status"}
+CELL_NAMES = {(0x2000, 0): "Force", (0x2001, 0): "Counter", (0x2002, 0): "Status"}
 
 
 def _names(dev, keys) -> dict:
@@ -1202,16 +1259,15 @@ def _names(dev, keys) -> dict:
 
 
 def test_the_drive_names_its_cia_objects_by_their_standard_names():
-    names = {**CIA_NAMES, **SHORT_NAMES}
+    names = {**CIA_NAMES, **PDO_NAMES}
     assert _names(EmulatedDrive(DRIVE, serial=1), names) == names
 
 
 def test_the_load_cell_names_its_objects():
+    cell_keys = ((0x1000, 0), (0x1001, 0), (0x1017, 0), *((0x1018, s) for s in range(5)))
     names = {
-        **{k: CIA_NAMES[k] for k in ((0x1000, 0), (0x1017, 0), (0x1018, 2))},
-        **{
-            k: v.replace("RPDO1", "TPDO1") for k, v in SHORT_NAMES.items() if k[0] in (0x1018, 0x1800, 0x1A00)
-        },
+        **{k: CIA_NAMES[k] for k in cell_keys},
+        **{k: v for k, v in PDO_NAMES.items() if k[0] in (0x1800, 0x1A00)},
         **CELL_NAMES,
     }
     cell = EmulatedLoadCell(CELL, serial=1)
