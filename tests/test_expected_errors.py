@@ -1,0 +1,121 @@
+"""Every verb meets the errors a user causes with one message and its documented exit
+code, never a traceback: a missing interface, an empty bus, a refused device, an output
+that cannot be written, a bad flag, a bad config dir. Each case runs ``hpfc`` as a process
+of its own (tests/processes.py: its group is killed at the end, passed or failed)."""
+
+from __future__ import annotations
+
+import configparser
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from hpfc_base.paths import default_config_dir
+from hpfc_hil import cli
+
+#: (argv, exit code, a phrase the message must hold)
+CASES = {
+    "daemon, no such CAN interface": (
+        ["daemon", "--interface", "socketcan", "--channel", "nosuch0", "--seconds", "1"],
+        cli.EXIT_BUS,
+        "cannot open the bus (socketcan nosuch0)",
+    ),
+    "daemon, nobody on the bus": (
+        ["daemon", "--channel", "hpfc-nobody", "--seconds", "1"],
+        cli.EXIT_BUS,
+        "node 1: object 0x1000:00: no SDO response",
+    ),
+    "sim, no such CAN interface": (
+        ["sim", "--interface", "socketcan", "--channel", "nosuch0"],
+        cli.EXIT_BUS,
+        "cannot open the bus (socketcan nosuch0)",
+    ),
+    "bus scan, no such CAN interface": (
+        ["bus", "scan", "--interface", "socketcan", "--channel", "nosuch0"],
+        cli.EXIT_BUS,
+        "cannot open the bus (socketcan nosuch0)",
+    ),
+    "bus scan, an empty bus": (
+        ["bus", "scan", "--timeout", "0.3"],
+        cli.EXIT_BUS,
+        "no node answered within 0.3 s",
+    ),
+    "bus info, no such CAN interface": (
+        ["bus", "info", "1", "--interface", "socketcan", "--channel", "nosuch0"],
+        cli.EXIT_BUS,
+        "cannot open the bus (socketcan nosuch0)",
+    ),
+    "bus dbc, an output that cannot be written": (
+        ["bus", "dbc", "-o", "/proc/no/such.dbc"],
+        cli.EXIT_CONFIG,
+        "cannot write /proc/no/such.dbc",
+    ),
+    "config schema, an output that cannot be written": (
+        ["config", "schema", "--out", "/proc/no/such"],
+        cli.EXIT_CONFIG,
+        "/proc/no/such",
+    ),
+    "demo, an out-of-range flag": (["demo", "--fx", "100"], cli.EXIT_USAGE, "accepted: a number in (0, 50]"),
+    "demo, an unknown flag": (["demo", "--bogus"], cli.EXIT_USAGE, "unrecognized arguments: --bogus"),
+    "reproduce, no such scenario": (["reproduce", "nosuch"], cli.EXIT_CONFIG, "nosuch"),
+    "a config dir that is not there": (
+        ["demo", "--config-dir", "/nonexistent/config"],
+        cli.EXIT_CONFIG,
+        "/nonexistent/config",
+    ),
+    "status, no daemon": (
+        ["status", "--connect", "tcp/127.0.0.1:9", "--timeout", "0.5"],
+        cli.EXIT_NO_DAEMON,
+        "no daemon",
+    ),
+    "dashboard, a port out of range": (
+        ["dashboard", "--serve-web", "--web-port", "0"],
+        cli.EXIT_USAGE,
+        "--web-port = 0; accepted: 1-65535",
+    ),
+}
+
+
+def _env(tmp_path: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("HPFC_")}
+    env["HPFC_RUNTIME_DIR"] = str(tmp_path / "run")
+    return env
+
+
+def _run(procs, tmp_path: Path, argv: list[str], timeout: float = 120.0) -> tuple[int, str]:
+    p = procs.hpfc(*argv, env=_env(tmp_path), cwd=tmp_path)
+    rc = p.wait(timeout)
+    return rc, p.stderr_text
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_an_expected_error_is_one_message_and_its_exit_code(case, procs, tmp_path):
+    argv, code, phrase = CASES[case]
+    rc, err = _run(procs, tmp_path, argv)
+    assert "Traceback" not in err, err
+    assert rc == code, f"exit {rc}, expected {code}:\n{err}"
+    assert phrase in err, err
+
+
+def test_a_drive_without_cst_is_refused_by_the_daemon_naming_node_and_object(procs, tmp_path):
+    """A config dir whose drive EDS lacks CST in 0x6502: `hpfc daemon --sim` builds its
+    emulated drives from that EDS, bring-up refuses node 1 by its object, exit 5, and no
+    drive was enabled (bring-up checks every drive before it enables any)."""
+    conf = tmp_path / "config"
+    shutil.copytree(default_config_dir(), conf)
+    eds = conf / "eds" / "hds_servo_144.eds"
+    ini = configparser.ConfigParser(interpolation=None)
+    ini.optionxform = str  # keep the keys' case
+    ini.read(eds)
+    ini["6502"]["DefaultValue"] = "0x00000080"  # cyclic synchronous position only
+    with eds.open("w") as f:
+        ini.write(f, space_around_delimiters=False)
+    rc, err = _run(procs, tmp_path, ["daemon", "--sim", "--config-dir", str(conf), "--seconds", "5"])
+    assert "Traceback" not in err, err
+    assert rc == cli.EXIT_BUS, err
+    assert "node 1: supported drive modes 0x6502: 0x00000080 has no bit 9" in err
+    assert (
+        "drive states at shutdown: 1: switch on disabled, 2: switch on disabled, 3: switch on disabled" in err
+    )
