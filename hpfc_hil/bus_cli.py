@@ -256,6 +256,7 @@ def _dbc(args: argparse.Namespace, cfg: Any, config_dir: Path | None) -> int:
         sys.stdout.write(text)
         return EXIT_OK
     try:
+        args.output.parent.mkdir(parents=True, exist_ok=True)
         args.output.write_text(text, encoding="utf-8", newline="")
     except OSError as e:
         return _fail("dbc", EXIT_CONFIG, f"cannot write {args.output}: {_error_text(e)}")

@@ -110,10 +110,10 @@ case "$mode" in
     echo "\$ $HPFC force on --fx 2"
     echo "$out"
     step "$HPFC" watch --seconds 2
-    step "$HPFC" dashboard --save "$dir/run.rrd" --seconds 3
+    step "$HPFC" dashboard --save "$dir/run.rrd" --mcap "$dir/run.mcap" --seconds 3
     step "$HPFC" stop
     step "$HPFC" status
-    echo "netns_session: the tour is done; the recording is $dir/run.rrd (open it with: rerun $dir/run.rrd)"
+    echo "netns_session: the tour is done; recordings: $dir/run.rrd (rerun $dir/run.rrd) and $dir/run.mcap (Foxglove)"
     ;;
   command)
     "$@"
