@@ -77,10 +77,6 @@ log = logging.getLogger(__name__)
 
 DRIVE_PROFILE, LOAD_CELL_PROFILE = 402, 404
 COB_INVALID = 1 << 31
-SUPPORTED_MODES = 0x6502  #: CiA 402 supported drive modes
-MODE_BIT_CST = 1 << 9  #: 0x6502 bit 9: cyclic synchronous torque
-ENCODER_RESOLUTION = 0x608F  #: CiA 402: sub 1 encoder increments, sub 2 motor revolutions
-GEAR_RATIO = 0x6091  #: CiA 402: sub 1 motor revolutions, sub 2 shaft revolutions
 #: relative tolerance of the gear-ratio check (bus.yaml's gear_ratio is a float)
 GEAR_RATIO_RTOL = 1e-9
 
@@ -327,8 +323,8 @@ def _check_drive(port: SdoPort, d: DriveConfig) -> NodeReport:
     0x6502 has CST, 0x6076, 0x608F and 0x6091 against bus.yaml."""
     n = port.node_id
     identity, device_type = _check_profile(port, DRIVE_PROFILE)
-    modes = port.read(SUPPORTED_MODES, 0, "I")
-    if not modes & MODE_BIT_CST:
+    modes = port.read(ds.SUPPORTED_MODES, 0, "I")
+    if not modes & ds.MODE_BIT_CST:
         raise BringUpError(
             n,
             "supported drive modes 0x6502",
@@ -339,7 +335,7 @@ def _check_drive(port: SdoPort, d: DriveConfig) -> NodeReport:
         raise BringUpError(
             n, "rated torque 0x6076", f"{rated} mN m, bus.yaml says {d.motor_rated_torque_mnm} mN m"
         )
-    increments, revs = (port.read(ENCODER_RESOLUTION, s, "I") for s in (1, 2))
+    increments, revs = (port.read(ds.ENCODER_RESOLUTION, s, "I") for s in (1, 2))
     if revs == 0 or increments != d.encoder_counts_per_motor_rev * revs:
         raise BringUpError(
             n,
@@ -349,13 +345,15 @@ def _check_drive(port: SdoPort, d: DriveConfig) -> NodeReport:
         )
     gear: tuple[int, int] | None = None
     skipped: list[str] = []
-    if port.node.object_dictionary.get_variable(GEAR_RATIO, 1) is None:
-        skipped.append(
-            f"gear ratio 0x6091: not in {_eds_name(port)}; bus.yaml's gear_ratio {d.gear_ratio:g} unchecked"
-        )
+    # asked of the drive whatever its EDS says: a drive that has 0x6091 with another ratio
+    # would scale every torque and the clamp wrongly; only a drive that refuses the object
+    # (an SDO abort: it does not have it) is taken on bus.yaml's word
+    motor, why = port.read_optional(ds.GEAR_RATIO, 1, "I")
+    if motor is None:
+        skipped.append(f"gear ratio 0x6091: {why}; bus.yaml's gear_ratio {d.gear_ratio:g} unchecked")
         log.warning("node %d: %s", n, skipped[-1])
     else:
-        motor, shaft = (port.read(GEAR_RATIO, s, "I") for s in (1, 2))
+        shaft = port.read(ds.GEAR_RATIO, 2, "I")
         if shaft == 0 or not math.isclose(motor / shaft, d.gear_ratio, rel_tol=GEAR_RATIO_RTOL):
             raise BringUpError(
                 n,

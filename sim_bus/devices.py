@@ -50,9 +50,6 @@ EMCY_HEARTBEAT = 0x8130
 EMCY_INJECTED = 0x5000  #: "device hardware" — a fault raised by a scenario
 
 ERROR_REGISTER = 0x1001  #: CiA 301 error register; bit 0: generic error (any fault)
-SUPPORTED_MODES = 0x6502  #: CiA 402 supported drive modes
-MODE_BIT_CST = 1 << 9  #: 0x6502 bit 9: cyclic synchronous torque
-ENCODER_RESOLUTION, GEAR_RATIO = 0x608F, 0x6091  #: CiA 402: sub 1 / sub 2 each
 
 #: the device types the shipped EDS files declare (tests/test_eds.py checks them)
 DRIVE_DEVICE_TYPE = 0x00020192  #: CiA 402, servo drive
@@ -233,9 +230,9 @@ class EmulatedDrive:
         self.store.on_write(ds.MODES_OF_OPERATION, 0, self._on_mode)
         s = self.store
         #: this emulated drive implements CST only, and only if its EDS says it supports it
-        self.cst_supported = s.has(SUPPORTED_MODES, 0) and bool(s[SUPPORTED_MODES, 0] & MODE_BIT_CST)
-        counts = self._ratio(ENCODER_RESOLUTION, cfg.encoder_counts_per_motor_rev)
-        gear = self._ratio(GEAR_RATIO, cfg.gear_ratio)
+        self.cst_supported = s.has(ds.SUPPORTED_MODES, 0) and bool(s[ds.SUPPORTED_MODES, 0] & ds.MODE_BIT_CST)
+        counts = self._ratio(ds.ENCODER_RESOLUTION, cfg.encoder_counts_per_motor_rev)
+        gear = self._ratio(ds.GEAR_RATIO, cfg.gear_ratio)
         #: joint torque [N m] of one ‰ of 0x6071, from the drive's own 0x6076 and gear
         self.joint_torque_per_permille = s[ds.RATED_TORQUE, 0] * 1e-3 * gear / 1000.0
         self.applied_permille = 0

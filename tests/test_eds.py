@@ -376,10 +376,11 @@ def test_the_unmodified_eds_brings_up_and_the_report_says_what_was_read(robot, c
     assert report.rated_torque_mnm == {1: 144, 2: 144, 3: 88}
 
 
-def test_a_drive_whose_eds_has_no_gear_ratio_is_brought_up_with_the_check_skipped(robot, cfg, tmp_path):
-    """0x6091 is optional (a drive need not know the gear on its motor): an EDS without it
-    (master and device alike) skips the check, says so in the report, sends no upload of
-    0x6091 to that node, and the bring-up goes on."""
+def test_a_drive_without_a_gear_ratio_is_brought_up_with_the_check_skipped(robot, cfg, tmp_path):
+    """0x6091 is optional (a drive need not know the gear on its motor): a drive that refuses
+    it (an SDO abort: it has no such object) skips the check, the report says so, and the
+    bring-up goes on. The master asks whatever the EDS says: one upload of 0x6091:01 to that
+    node, none of 0x6091:02."""
     eds = tmp_path / "no_gear.eds"
     eds.write_text(eds_without(HDS_88.read_text(), 0x6091))
     assert 0x6091 not in canopen.import_od(str(eds), 3) and 0x608F in canopen.import_od(str(eds), 3)
@@ -393,14 +394,26 @@ def test_a_drive_whose_eds_has_no_gear_ratio_is_brought_up_with_the_check_skippe
     assert [d.sm.state for d in emu.drives] == [ds.State.OPERATION_ENABLED] * 3
     assert report.nodes[3].gear_ratio is None
     assert report.nodes[3].skipped == (
-        "gear ratio 0x6091: not in its EDS no_gear.eds; bus.yaml's gear_ratio 100 unchecked",
+        "gear ratio 0x6091: SDO abort 0x06020000 (Object does not exist); "
+        "bus.yaml's gear_ratio 100 unchecked",
     )
     assert report.nodes[2].gear_ratio == (100, 1)
 
     def gear_uploads(node: int) -> int:
         return sum(1 for c_, d in frames if c_ == 0x600 + node and d[0] == 0x40 and d[1:3] == b"\x91\x60")
 
-    assert (gear_uploads(2), gear_uploads(3)) == (2, 0)
+    assert (gear_uploads(2), gear_uploads(3)) == (2, 1)
+
+
+def test_a_drive_with_another_gear_is_refused_even_if_the_masters_eds_omits_0x6091(robot, cfg, tmp_path):
+    """The master's EDS leaves 0x6091 out, the drive has it with 160:1 where bus.yaml says
+    100: the ratio scales every torque and the clamp, so bring-up asks the drive and refuses."""
+    master_eds = tmp_path / "no_gear.eds"
+    master_eds.write_text(eds_without(HDS_144.read_text(), 0x6091))
+    device_eds = _variant(tmp_path, HDS_144, {("6091sub1", "DefaultValue"): "160"})
+    err, _ = _refused(robot, _with_eds(cfg, 1, master_eds), _with_eds(cfg, 1, device_eds))
+    assert err.node_id == 1
+    assert str(err).startswith("node 1: gear ratio 0x6091: 160 motor revolutions per 1 shaft revolution(s)")
 
 
 # --- bus_info.read_back -----------------------------------------------------------------
