@@ -756,14 +756,30 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
     try:
-        return _run(args, robot, cfg)
+        code = _run(args, robot, cfg)
+        sys.stdout.flush()  # here, not at exit: a reader that is gone is met below
+        return code
     except _ExitError as e:
         print(e.message, file=sys.stderr)
         return e.code
     except BrokenPipeError:  # `hpfc watch --json | head`: the reader has all it wanted
+        if not _stdout_gone():
+            raise  # another pipe broke (a socket, a worker): that is an error, not the reader
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # the interpreter's final flush must not fail too
         return EXIT_OK
+
+
+def _stdout_gone() -> bool:
+    """Is standard output a pipe or socket whose reader has closed it?"""
+    import select  # noqa: PLC0415
+
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poller.poll(0))
+    except (OSError, ValueError):
+        return False
 
 
 #: the optional extras (pyproject.toml) and the module each brings

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import signal
 import subprocess
 import sys
 
@@ -69,22 +71,32 @@ def test_version(capsys):
     assert out.startswith("hpfc-hil ")
 
 
-def test_a_closed_stdout_ends_the_command_quietly():
-    """`hpfc demo --json | head -c0`: the reader is gone before the figures are printed."""
+@pytest.mark.parametrize(
+    "argv",
+    [["demo", "--json", "--force-seconds", "1"], ["bus", "dbc"]],
+    ids=["demo --json", "bus dbc"],
+)
+def test_a_closed_stdout_ends_the_command_quietly(argv):
+    """`hpfc demo --json | head -c0`: the reader is gone before the output is written.
+    Buffered stdout, as in a terminal's pipe (no PYTHONUNBUFFERED): the output is flushed
+    inside the command, where the closed pipe is met, not at the interpreter's exit."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
     p = subprocess.Popen(
-        [sys.executable, "-m", "hpfc_hil.cli", "demo", "--json", "--force-seconds", "1"],
+        [sys.executable, "-m", "hpfc_hil.cli", *argv],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         start_new_session=True,
+        env=env,
     )
     try:
         p.stdout.close()  # type: ignore[union-attr]
         _, err = p.communicate(timeout=120)
     finally:
         if p.poll() is None:
-            p.kill()
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(10)
     assert p.returncode == 0, err.decode()
-    assert b"Traceback" not in err and b"BrokenPipe" not in err
+    assert b"Traceback" not in err and b"BrokenPipe" not in err and b"Exception ignored" not in err
 
 
 def test_counts_print_as_whole_numbers():
