@@ -782,8 +782,9 @@ def _stdout_gone() -> bool:
         return False
 
 
-#: the optional extras (pyproject.toml) and the module each brings
-EXTRAS = {"emulator": "pybullet", "plots": "matplotlib", "dashboard": "rerun"}
+#: the optional extras (pyproject.toml) and every module of each that its verbs import (an
+#: install from before ``mcap`` joined the dashboard extra has rerun without it)
+EXTRA_MODULES = {"emulator": ("pybullet",), "plots": ("matplotlib",), "dashboard": ("rerun", "mcap")}
 
 
 def extras_needed(args: argparse.Namespace) -> tuple[str, ...]:
@@ -798,20 +799,24 @@ def extras_needed(args: argparse.Namespace) -> tuple[str, ...]:
     return ()
 
 
-def missing_extras(args: argparse.Namespace) -> list[str]:
+def missing_extras(args: argparse.Namespace) -> list[tuple[str, str]]:
+    """(extra, module) of each module a parsed command needs that is not installed."""
     import importlib.util  # noqa: PLC0415
 
-    return [e for e in extras_needed(args) if importlib.util.find_spec(EXTRAS[e]) is None]
+    return [
+        (e, m) for e in extras_needed(args) for m in EXTRA_MODULES[e] if importlib.util.find_spec(m) is None
+    ]
 
 
 def _run(args: argparse.Namespace, robot, cfg) -> int:
     """Dispatch the parsed command (config already loaded)."""
     missing = missing_extras(args)
     if missing:
-        names = ", ".join(f"{e} ({EXTRAS[e]} is not installed)" for e in missing)
+        names = ", ".join(f"{e} ({m} is not installed)" for e, m in missing)
+        extras = ",".join(dict.fromkeys(e for e, _ in missing))
         print(
             f"hpfc {args.command}: needs the extra {names}; accepted: "
-            f"pip install 'hpfc-hil[{','.join(missing)}]' (or [all])",
+            f"pip install 'hpfc-hil[{extras}]' (or [all])",
             file=sys.stderr,
         )
         return EXIT_CONFIG
@@ -947,12 +952,31 @@ def _daemon_answers(endpoint: str, timeout: float = 2.0, user_password=None) -> 
         session.close()
 
 
+def _unwritable(path: Path | None) -> str:
+    """Why ``path`` cannot be written ("" if it can, or if there is none): its directory is
+    made and the file created now, before any viewer, session or input is opened."""
+    if path is None:
+        return ""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("ab"):
+            pass
+    except OSError as e:
+        return e.strerror or str(e)
+    return ""
+
+
 def _dashboard(args: argparse.Namespace, robot) -> int:
     mount = None if args.no_mount else args.mount_x
     for flag, port in (("--web-port", args.web_port), ("--grpc-port", args.grpc_port)):
         if not 1 <= port <= 65535:
             print(f"hpfc dashboard: {flag} = {port}; accepted: 1-65535", file=sys.stderr)
             return EXIT_USAGE
+    for flag, path in (("--save", args.save), ("--mcap", args.mcap), ("--record-raw", args.record_raw)):
+        problem = _unwritable(path)
+        if problem:
+            print(f"hpfc dashboard: {flag} {path}: cannot write it ({problem})", file=sys.stderr)
+            return EXIT_CONFIG
     if args.source is not None:
         if (args.save is None and args.mcap is None) or args.spawn or args.viewer or args.serve_web:
             msg = "hpfc dashboard --from FILE: give --save OUT.rrd and/or --mcap OUT.mcap (and no live sink)"

@@ -70,6 +70,16 @@ CASES = {
         cli.EXIT_NO_DAEMON,
         "no daemon",
     ),
+    "dashboard, an MCAP that cannot be written": (
+        ["dashboard", "--from", "/etc/hostname", "--mcap", "/proc/no/x.mcap"],
+        cli.EXIT_CONFIG,
+        "--mcap /proc/no/x.mcap: cannot write it",
+    ),
+    "dashboard live, an .rrd that cannot be written": (
+        ["dashboard", "--save", "/proc/no/x.rrd", "--connect", "tcp/127.0.0.1:9"],
+        cli.EXIT_CONFIG,
+        "--save /proc/no/x.rrd: cannot write it",
+    ),
     "dashboard, a port out of range": (
         ["dashboard", "--serve-web", "--web-port", "0"],
         cli.EXIT_USAGE,

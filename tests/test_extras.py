@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from hpfc_hil.cli import EXIT_CONFIG, EXTRAS, build_parser, extras_needed, main
+from hpfc_hil.cli import EXIT_CONFIG, EXTRA_MODULES, build_parser, extras_needed, main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -40,7 +40,8 @@ def test_the_daemon_and_the_clients_import_nothing_of_the_extras():
         "import hpfc_hil.service.commands\n"
         "import hpfc_hil.bus_lockstep, drivers.arm_io, drivers.bring_up, drivers.direct_bus\n"
         "import hpfc_hil.service.shm_mailbox\n"
-        f"loaded = sorted(m for m in {sorted(EXTRAS.values())!r} if m in sys.modules)\n"
+        f"loaded = sorted(m for m in {sorted(m for ms in EXTRA_MODULES.values() for m in ms)!r} "
+        "if m in sys.modules)\n"
         "print(loaded)\n"
     )
     out = subprocess.run(
@@ -77,4 +78,18 @@ def test_a_missing_extra_is_named_with_the_install_command(monkeypatch, capsys):
     assert (
         "hpfc reproduce: needs the extra emulator (pybullet is not installed); "
         "accepted: pip install 'hpfc-hil[emulator]' (or [all])"
+    ) in err
+
+
+def test_a_dashboard_install_without_mcap_is_named_not_a_traceback(monkeypatch, capsys):
+    """An environment installed before mcap joined the dashboard extra has rerun only."""
+    import importlib.util  # noqa: PLC0415
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n == "mcap" else real(n, *a))
+    assert main(["dashboard", "--save", "x.rrd"]) == EXIT_CONFIG
+    err = capsys.readouterr().err
+    assert (
+        "hpfc dashboard: needs the extra dashboard (mcap is not installed); "
+        "accepted: pip install 'hpfc-hil[dashboard]' (or [all])"
     ) in err

@@ -259,6 +259,14 @@ class McapSink:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         self._file = self.path.open("wb")
+        try:
+            self._begin(robot, source, chunk_size)
+        except BaseException:
+            self._file.close()
+            raise
+
+    def _begin(self, robot: RobotConfig, source: str, chunk_size: int) -> None:
+        """Writer, schemas, channels and metadata; the counters."""
         self._writer = Writer(self._file, chunk_size=chunk_size)
         self._writer.start(profile="", library="hpfc-hil")
         self._channels: list[tuple[int, Topic]] = []
