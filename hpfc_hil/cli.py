@@ -1163,6 +1163,9 @@ def _sim(args: argparse.Namespace, robot) -> int:
 
     try:
         run_emulator(robot, bus, opts)
+    except ConfigError as e:  # an EDS the emulated devices cannot serve
+        print(f"hpfc: config error: {e}", file=sys.stderr)
+        return EXIT_CONFIG
     except UnsafeNetworkError as e:
         print(f"hpfc sim: {e}", file=sys.stderr)
         return EXIT_USAGE

@@ -34,6 +34,7 @@ from canopen.sdo.exceptions import SdoAbortedError
 
 from drivers import cia402 as ds
 from drivers.bus_config import DriveConfig, LoadCellConfig, load_eds, resolve_eds
+from hpfc_base.schema import NO_VALUE, ConfigError
 from sim_bus.ds402_device import Ds402Device
 from sim_bus.object_store import (
     ABORT_CANNOT_MAP,
@@ -110,8 +111,11 @@ def _store_from_eds(
     store = ObjectStore.from_od(load_eds(eds, node_id), node_id)
     missing = [f"0x{i:04X}:{s:02X}" for i, s in needs if not store.has(i, s)]
     if missing:
-        raise ValueError(
-            f"{eds}: the emulated {kind} needs objects the EDS does not declare: {', '.join(missing)}"
+        raise ConfigError(
+            str(eds),
+            NO_VALUE,
+            f"an EDS that declares every object the emulated {kind} serves",
+            f"lacks {', '.join(missing)}",
         )
     store[ds.IDENTITY, 4] = serial
     return store
@@ -138,9 +142,11 @@ class PdoChannel:
             else:
                 known = store.bits(index, sub) if store.has(index, sub) else None
             if known != bits:
-                raise ValueError(
-                    f"node {store.node_id}: factory mapping 0x{mapping:04X} entry 0x{e:08X} maps no object "
-                    "of the EDS with that length"
+                raise ConfigError(
+                    f"node {store.node_id}: the EDS's factory mapping 0x{mapping:04X}",
+                    f"0x{e:08X}",
+                    "an entry that maps an object of the EDS with that length",
+                    "maps no such object",
                 )
         self._rebuild(factory)
 

@@ -38,9 +38,16 @@ def run_emulator(
     """Serve the bus until SIGINT/SIGTERM (or ``stop`` is set); return the counters."""
     stop = stop or threading.Event()
     bus = open_bus(cfg, "devices", opts.interface, opts.channel, opts.record)
-    plant = PybulletArmPlant(robot, opts.plant)
-    plant.reset(opts.start_pose)
-    emu = ArmEmulator(bus, cfg, plant, opts.faults)
+    plant = None
+    try:
+        plant = PybulletArmPlant(robot, opts.plant)
+        plant.reset(opts.start_pose)
+        emu = ArmEmulator(bus, cfg, plant, opts.faults)  # ConfigError: an EDS it cannot serve
+    except BaseException:
+        if plant is not None:
+            plant.close()
+        bus.shutdown()
+        raise
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -129,3 +129,32 @@ def test_a_drive_without_cst_is_refused_by_the_daemon_naming_node_and_object(pro
     assert (
         "drive states at shutdown: 1: switch on disabled, 2: switch on disabled, 3: switch on disabled" in err
     )
+
+
+@pytest.mark.parametrize(
+    "verb", [["sim"], ["daemon", "--sim", "--seconds", "5"]], ids=["sim", "daemon --sim"]
+)
+def test_an_eds_the_emulator_cannot_serve_is_a_config_error(verb, procs, tmp_path):
+    """A drive EDS without 0x6077 (torque actual, which the emulated drive's TPDO carries):
+    exit 3 naming the file and the object, no traceback, no bus left open."""
+    conf = tmp_path / "config"
+    shutil.copytree(default_config_dir(), conf)
+    eds = conf / "eds" / "hds_servo_144.eds"
+    ini = configparser.ConfigParser(interpolation=None)
+    ini.optionxform = str
+    ini.read(eds)
+    ini.remove_section("6077")
+    for section in ("MandatoryObjects", "OptionalObjects", "ManufacturerObjects"):
+        if ini.has_section(section):
+            kept = [v for k, v in ini.items(section) if k != "SupportedObjects" and v.upper() != "0X6077"]
+            ini.remove_section(section)
+            ini.add_section(section)
+            ini[section]["SupportedObjects"] = str(len(kept))
+            for i, v in enumerate(kept, 1):
+                ini[section][str(i)] = v
+    with eds.open("w") as f:
+        ini.write(f, space_around_delimiters=False)
+    rc, err = _run(procs, tmp_path, [*verb, "--config-dir", str(conf)])
+    assert "Traceback" not in err and "not properly shut down" not in err, err
+    assert rc == cli.EXIT_CONFIG, err
+    assert "hds_servo_144.eds" in err and "lacks 0x6077:00" in err

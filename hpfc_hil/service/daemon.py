@@ -61,6 +61,7 @@ from drivers.bring_up import BringUpError, Master
 from drivers.bus_config import BusConfig
 from drivers.bus_open import UnsafeNetworkError, open_bus
 from drivers.shutdown import POWER_OFF_STATES, disable_drives
+from hpfc_base.schema import ConfigError
 from hpfc_hil.bus_hints import open_failure, silent_bus
 from hpfc_hil.config import ControllerConfig, RobotConfig, default_config_dir
 from hpfc_hil.config.service import ServiceConfig
@@ -140,7 +141,12 @@ class _Sim:
             ),
         )
         log.info("emulated arm: profile %s", opts.sim_profile)
-        self.emu = ArmEmulator(self.ebus, bus_cfg, self.plant)
+        try:
+            self.emu = ArmEmulator(self.ebus, bus_cfg, self.plant)  # ConfigError: an EDS it cannot serve
+        except BaseException:
+            self.bus.shutdown()
+            self.close()
+            raise
         self.emu.power_on()
 
     def close(self) -> None:
@@ -254,6 +260,9 @@ def _run_with_service(setup: _Setup) -> int:
             bus = sim.bus
         else:
             bus = open_bus(bus_cfg, "master", opts.interface, opts.channel)
+    except ConfigError as e:  # --sim: an EDS the emulated devices cannot serve
+        log.error("config error: %s", e)
+        return EXIT_CONFIG
     except (OSError, can.CanError, UnsafeNetworkError, ValueError) as e:
         interface, channel = opts.interface or bus_cfg.interface, opts.channel or bus_cfg.channel
         log.error("bus: %s", open_failure(interface, channel, e))
