@@ -7,10 +7,13 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: install demo test lint bench clean
 
+# pip's own output for the project's install: a line a package (Collecting / Downloading /
+# already satisfied) and its download bars on a terminal (pip draws none into a CI log),
+# so the minute or two of a fresh install is not silent; the pip upgrade stays quiet.
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --progress-bar on -e '.[dev]'
 	touch $(STAMP)
 
 install: $(STAMP)

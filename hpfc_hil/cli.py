@@ -57,6 +57,11 @@ EXIT_CODES = (
     (EXIT_INTERNAL, "daemon: internal error, after a fail-safe shutdown (torque off)"),
 )
 
+NO_PROGRESS_HELP = (
+    "no progress on stderr (default: a bar on a terminal, a line per 10 %% elsewhere; "
+    "$HPFC_PROGRESS=auto|bar|lines|off)"
+)
+
 #: accepted ``--timeout`` of the client commands [s]
 TIMEOUT_MAX = 3600.0
 
@@ -269,6 +274,7 @@ def _build_verbs(sub) -> None:
         "force.approach_speed, 2 mm/s as shipped, and touches after about 16 s)",
     )
     d.add_argument("--json", action="store_true", help="print the figures as JSON")
+    d.add_argument("--no-progress", action="store_true", help=NO_PROGRESS_HELP)
     d.add_argument(
         "--bus",
         action="store_true",
@@ -322,6 +328,7 @@ def _build_verbs(sub) -> None:
     )
     r.add_argument("--short", action="store_true", help="the short variant of each scenario (seconds)")
     r.add_argument("--only", nargs="+", default=None, help="run only these run labels")
+    r.add_argument("--no-progress", action="store_true", help=NO_PROGRESS_HELP)
     r.add_argument("--out", type=Path, default=Path("runs"), help="output directory (default: runs/)")
     r.add_argument(
         "--jobs",
@@ -839,7 +846,17 @@ def _run(args: argparse.Namespace, robot, cfg) -> int:
             print("hpfc demo: --record needs --bus (the nominal plant has no bus)", file=sys.stderr)
             return EXIT_USAGE
         sequence = (robot, cfg, args.controller, args.fx, args.position_seconds, args.force_seconds)
-        figures = demo_over_bus(*sequence, record=args.record) if args.bus else demo(*sequence)
+        mode = "off" if args.no_progress else None
+        figures = (
+            demo_over_bus(
+                *sequence,
+                record=args.record,
+                progress_mode=mode,
+                bus_yaml=args.config_dir / "bus.yaml" if args.config_dir else None,
+            )
+            if args.bus
+            else demo(*sequence, progress_mode=mode)
+        )
         if args.json:
             print(json.dumps({"controller": args.controller, "fx_ref": args.fx, **figures}))
         else:
@@ -1097,17 +1114,9 @@ def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
         return EXIT_USAGE
     jobs = args.jobs or default_jobs()
     print(f"{len(runs)} run(s), {min(jobs, len(runs))} at a time", file=sys.stderr, flush=True)
-    done = [0]
-
-    def progress(i, exp, run, result) -> None:
-        done[0] += 1
-        print(
-            f"[{done[0]}/{len(runs)}] {exp.name} {run.label}: {result.wall_s:.1f} s",
-            file=sys.stderr,
-            flush=True,
-        )
-
-    results = run_many(runs, robot, cfg, bus, args.short, args.out, jobs, progress)
+    results = run_many(
+        runs, robot, cfg, bus, args.short, args.out, jobs, progress_mode="off" if args.no_progress else None
+    )
     table = format_table(results)
     for exp in experiments:
         pushed = [r for r in results if r.experiment == exp.name and r.run.pushes]

@@ -5,6 +5,7 @@ where a torque is at its limit, and messages that list what is accepted."""
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import signal
@@ -97,6 +98,28 @@ def test_a_closed_stdout_ends_the_command_quietly(argv):
             p.wait(10)
     assert p.returncode == 0, err.decode()
     assert b"Traceback" not in err and b"BrokenPipe" not in err and b"Exception ignored" not in err
+
+
+def test_demo_bus_takes_the_bus_config_of_config_dir(tmp_path, capsys):
+    """`hpfc demo --bus --config-dir DIR` runs the bus of DIR/bus.yaml: the third drive
+    renumbered 5 there sends its TPDO1 at 0x185, not at 0x183."""
+    import shutil  # noqa: PLC0415
+
+    from hpfc_base.paths import default_config_dir  # noqa: PLC0415
+
+    conf = tmp_path / "config"
+    shutil.copytree(default_config_dir(), conf)
+    text = (conf / "bus.yaml").read_text()
+    assert "  - node_id: 3\n" in text
+    (conf / "bus.yaml").write_text(text.replace("  - node_id: 3\n", "  - node_id: 5\n"))
+    log = tmp_path / "run.log"
+    argv = ["demo", "--bus", "--json", "--no-progress", "--force-seconds", "0.5", "--record", str(log)]
+    assert main([*argv, "--config-dir", str(conf)]) == cli.EXIT_OK
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["frames_received"] > 0 and figures["cycles_with_missing_tpdo"] == 0
+    assert isinstance(figures["frames_sent"], int)
+    ids = {line.split()[2].split("#")[0] for line in log.read_text().splitlines()}
+    assert "185" in ids and "183" not in ids  # drive 3 renumbered 5: its TPDO1 at 0x180 + 5
 
 
 def test_counts_print_as_whole_numbers():

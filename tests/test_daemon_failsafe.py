@@ -131,7 +131,7 @@ def test_a_missing_can_interface_exits_5_without_a_traceback(procs, tmp_path):
     )
     rc = d.wait(START)
     err = d.stderr_text
-    assert rc == 5 and "bus: cannot open socketcan hpfcnosuch0" in err, err
+    assert rc == 5 and "bus: cannot open the bus (socketcan hpfcnosuch0)" in err, err
     _no_traceback(err)
 
 

@@ -27,6 +27,7 @@ from hpfc_hil.control import CONTROLLER_NAMES, Measurement, References, RefMode,
 from hpfc_hil.control.inverse_kinematics import LevenbergMarquardtIK, lm_step_numpy
 from hpfc_hil.control.pfc import JointPfc
 from hpfc_hil.demo import X0_REF, q0_reference
+from hpfc_hil.progress import Progress
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 
@@ -81,13 +82,21 @@ def time_calls(fn, args_seq) -> np.ndarray:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cycles", type=int, default=100_000)
     ap.add_argument("--record", type=int, default=20_000, help="closed-loop cycles recorded and replayed")
     args = ap.parse_args()
     robot, cfg = load_robot(), load_controller()
+    with Progress(len(CONTROLLER_NAMES) + 5, "bench_controller", "steps") as pr:
+        bench(args, robot, cfg, pr)
+
+
+def bench(args, robot, cfg, pr: Progress) -> None:
+    """The figures, printed as they come; ``pr`` moved on a step each."""
+    print = pr.write  # the rows on stdout without tearing a progress bar
     n = args.cycles
     inputs = record_inputs(robot, cfg, args.record)
+    pr.advance(1, "inputs recorded")
     stream = [inputs[i % len(inputs)] for i in range(n)]
 
     print(f"{n} cycles each; µs                  median      p99    p99.9       max   p99/1ms")
@@ -96,12 +105,14 @@ def main() -> None:
         ctrl.reset(q0_reference(robot, cfg.ik.elbow))
         law = f" [K_f {cfg.force.law}]" if name == "proposed" else ""  # the baselines keep theirs
         print(row(f"{name}.update(){law}", stats(time_calls(ctrl.update, stream))))
+        pr.advance(1, f"{name}.update()")
     # the proposed method with the other force law, on the same inputs
     other = "adaptive" if cfg.force.law == "constant" else "constant"
     cfg_other = cfg.with_force(law=other)
     ctrl = make_controller("proposed", robot, cfg_other)
     ctrl.reset(q0_reference(robot, cfg.ik.elbow))
     print(row(f"proposed.update() [K_f {other}]", stats(time_calls(ctrl.update, stream))))
+    pr.advance(1, f"proposed.update() [K_f {other}]")
 
     # IK step: scalar (used in the loop) vs plain numpy, on the same inputs
     rng = np.random.default_rng(0)
@@ -114,12 +125,14 @@ def main() -> None:
         arm, ik_cfg.weights, ik_cfg.damping_bias, ik_cfg.offset_limit, ik_cfg.singular_bias
     )
     s_scalar = stats(time_calls(ik.step, list(zip(X_in, q_in, strict=True))))
+    pr.advance(1, "IK step (scalar)")
     w = np.array(ik_cfg.weights)
     np_args = [
         (arm, np.array(q), np.array(X), w, ik_cfg.damping_bias, ik_cfg.offset_limit)
         for q, X in zip(q_in, X_in, strict=True)
     ]
     s_numpy = stats(time_calls(lm_step_numpy, np_args))
+    pr.advance(1, "IK step (numpy)")
     print(row("IK step (scalar, in the loop)", s_scalar))
     print(row("IK step (plain numpy)", s_numpy))
     ratio_med = s_numpy["median"] / s_scalar["median"]
@@ -137,6 +150,7 @@ def main() -> None:
 
     pfc_in = [(q, q, (1.0, -2.0, 0.5), X) for q, X in zip(q_in, X_in, strict=True)]
     print(row("PFC step, 3 joints", stats(time_calls(pfc3, pfc_in))))
+    pr.advance(1, "PFC step")
 
 
 if __name__ == "__main__":

@@ -55,6 +55,7 @@ from harness import PY, cli, reexec_in_netns  # noqa: E402 - tools/harness.py
 
 from drivers.bus_open import only_loopback  # noqa: E402
 from hpfc_hil.loopback import free_port  # noqa: E402
+from hpfc_hil.progress import Progress  # noqa: E402
 from hpfc_hil.service.telemetry import decode  # noqa: E402
 
 PCT = (50.0, 99.0, 99.9)
@@ -110,7 +111,15 @@ def _busy(n: int, seconds: float) -> list[subprocess.Popen]:
     ]
 
 
-def run_one(policy: str, seconds: float, workdir: Path, load: int = 0, root: Path | None = None) -> dict:
+def run_one(
+    policy: str,
+    seconds: float,
+    workdir: Path,
+    load: int = 0,
+    root: Path | None = None,
+    progress: Progress | None = None,
+) -> dict:
+    """One measured run; ``progress``, if given, is moved on in the seconds measured."""
     import zenoh  # noqa: PLC0415
 
     from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, session_config  # noqa: PLC0415
@@ -157,8 +166,11 @@ def run_one(policy: str, seconds: float, workdir: Path, load: int = 0, root: Pat
         t0 = time.monotonic()
         cli(endpoint, "position")
         forced = False
+        done0 = progress.done if progress is not None else 0.0
         while time.monotonic() - t0 < seconds:
             time.sleep(0.5)
+            if progress is not None:
+                progress.to(done0 + min(time.monotonic() - t0, seconds), f"{policy}")
             if not forced:
                 forced = cli(endpoint, "force", "on", "--fx", "2")[0] == 0
         ct_out, _ = ct.communicate(timeout=seconds + 60)
@@ -263,10 +275,16 @@ def main() -> int:
     if not only_loopback()[0]:
         return reexec_in_netns(__file__, "bench_daemon")
     results = []
-    with tempfile.TemporaryDirectory() as wd:
-        for policy in ("other", "fifo") if args.policy == "both" else (args.policy,):
+    policies = ("other", "fifo") if args.policy == "both" else (args.policy,)
+    total = len(policies) * args.runs * args.seconds
+    with (
+        tempfile.TemporaryDirectory() as wd,
+        Progress(total, "bench_daemon", "s measured", decimals=0, delay=0.0) as pr,
+    ):
+        for policy in policies:
             for _ in range(args.runs):
-                r = run_one(policy, args.seconds, Path(wd), args.load, args.root)
+                r = run_one(policy, args.seconds, Path(wd), args.load, args.root, pr)
+                pr.to((len(results) + 1) * args.seconds)  # this run's seconds are done
                 _print(r)
                 results.append(r)
     if args.json:

@@ -61,6 +61,23 @@ def publisher(endpoint: str, seconds: float, out: Path) -> int:
     return 0
 
 
+def wait_publisher(pub: subprocess.Popen, seconds: float) -> None:
+    """Until the publisher has ended (``seconds`` + 60 s at most), its seconds shown on stderr."""
+    from hpfc_hil.progress import Progress  # noqa: PLC0415
+
+    t0 = time.monotonic()
+    with Progress(seconds, "bench_dashboard", "s published", delay=0.0) as pr:
+        while True:
+            try:
+                pub.wait(timeout=1.0)
+                break
+            except subprocess.TimeoutExpired:
+                if time.monotonic() - t0 > seconds + 60:
+                    raise
+                pr.to(min(time.monotonic() - t0, seconds))
+        pr.to(seconds)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0)
@@ -113,7 +130,7 @@ def main() -> int:
         time.sleep(0.5)
         pub.stdin.write("go\n")
         pub.stdin.flush()
-        pub.wait(timeout=args.seconds + 60)
+        wait_publisher(pub, args.seconds)
         c = bridge.stop()
         sink.close()
         session.close()

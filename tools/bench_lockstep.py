@@ -37,6 +37,7 @@ from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.config import load_controller, load_robot
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference, standard_phases
+from hpfc_hil.progress import Progress
 from sim_bus.emulator import ArmEmulator
 from sim_bus.in_process import bring_up_in_process
 from sim_bus.plant_profiles import PROFILES, plant_options
@@ -97,20 +98,29 @@ def run(seconds: float, sniffer: bool, profile: str = "soft", transport: str = "
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument(
         "--seconds", type=float, default=8.0, help="simulated seconds (half joint move, half force)"
     )
     ap.add_argument("--profiles", nargs="+", choices=sorted(PROFILES), default=["soft", "paper-hardware"])
     ap.add_argument("--transports", nargs="+", choices=("virtual", "direct"), default=["virtual", "direct"])
     args = ap.parse_args()
+    with Progress(2 + len(args.profiles) * len(args.transports), "bench_lockstep", "runs") as pr:
+        bench(args, pr)
+
+
+def bench(args, pr: Progress) -> None:
+    """The runs, their figures printed as they come; ``pr`` moved on a run each."""
+    print = pr.write  # the figures on stdout without tearing a progress bar
     factors = {}
     run(1.0, sniffer=False, profile=args.profiles[0], transport=args.transports[0])  # warm-up, not timed
+    pr.advance(1, "warm-up")
     for profile in args.profiles:
         for transport in args.transports:
             cfg, sim_s, total, ctrl_ns, phys_ns, _, substeps = run(
                 args.seconds, sniffer=False, profile=profile, transport=transport
             )
+            pr.advance(1, f"{profile} over {transport}")
             n = round(sim_s / 1e-3)
             f = factors[profile, transport] = sim_s / (total / 1e9)
             print(f"profile {profile}, transport {transport}: {substeps} physics step(s) per cycle")
@@ -137,6 +147,7 @@ def main() -> None:
 
     # second run with a sniffer on the channel (it costs transport time, so not timed)
     cfg, *_, frames, _ = run(args.seconds, sniffer=True)
+    pr.advance(1, "with the sniffer")
     per_cycle: dict[int, list[can.Message]] = defaultdict(list)
     cycle = 0
     for msg in frames:

@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from hpfc_hil.control import pfc
+from hpfc_hil.progress import Progress
 
 
 def _summed(h: int, Ts: float, n: int) -> np.ndarray:
@@ -40,25 +41,30 @@ def main() -> int:
     args = ap.parse_args()
     Ts, n = 1e-3, 3
     print("T_ref [s] | closed form [µs] | by the sum [µs] | ratio | same design", flush=True)
-    for T_ref in (0.01, 1.0, 10.0, 60.0):
-        closed = _median_time(lambda t=T_ref: pfc.design_pfc(t, Ts, n), args.repeat)
-        d_closed = pfc.design_pfc(T_ref, Ts, n)
-        original = pfc.forced_response
-        pfc.forced_response = _summed  # the same design code, the sum instead of the closed form
-        try:
-            summed = _median_time(lambda t=T_ref: pfc.design_pfc(t, Ts, n), args.repeat)
-            d_summed = pfc.design_pfc(T_ref, Ts, n)
-        finally:
-            pfc.forced_response = original
-        same = (
-            abs(d_closed.kp - d_summed.kp) <= 1e-9 * d_summed.kp
-            and abs(d_closed.kd - d_summed.kd) <= 1e-9 * d_summed.kd
-        )
-        print(
-            f"{T_ref:9g} | {closed * 1e6:16.1f} | {summed * 1e6:15.1f} | {summed / closed:5.1f} | {same}",
-            flush=True,
-        )
+    t_refs = (0.01, 1.0, 10.0, 60.0)
+    with Progress(len(t_refs), "bench_pfc_design", "T_ref") as pr:
+        for T_ref in t_refs:
+            _row(T_ref, Ts, n, args.repeat, pr)
     return 0
+
+
+def _row(T_ref: float, Ts: float, n: int, repeat: int, pr: Progress) -> None:
+    """One T_ref's figures, printed; ``pr`` moved on."""
+    closed = _median_time(lambda: pfc.design_pfc(T_ref, Ts, n), repeat)
+    d_closed = pfc.design_pfc(T_ref, Ts, n)
+    original = pfc.forced_response
+    pfc.forced_response = _summed  # the same design code, the sum instead of the closed form
+    try:
+        summed = _median_time(lambda: pfc.design_pfc(T_ref, Ts, n), repeat)
+        d_summed = pfc.design_pfc(T_ref, Ts, n)
+    finally:
+        pfc.forced_response = original
+    same = (
+        abs(d_closed.kp - d_summed.kp) <= 1e-9 * d_summed.kp
+        and abs(d_closed.kd - d_summed.kd) <= 1e-9 * d_summed.kd
+    )
+    pr.write(f"{T_ref:9g} | {closed * 1e6:16.1f} | {summed * 1e6:15.1f} | {summed / closed:5.1f} | {same}")
+    pr.advance(1, f"T_ref {T_ref:g} s")
 
 
 if __name__ == "__main__":

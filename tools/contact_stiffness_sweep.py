@@ -33,6 +33,7 @@ from drivers.bus_config import load_bus
 from hpfc_hil.config import load_controller, load_robot
 from hpfc_hil.control import Measurement, References, RefMode, make_controller
 from hpfc_hil.demo import X0_REF, q0_reference
+from hpfc_hil.progress import Progress
 from sim_bus.plant_profiles import DEFAULT_PROFILE, PROFILES, plant_options
 from sim_bus.pybullet_arm import PybulletArmPlant
 
@@ -97,7 +98,7 @@ def run_case(robot, cfg, name, law, opts, fx, seconds) -> Outcome:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--profile", choices=sorted(PROFILES), default=DEFAULT_PROFILE)
     ap.add_argument("--inertia", type=float, default=None, help="arm inertia / J_n (default: the profile's)")
     ap.add_argument("--rigid", type=float, nargs="*", default=[1e3, 1e4, 1e5], help="stiffness, rigid joints")
@@ -138,7 +139,16 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     cases = [("rigid", k) for k in args.rigid] + [("flexible", k) for k in args.flexible]
+    chosen = [c for c in controllers if c[0] in args.controllers]
+    total = len(cases) * len(args.damping) * len(args.fx) * len(chosen)
     t0 = time.perf_counter()
+    with Progress(max(total, 1), "contact_stiffness_sweep", "runs") as pr:
+        sweep(args, robot, cfg, base, cases, controllers, pr)
+    print(f"({time.perf_counter() - t0:.0f} s)")
+
+
+def sweep(args, robot, cfg, base, cases, controllers, pr: Progress) -> None:
+    """A table row a case and controller, printed as it comes; ``pr`` moved on each."""
     for joints, k in cases:
         for c in args.damping:
             for fx in args.fx:
@@ -153,12 +163,11 @@ def main() -> None:
                     if law == "adaptive":
                         seconds += 0.045 / run_cfg.force.approach_speed
                     o = run_case(robot, run_cfg, name, law, opts, fx, seconds)
-                    print(
+                    pr.write(
                         f"| {joints} | {k:.0e} | {c:g} | {fx:g} | {label} | {o.touch:.2f} | {o.peak:.1f} "
-                        f"| {o.losses} | {o.settle:.2f} | {o.mean:.2f} | {o.sigma:.3f} |",
-                        flush=True,
+                        f"| {o.losses} | {o.settle:.2f} | {o.mean:.2f} | {o.sigma:.3f} |"
                     )
-    print(f"({time.perf_counter() - t0:.0f} s)")
+                    pr.advance(1, f"{joints} {k:.0e} {label}")
 
 
 if __name__ == "__main__":

@@ -94,6 +94,7 @@ from harness import PY, reexec_in_netns  # noqa: E402 - tools/harness.py
 from drivers.bus_open import only_loopback  # noqa: E402
 from hpfc_hil.config.service import SupervisorLimits, load_service  # noqa: E402
 from hpfc_hil.loopback import free_port  # noqa: E402
+from hpfc_hil.progress import Progress  # noqa: E402
 from hpfc_hil.service.telemetry import TelemetrySample, decode  # noqa: E402
 
 log = logging.getLogger("fault_campaign")
@@ -1131,10 +1132,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # the finally blocks kill what runs
     results = []
+    chosen = [c for c in CASES if not only or c.name in only]
+    pr = Progress(len(chosen), "fault_campaign", "cases", delay=0.0)
     try:
-        for case in CASES:
-            if only and case.name not in only:
-                continue
+        for case in chosen:
             r = run_case(
                 case,
                 seconds_after=args.seconds_after,
@@ -1145,7 +1146,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             log.info("%s: done in %.0f s", case.name, r.seconds)
             results.append(r)
+            pr.advance(1, f"{case.name} in {r.seconds:.0f} s")
     finally:
+        pr.close()
         kill_all()
     print(table(results))
     notes = [(r.case, n) for r in results for n in (*r.spurious_faults, *r.notes)]

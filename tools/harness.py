@@ -4,15 +4,20 @@
   ``lo`` alone (the bus on ``udp_multicast``; Chromium and the web viewer reaching for
   outside hosts): run the script again inside ``unshare -n`` with loopback up and
   multicast routed on it;
-* :data:`PY` and :func:`cli` — the ``hpfc`` command line, one client command as JSON."""
+* :data:`PY` and :func:`cli` — the ``hpfc`` command line, one client command as JSON;
+* :class:`Child` — a process whose output lines are read as they come, to wait for the
+  line that says it is ready (bounded) instead of sleeping."""
 
 from __future__ import annotations
 
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
@@ -44,3 +49,76 @@ def cli(endpoint: str, *args: str) -> tuple[int, dict]:
     )
     out = r.stdout.strip().splitlines()
     return r.returncode, json.loads(out[-1]) if out else {}
+
+
+class Child:
+    """A process whose stdout and stderr lines are read on threads as they come (so
+    neither pipe fills), for :meth:`wait_for_line`; :meth:`stop` ends it."""
+
+    def __init__(self, name: str, args: list[str], cwd: str | Path | None = None):
+        self.name, self.args = name, args
+        self.signalled = False
+        self.popen = subprocess.Popen(
+            args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd, bufsize=1
+        )
+        self.lines: dict[str, list[str]] = {"stdout": [], "stderr": []}
+        self._cond = threading.Condition()
+        self._threads = [
+            threading.Thread(target=self._drain, args=(getattr(self.popen, name), name), daemon=True)
+            for name in ("stdout", "stderr")
+        ]
+        for t in self._threads:
+            t.start()
+
+    def _drain(self, stream, name: str) -> None:
+        for line in stream:
+            with self._cond:
+                self.lines[name].append(line.rstrip("\n"))
+                self._cond.notify_all()
+        with self._cond:
+            self._cond.notify_all()
+
+    def wait_for_line(self, substring: str, timeout: float, stream: str = "stderr") -> str:
+        """The first line of ``stream`` holding ``substring``; RuntimeError naming it if
+        the process ends first or ``timeout`` s pass."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                for line in self.lines[stream]:
+                    if substring in line:
+                        return line
+                left = deadline - time.monotonic()
+                if self.popen.poll() is not None and all(not t.is_alive() for t in self._threads):
+                    raise RuntimeError(
+                        f"{self.name} ended ({self.popen.returncode}) before saying {substring!r}:\n"
+                        + self.tail()
+                    )
+                if left <= 0:
+                    raise RuntimeError(
+                        f"{self.name} did not say {substring!r} within {timeout:g} s:\n" + self.tail()
+                    )
+                self._cond.wait(min(left, 1.0))
+
+    def tail(self, n: int = 15) -> str:
+        return "\n".join(self.lines["stderr"][-n:])
+
+    def send(self, sig: int = signal.SIGTERM) -> None:
+        """``sig`` to the process, not waiting; a later :meth:`stop` waits for its end."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+            self.signalled = True
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30.0) -> int:
+        """``sig`` (unless :meth:`send` sent one), then SIGKILL if it has not ended after
+        ``timeout`` s; its exit code."""
+        if self.popen.poll() is None:
+            if not self.signalled:
+                self.popen.send_signal(sig)
+            try:
+                self.popen.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait()
+        for t in self._threads:
+            t.join(timeout=5)
+        return self.popen.returncode

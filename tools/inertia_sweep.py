@@ -22,10 +22,11 @@ from drivers.bus_config import load_bus
 from hpfc_hil.config import load_controller, load_robot
 from hpfc_hil.experiments.reproduce import run_one
 from hpfc_hil.experiments.scenario import load_experiment
+from hpfc_hil.progress import Progress
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="iv_b")
     ap.add_argument("--scales", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.3, 0.5, 1.0])
     ap.add_argument("--only", nargs="+", default=None, help="run labels (default: every run)")
@@ -42,24 +43,32 @@ def main() -> None:
         "| wall [s] |"
     )
     print("|---|---|---|---|---|---|---|---|")
+    with Progress(len(args.scales) * len(runs), "inertia_sweep", "runs") as pr:
+        sweep(args, exp, runs, robot, ctrl_cfg, bus, pr)
+
+
+def sweep(args, exp, runs, robot, ctrl_cfg, bus, pr: Progress) -> None:
+    """A table row a run, printed as it comes; ``pr`` moved on a run each."""
     for scale in args.scales:
         e = dataclasses.replace(exp, plant=dataclasses.replace(exp.plant, inertia_scale=scale))
         for run in runs:
             t0 = time.perf_counter()
+            pr.advance(0, f"× {scale:g} {run.label}")
             try:
                 r = run_one(e, run, robot, ctrl_cfg, bus, short=args.short)
             except ValueError as err:  # the rigid links alone exceed scale · J_n
-                print(f"| {scale:g} | {run.label} | not possible: {err} | | | | | |", flush=True)
+                pr.write(f"| {scale:g} | {run.label} | not possible: {err} | | | | | |")
+                pr.advance(1)
                 continue
             m = r.metrics
             wall = time.perf_counter() - t0
+            pr.advance(1)
             if m is None:
                 continue
             contact = "none" if math.isnan(m.contact_ms) else f"{m.contact_ms:.0f}"
-            print(
+            pr.write(
                 f"| {scale:g} | {run.label} | {m.max_force_N:.2f} | {contact} | {m.contact_losses} "
-                f"| {m.mean_force_error_N:.4f} | {m.rms_y_mm:.2f} | {wall:.0f} |",
-                flush=True,
+                f"| {m.mean_force_error_N:.4f} | {m.rms_y_mm:.2f} | {wall:.0f} |"
             )
 
 

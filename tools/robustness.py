@@ -26,6 +26,7 @@ from hpfc_hil.config import load_controller, load_robot
 from hpfc_hil.experiments.metrics import contact_losses
 from hpfc_hil.experiments.reproduce import run_one
 from hpfc_hil.experiments.scenario import load_experiment
+from hpfc_hil.progress import Progress
 
 VARIATIONS = {
     "nominal": {},
@@ -39,7 +40,7 @@ VARIATIONS = {
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--short", action="store_true")
     ap.add_argument("--out", type=Path, default=Path("runs/robustness"))
     ap.add_argument("--only", nargs="+", default=None, help="variation names to run")
@@ -60,6 +61,8 @@ def main() -> None:
         f"{'F std last':>10s} {'losses':>6s} {'rms y mm':>8s}",
         flush=True,
     )
+    chosen = [n for n in VARIATIONS if not args.only or n in args.only]
+    pr = Progress(max(len(chosen) * len(base.runs), 1), "robustness", "runs")
     for name, change in VARIATIONS.items():
         if args.only and name not in args.only:
             continue
@@ -77,12 +80,13 @@ def main() -> None:
             rows.append(
                 {"variation": name, "run": run.label, "stable": stable, "force_std_last": std, **m.as_dict()}
             )
-            print(
+            pr.write(
                 f"{name:22s} {run.label:12s} {'yes' if stable else 'NO':>6s} {m.max_force_N:7.2f} "
                 f"{m.contact_ms:10.0f} {m.mean_force_error_N:9.4f} {std:10.4f} {m.contact_losses:6d} "
-                f"{m.rms_y_mm:8.2f}",
-                flush=True,
+                f"{m.rms_y_mm:8.2f}"
             )
+            pr.advance(1, f"{name} {run.label}")
+    pr.close()
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "robustness.json").write_text(json.dumps(rows, indent=2))
 

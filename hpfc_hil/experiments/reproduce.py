@@ -31,6 +31,7 @@ from hpfc_hil.control import References, RefMode, make_controller
 from hpfc_hil.demo import X0_REF, q0_reference
 from hpfc_hil.experiments.metrics import PushMetrics, RunMetrics, compute, push_metrics
 from hpfc_hil.experiments.scenario import ExperimentCfg, RunCfg, TimingCfg
+from hpfc_hil.progress import Progress
 from hpfc_hil.trace import Phase, Trace
 from sim_bus.in_process import in_process_arm
 from sim_bus.pybullet_arm import PybulletArmPlant
@@ -192,6 +193,7 @@ def run_many(
     out_dir: Path | None = None,
     jobs: int = 1,
     progress: Callable[[int, ExperimentCfg, RunCfg, RunResult], None] | None = None,
+    progress_mode: str | None = None,
 ) -> list[RunResult]:
     """:func:`run_one` for each run, in ``jobs`` worker processes (1, or a platform
     without ``fork``: in this one); the results in the order of ``runs``. Each run is its
@@ -199,15 +201,30 @@ def run_many(
     wall time. ``progress`` is called in this process as each run finishes (its position
     in ``runs`` from 1). The workers are forked: call it where this process has no
     PyBullet client open and runs no other thread (``hpfc reproduce`` does; a thread
-    holding a lock at the fork would leave a worker stuck)."""
-    if jobs <= 1 or len(runs) <= 1 or "fork" not in multiprocessing.get_all_start_methods():
-        out = []
-        for i, (exp, run) in enumerate(runs, 1):
-            r = run_one(exp, run, robot, ctrl_cfg, bus, short=short, out_dir=out_dir)
+    holding a lock at the fork would leave a worker stuck).
+
+    The runs done of the total, with the label of the one just finished, are shown on
+    stderr as they finish (:class:`hpfc_hil.progress.Progress`; ``progress_mode``:
+    ``"off"`` for none, None for ``$HPFC_PROGRESS`` or the default)."""
+    with Progress(len(runs), "hpfc reproduce", "runs", mode=progress_mode, delay=0.0) as shown:
+
+        def finished(i: int, exp: ExperimentCfg, run: RunCfg, r: RunResult) -> None:
+            shown.advance(1, f"{exp.name} {run.label} in {r.wall_s:.1f} s")
             if progress is not None:
                 progress(i, exp, run, r)
-            out.append(r)
-        return out
+
+        if jobs <= 1 or len(runs) <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+            out = []
+            for i, (exp, run) in enumerate(runs, 1):
+                r = run_one(exp, run, robot, ctrl_cfg, bus, short=short, out_dir=out_dir)
+                finished(i, exp, run, r)
+                out.append(r)
+            return out
+        return _run_forked(runs, robot, ctrl_cfg, bus, short, out_dir, jobs, finished)
+
+
+def _run_forked(runs, robot, ctrl_cfg, bus, short, out_dir, jobs, finished) -> list[RunResult]:
+    """:func:`run_many`'s runs in forked worker processes."""
     _WORK["runs"] = (runs, robot, ctrl_cfg, bus, short, out_dir)
     results: list[RunResult | None] = [None] * len(runs)
     try:
@@ -218,8 +235,7 @@ def run_many(
                 for fut in concurrent.futures.as_completed(futures):
                     i = futures[fut]
                     results[i] = r = fut.result()
-                    if progress is not None:
-                        progress(i + 1, *runs[i], r)
+                    finished(i + 1, *runs[i], r)
             except BaseException:  # a run failed or Ctrl-C: do not run the rest first
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
