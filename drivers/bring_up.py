@@ -71,6 +71,7 @@ from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from drivers import cia402 as ds
 from drivers.bus_config import BusConfig, DriveConfig, load_eds
+from drivers.cia301 import abort_text
 from drivers.pdo import BusLayouts, PdoLayout, layouts_for
 
 log = logging.getLogger(__name__)
@@ -211,8 +212,7 @@ class SdoPort:
     def _fail(self, index: int, sub: int, e: Exception) -> BringUpError:
         what = f"object 0x{index:04X}:{sub:02X}"
         if isinstance(e, SdoAbortedError):
-            text = SdoAbortedError.CODES.get(e.code, "unknown abort code")
-            return BringUpError(self.node_id, what, f"SDO abort 0x{e.code:08X} ({text})")
+            return BringUpError(self.node_id, what, abort_text(e.code))
         return BringUpError(self.node_id, what, f"no SDO response ({e}): is the node on the bus?")
 
     def read(self, index: int, sub: int, fmt: str) -> int:

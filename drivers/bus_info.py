@@ -26,6 +26,7 @@ from canopen.sdo.client import SdoClient
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from drivers.bus_config import SDO_RX_BASE, SDO_TX_BASE, BusConfig, load_eds
+from drivers.cia301 import abort_text
 
 log = logging.getLogger(__name__)
 
@@ -100,10 +101,6 @@ def _decode(var: od.ODVariable, data: bytes) -> tuple[Value | None, str | None]:
     return var.decode_raw(data), None
 
 
-def _abort_text(code: int) -> str:
-    return f"SDO abort 0x{code:08X} ({SdoAbortedError.CODES.get(code, 'unknown abort code')})"
-
-
 def read_back(
     link: can.BusABC | canopen.Network,
     cfg: BusConfig,
@@ -143,7 +140,7 @@ def read_back(
                 data = client.upload(var.index, var.subindex)
             except SdoAbortedError as e:
                 silent = 0
-                readings.append(_with(reading, error=_abort_text(e.code)))
+                readings.append(_with(reading, error=abort_text(e.code)))
                 continue
             except SdoCommunicationError as e:
                 silent += 1

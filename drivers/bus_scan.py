@@ -27,9 +27,9 @@ from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 
 import can
-from canopen.sdo.exceptions import SdoAbortedError
 
 from drivers.bus_config import HEARTBEAT_BASE, SDO_RX_BASE, SDO_TX_BASE
+from drivers.cia301 import NMT_STATE_NAMES, abort_text
 
 log = logging.getLogger(__name__)
 
@@ -39,12 +39,6 @@ IDENTITY_FIELDS = ((1, "vendor_id"), (2, "product_code"), (3, "revision"), (4, "
 ALL_NODE_IDS = range(1, 128)
 
 #: the NMT state byte of a heartbeat (CiA 301)
-NMT_STATE_NAMES: dict[int, str] = {
-    0x00: "boot-up",
-    0x04: "stopped",
-    0x05: "operational",
-    0x7F: "pre-operational",
-}
 NO_HEARTBEAT = "no heartbeat"
 
 #: device profiles by number (the low 16 bits of 0x1000), for the table
@@ -157,6 +151,11 @@ def _upload_request(index: int, sub: int) -> bytes:
     return struct.pack("<BHB4x", 0x40, index, sub)
 
 
+#: the abort code the scan ends a segmented upload with (CiA 301: "client/server command
+#: specifier not valid or unknown" — the scan asks only for expedited answers)
+SEGMENTED_ABORT = 0x05040001
+
+
 def _parse_answer(data: bytes, index: int, sub: int) -> tuple[bool, int | None, str]:
     """(is an answer to this request, value, problem) from an SDO server's frame."""
     if len(data) != 8:
@@ -166,9 +165,7 @@ def _parse_answer(data: bytes, index: int, sub: int) -> tuple[bool, int | None, 
     if (got_index, got_sub) != (index, sub):
         return False, None, ""
     if cs == 0x80:
-        code = struct.unpack_from("<I", data, 4)[0]
-        text = SdoAbortedError.CODES.get(code, "unknown abort code")
-        return True, None, f"SDO abort 0x{code:08X} ({text})"
+        return True, None, abort_text(struct.unpack_from("<I", data, 4)[0])
     if cs & 0xE0 != 0x40:
         return False, None, ""
     if not cs & 0x02:  # not expedited: a segmented transfer of an UNSIGNED32 is not expected
@@ -227,6 +224,19 @@ class BusScanner:
         node.request, node.sent_at = (index, sub), time.monotonic()
         self.requests_sent += 1
 
+    def _abort(self, node: _Node, index: int, sub: int) -> None:
+        """End a transfer the node began that the scan will not follow (a segmented upload):
+        an SDO abort, so that its server does not wait in mid-transfer. Not a write."""
+        data = (
+            bytes([0x80]) + index.to_bytes(2, "little") + bytes([sub]) + SEGMENTED_ABORT.to_bytes(4, "little")
+        )
+        try:
+            self.bus.send(
+                can.Message(arbitration_id=SDO_RX_BASE + node.node_id, data=data, is_extended_id=False)
+            )
+        except can.CanOperationError as e:  # the problem is recorded; the node times its transfer out
+            log.debug("node %d: abort of 0x%04X:%02X not sent: %s", node.node_id, index, sub, e)
+
     def _next(self, node: _Node) -> None:
         """Send the node's next request, or mark it done."""
         node.step += 1
@@ -258,6 +268,8 @@ class BusScanner:
             node.values[IDENTITY_FIELDS[node.step - 1][1]] = value
         if problem:
             node.problems.append(f"{where}: {problem}")
+            if data[0] & 0xE0 == 0x40 and not data[0] & 0x02:  # it began a segmented upload
+                self._abort(node, index, sub)
             if problem.startswith(f"SDO abort 0x{_ABORT_NO_OBJECT:08X}") and index == IDENTITY:
                 node.step = len(IDENTITY_FIELDS)  # no identity object: nothing more to ask
         self._next(node)

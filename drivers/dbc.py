@@ -35,6 +35,7 @@ from cantools.database.can import Database, Message, Node, Signal
 from cantools.database.conversion import BaseConversion
 
 from drivers.bus_config import EMCY_BASE, HEARTBEAT_BASE, BusConfig, DriveConfig
+from drivers.cia301 import NMT_STATE_NAMES
 from drivers.pdo import (
     CELL_FROZEN,
     CELL_OK,
@@ -52,7 +53,6 @@ from drivers.pdo import (
 MASTER, LOAD_CELL = "master", "load_cell"
 
 #: the NMT state byte of a heartbeat (CiA 301 §7.2.8.3.2.1)
-NMT_STATE_NAMES: dict[int, str] = {0: "boot-up", 4: "stopped", 5: "operational", 127: "pre-operational"}
 
 #: the load cell's status byte (docs/bus.md): every combination of its two bits
 CELL_STATUS_NAMES: dict[int, str] = {

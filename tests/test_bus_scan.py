@@ -278,6 +278,27 @@ def test_an_abort_and_a_missing_answer_are_named_and_the_other_values_read():
     assert json.loads(json.dumps(scan_as_json(nodes)))[0]["problems"] == list(n.problems)
 
 
+def test_a_segmented_answer_is_named_and_the_transfer_aborted():
+    """A node that answers 0x1018:04 with a segmented upload initiate (cs 0x41, size 4):
+    the scan names it and sends that node an SDO abort for 0x1018:04, its only non-upload
+    frame."""
+    answers = {
+        (0x1000, 0): upload_reply(0x1000, 0, 0x00020192),
+        (0x1018, 1): upload_reply(0x1018, 1, 0x4D2),
+        (0x1018, 2): upload_reply(0x1018, 2, 1),
+        (0x1018, 3): upload_reply(0x1018, 3, 2),
+        (0x1018, 4): struct.pack("<BHBI", 0x41, 0x1018, 4, 4),
+    }
+    with buses(3) as (mbus, dev, sniff), scripted_node(dev, 7, answers):
+        nodes = scan_bus(mbus, timeout=20.0, reply_timeout=2.0, node_ids=[7])
+        frames = drain(sniff)
+    assert nodes[0].problems == (
+        "object 0x1018:04: answered with a segmented upload (expected an expedited UNSIGNED32)",
+    )
+    to_node = [bytes(m.data) for m in frames if m.arbitration_id == 0x607]
+    assert [d for d in to_node if d[0] != 0x40] == [struct.pack("<BHBI", 0x80, 0x1018, 4, 0x05040001)]
+
+
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [

@@ -15,7 +15,8 @@ import pytest
 
 from drivers.bus_config import load_bus
 from drivers.bus_open import IN_PROCESS_LOG_CHANNEL, produced_ids
-from drivers.dbc import CELL_STATUS_NAMES, NMT_STATE_NAMES, dbc_text, write_dbc
+from drivers.cia301 import NMT_STATE_NAMES
+from drivers.dbc import CELL_STATUS_NAMES, dbc_text, write_dbc
 from drivers.pdo import CELL_FROZEN, CELL_OVERLOAD, encode_torques, layouts_for
 from hpfc_hil import bus_cli
 from hpfc_hil.bus_lockstep import run_over_bus
@@ -193,7 +194,8 @@ def test_hpfc_bus_dbc_writes_the_file_and_stdout_alike(cfg, tmp_path, capsys):
 
 
 def test_hpfc_bus_dbc_to_a_file_it_cannot_write_is_one_line_and_exit_3(tmp_path, capsys):
-    target = tmp_path / "missing-dir" / "hpfc.dbc"
+    (tmp_path / "a-file").write_text("")  # a missing directory is made; a file in its place is not
+    target = tmp_path / "a-file" / "hpfc.dbc"
     assert bus_cli.run_bus(parse(["bus", "dbc", "-o", str(target)]), None) == bus_cli.EXIT_CONFIG
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"hpfc bus dbc: cannot write {target}: ") and "\n" not in err
