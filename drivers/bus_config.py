@@ -34,6 +34,10 @@ TPDO1_BASE, RPDO1_BASE, SDO_TX_BASE, SDO_RX_BASE, HEARTBEAT_BASE, EMCY_BASE = (
 )
 
 
+#: the python-can interfaces the project opens (drivers.bus_open)
+INTERFACES = ("virtual", "socketcan", "udp_multicast")
+
+
 @dataclass(frozen=True)
 class DriveConfig:
     node_id: int = number(ge=1, le=127)
@@ -78,7 +82,7 @@ class LoadCellConfig:
 
 @dataclass(frozen=True)
 class BusConfig:
-    interface: str = choice("virtual", "socketcan", "udp_multicast")
+    interface: str = choice(*INTERFACES)
     channel: str = text(doc="virtual: any name; socketcan: can0, vcan0")
     bitrate: int = number(ge=10_000, le=1_000_000)
     master_node_id: int = number(ge=1, le=127)

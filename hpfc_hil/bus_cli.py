@@ -24,12 +24,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from drivers.bus_config import INTERFACES
+from hpfc_hil.exit_codes import EXIT_BUS, EXIT_CONFIG, EXIT_OK, EXIT_REFUSED, EXIT_USAGE
+
 log = logging.getLogger(__name__)
 
-#: exit codes, the numbers of hpfc_hil.cli (which imports this module: not imported back)
-EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_CONFIG, EXIT_BUS = 0, 1, 2, 3, 5
-
-INTERFACES = ("virtual", "socketcan", "udp_multicast")
 #: accepted ``--timeout`` of ``bus scan`` [s]
 SCAN_TIMEOUT_MAX = 60.0
 

@@ -20,21 +20,28 @@ import threading
 import time
 from pathlib import Path
 
+from drivers.bus_config import INTERFACES
 from hpfc_base.schema import ENDPOINT_FORMS, NO_VALUE, Bounds, endpoint_problem, field_bounds, read_text
 from hpfc_hil.bus_cli import add_bus_parser, run_bus
 from hpfc_hil.config import ConfigError, default_config_dir, load_controller, load_robot
 from hpfc_hil.config.controller import PfcConfig
 from hpfc_hil.control import CONTROLLER_NAMES
 from hpfc_hil.demo import demo, demo_over_bus
+from hpfc_hil.exit_codes import (
+    EXIT_BUS,
+    EXIT_CONFIG,
+    EXIT_INTERNAL,
+    EXIT_NO_DAEMON,
+    EXIT_OK,
+    EXIT_REFUSED,
+    EXIT_USAGE,
+    EXIT_ZENOH,
+)
 
 #: sim_bus.plant_profiles.PROFILES' names (that module loads PyBullet: not at parse time)
 PLANT_PROFILES = ("paper-hardware", "soft")
 
 log = logging.getLogger("hpfc")
-
-EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_CONFIG, EXIT_NO_DAEMON = 0, 1, 2, 3, 4
-#: returned by ``hpfc daemon`` (:func:`hpfc_hil.service.daemon.run_daemon`); 5 also by ``hpfc sim``
-EXIT_BUS, EXIT_ZENOH, EXIT_INTERNAL = 5, 6, 7
 
 #: every exit code of ``hpfc``, clients and daemon (the epilog of ``hpfc --help``)
 EXIT_CODES = (
@@ -290,7 +297,7 @@ def _build_verbs(sub) -> None:
     )
     s.add_argument(
         "--interface",
-        choices=("virtual", "socketcan", "udp_multicast"),
+        choices=INTERFACES,
         default=None,
         help="python-can interface (default: bus.yaml)",
     )
@@ -342,7 +349,7 @@ def _build_verbs(sub) -> None:
     )
     dm.add_argument(
         "--interface",
-        choices=("virtual", "socketcan", "udp_multicast"),
+        choices=INTERFACES,
         default=None,
         help="python-can interface (default: bus.yaml)",
     )

@@ -18,6 +18,7 @@ from typing import Any
 
 from hpfc_base.json_schema import SCHEMA_SUFFIX, dataclass_schema, write_schema_files
 from hpfc_base.paths import default_config_dir
+from hpfc_hil.exit_codes import EXIT_CONFIG, EXIT_OK
 
 log = logging.getLogger(__name__)
 
@@ -114,10 +115,10 @@ def run_config_schema(out_dir: Path | None) -> int:
         paths = write_schemas(target)
     except OSError as e:
         print(f"hpfc config schema: cannot write {target}: {e.strerror or e}", file=sys.stderr)
-        return 3
+        return EXIT_CONFIG
     for p in paths:
         print(p)
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":  # python -m hpfc_hil.config.schemas [DIR]

@@ -67,6 +67,7 @@ from hpfc_hil.config import ControllerConfig, RobotConfig, default_config_dir
 from hpfc_hil.config.service import ServiceConfig
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference
+from hpfc_hil.exit_codes import EXIT_BUS, EXIT_CONFIG, EXIT_INTERNAL, EXIT_OK, EXIT_ZENOH
 from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, apply_realtime
 from hpfc_hil.service import access, endpoints
 from hpfc_hil.service.fault_dumps import FaultDirError, check_writable
@@ -78,8 +79,6 @@ from hpfc_hil.service.zenoh_io import error_text, session_config
 from hpfc_hil.supervisor import Supervisor
 
 log = logging.getLogger(__name__)
-
-EXIT_OK, EXIT_CONFIG, EXIT_BUS, EXIT_ZENOH, EXIT_INTERNAL = 0, 3, 5, 6, 7
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from hpfc_hil.exit_codes import EXIT_CONFIG, EXIT_LOOP_GONE, EXIT_OK, EXIT_ZENOH
 from hpfc_hil.service import access, commands
 from hpfc_hil.service.loop_channels import ChannelNames
 from hpfc_hil.service.shm_mailbox import MailboxClient
@@ -50,7 +51,7 @@ from hpfc_hil.service.status_block import STALE_AFTER, StatusReader
 
 log = logging.getLogger("hpfc_hil.service.service_process")  # __main__ when run with -m
 
-EXIT_OK, EXIT_SPEC, EXIT_ZENOH, EXIT_LOOP_GONE = 0, 3, 6, 8
+EXIT_SPEC = EXIT_CONFIG  #: the spec on stdin is not one
 #: s the loop has to take a request (it looks every ms; a loaded VM stalls it for seconds);
 #: a request it takes later is answered "expired" and not applied
 VERDICT_TIMEOUT = 4.0

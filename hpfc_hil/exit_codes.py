@@ -1,0 +1,11 @@
+"""The exit codes of every ``hpfc`` verb, one table for the CLI, the daemon and the bus
+tools (the README's table and ``hpfc --help`` list them)."""
+
+from __future__ import annotations
+
+EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_CONFIG, EXIT_NO_DAEMON = 0, 1, 2, 3, 4
+#: returned by ``hpfc daemon`` (:func:`hpfc_hil.service.daemon.run_daemon`); 5 also by
+#: ``hpfc sim`` and ``hpfc bus``
+EXIT_BUS, EXIT_ZENOH, EXIT_INTERNAL = 5, 6, 7
+#: the service process only (the loop's process is gone; systemd never sees it)
+EXIT_LOOP_GONE = 8
