@@ -146,22 +146,16 @@ def _info(args: argparse.Namespace, cfg: Any) -> int:
     import can  # noqa: PLC0415
 
     from drivers.bus_info import format_info, read_back  # noqa: PLC0415
-    from drivers.bus_open import UnsafeNetworkError, open_bus  # noqa: PLC0415
     from hpfc_base.schema import ConfigError  # noqa: PLC0415
-    from hpfc_hil.bus_hints import open_failure, silent_bus  # noqa: PLC0415
+    from hpfc_hil.bus_hints import silent_bus  # noqa: PLC0415
 
     known = [d.node_id for d in cfg.drives] + [cfg.load_cell.node_id]
     if args.node not in known:
         accepted = ", ".join(str(n) for n in known)
         return _fail("info", EXIT_USAGE, f"NODE = {args.node} is not in bus.yaml; accepted: {accepted}")
-    interface = args.interface or cfg.interface
-    channel = args.channel or cfg.channel
-    try:
-        bus = open_bus(cfg, "master", interface, channel)
-    except (UnsafeNetworkError, ValueError) as e:
-        return _fail("info", EXIT_USAGE, str(e))
-    except (OSError, can.CanError) as e:
-        return _fail("info", EXIT_BUS, open_failure(interface, channel, _error_text(e)))
+    interface, channel, bus = _open("info", args, cfg)
+    if isinstance(bus, int):
+        return bus
     try:
         readings = read_back(bus, cfg, args.node, timeout=args.timeout)
     except ConfigError as e:
@@ -196,24 +190,35 @@ def _info(args: argparse.Namespace, cfg: Any) -> int:
     return EXIT_OK
 
 
-def _scan(args: argparse.Namespace, cfg: Any) -> int:
+def _open(verb: str, args: argparse.Namespace, cfg: Any) -> tuple[str, str, Any]:
+    """(interface, channel, the open bus) for ``bus scan``/``bus info``, or the exit code in
+    the bus's place, its message printed: 2 for an interface refused here (udp_multicast off
+    a private namespace, an unknown one), 5 for one that does not open."""
     import can  # noqa: PLC0415
 
     from drivers.bus_open import UnsafeNetworkError, open_bus  # noqa: PLC0415
-    from drivers.bus_scan import format_scan, scan_bus, scan_json_text  # noqa: PLC0415
-    from hpfc_hil.bus_hints import open_failure, silent_bus  # noqa: PLC0415
+    from hpfc_hil.bus_hints import open_failure  # noqa: PLC0415
 
     interface = args.interface or cfg.interface
     channel = args.channel or cfg.channel
-    where = f"{interface} {channel}"
     try:
-        bus = open_bus(cfg, "master", interface, channel)
-    except UnsafeNetworkError as e:
-        return _fail("scan", EXIT_USAGE, str(e))
-    except ValueError as e:
-        return _fail("scan", EXIT_USAGE, str(e))
+        return interface, channel, open_bus(cfg, "master", interface, channel)
+    except (UnsafeNetworkError, ValueError) as e:
+        return interface, channel, _fail(verb, EXIT_USAGE, str(e))
     except (OSError, can.CanError) as e:
-        return _fail("scan", EXIT_BUS, open_failure(interface, channel, _error_text(e)))
+        return interface, channel, _fail(verb, EXIT_BUS, open_failure(interface, channel, _error_text(e)))
+
+
+def _scan(args: argparse.Namespace, cfg: Any) -> int:
+    import can  # noqa: PLC0415
+
+    from drivers.bus_scan import format_scan, scan_bus, scan_json_text  # noqa: PLC0415
+    from hpfc_hil.bus_hints import silent_bus  # noqa: PLC0415
+
+    interface, channel, bus = _open("scan", args, cfg)
+    if isinstance(bus, int):
+        return bus
+    where = f"{interface} {channel}"
     try:
         nodes = scan_bus(bus, timeout=args.timeout)
     except (OSError, can.CanError) as e:

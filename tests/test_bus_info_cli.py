@@ -20,23 +20,42 @@ def plant(robot):
     return RigidArmPlant(robot, PlantOptions(wall_x=None))
 
 
-def _info(argv: list[str], capsys, plant) -> tuple[int, str, str, object]:
+def _info(argv: list[str], capsys, plant) -> tuple[int, str, str, object, list[can.Message]]:
+    """``hpfc bus info ARGV`` against the emulator, and every frame on the bus meanwhile."""
     cfg = load_bus()
     ch = channel()
     ebus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    sniff = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
     try:
         emu = emulator(ebus, cfg, plant)
         emu.power_on()
         with emu.serving():
             code = main(["bus", "info", *argv, "--interface", "virtual", "--channel", ch, "--timeout", "5"])
+        frames = []
+        while (m := sniff.recv(0)) is not None:
+            frames.append(m)
     finally:
         ebus.shutdown()
+        sniff.shutdown()
     out = capsys.readouterr()
-    return code, out.out, out.err, emu
+    return code, out.out, out.err, emu, frames
+
+
+def test_bus_info_only_reads(plant, capsys):
+    """Every frame to the node is an SDO upload request: initiate (cs 0x40) or, for the
+    device name, segment (cs 0x60/0x70); never a download (0x00-0x3F); no NMT."""
+    code, _, err, _, frames = _info(["2"], capsys, plant)
+    assert code == bus_cli.EXIT_OK, err
+    to_node = [bytes(m.data) for m in frames if m.arbitration_id == 0x602]
+    assert len(to_node) >= 40 and all(d[0] & 0xE0 in (0x40, 0x60) for d in to_node)
+    assert any(d[0] & 0xE0 == 0x60 for d in to_node)  # the segmented read of 0x1008 was there
+    assert not [m for m in frames if m.arbitration_id == 0x000]  # no NMT command
+    masters = {m.arbitration_id for m in frames if 0x600 < m.arbitration_id <= 0x67F}
+    assert masters == {0x602}  # and nothing to any other node
 
 
 def test_bus_info_reads_back_the_eds_values_of_the_device(plant, capsys):
-    code, out, err, emu = _info(["3", "--json"], capsys, plant)
+    code, out, err, emu, _ = _info(["3", "--json"], capsys, plant)
     assert code == bus_cli.EXIT_OK, err
     rows = {(r["index"], r["subindex"]): r for r in json.loads(out)}
     store = emu.drives[2].store
