@@ -6,7 +6,8 @@
 #                                          dashboard recording, stop), then exit; non-zero if a step fails
 #   tools/netns_session.sh -- CMD [ARG...] run CMD in the namespace with both running, then exit
 #   options: --profile soft|paper-hardware (the emulator's physics, default soft)
-#            --keep DIR                    write the logs and recordings to DIR (default: a new temp dir)
+#            --keep DIR                    write the logs and recordings to DIR (default: a new temp dir,
+#                                          removed after `-- CMD`, kept after the tour and the shell)
 #
 # Why a namespace: `hpfc sim` (the emulator) and `hpfc daemon` are two processes, so they need a
 # bus between them. Without vcan in the kernel that bus is python-can's udp_multicast, which
@@ -25,7 +26,7 @@ if [ -x "$here/.venv/bin/hpfc" ]; then HPFC="$here/.venv/bin/hpfc"; else HPFC=hp
 
 if [ "${HPFC_IN_NETNS:-}" != 1 ]; then  # outer half: make the namespace, run the inner half
   for a in "$@"; do
-    case "$a" in -h|--help) sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;; esac
+    case "$a" in -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0 ;; esac
   done
   if [ "$(id -u)" = 0 ]; then flags=-n; else flags=-rn; fi
   HPFC_IN_NETNS=1 exec unshare $flags --kill-child=SIGTERM sh "$0" "$@"
@@ -50,7 +51,8 @@ ip link set lo up
 ip link set lo multicast on
 ip route add 224.0.0.0/4 dev lo
 
-if [ -z "$dir" ]; then dir=$(mktemp -d /tmp/hpfc-session.XXXXXX); fi
+made_dir=""
+if [ -z "$dir" ]; then dir=$(mktemp -d /tmp/hpfc-session.XXXXXX); made_dir=1; fi
 mkdir -p "$dir"
 chmod 700 "$dir"
 export HPFC_RUNTIME_DIR="$dir"
@@ -73,6 +75,8 @@ cleanup() {
   i=0
   while kill -0 "$sim" 2>/dev/null && [ $i -lt 50 ]; do sleep 0.1; i=$((i + 1)); done
   kill -KILL "$sim" 2>/dev/null || true
+  # `-- CMD` leaves nothing behind; the tour and the shell keep their logs and recordings
+  if [ "$mode" = command ] && [ -n "$made_dir" ]; then rm -rf "$dir"; fi
 }
 trap cleanup EXIT
 trap 'exit 130' INT TERM
