@@ -977,17 +977,33 @@ def _daemon_answers(endpoint: str, timeout: float = 2.0, user_password=None) -> 
 
 
 def _unwritable(path: Path | None) -> str:
-    """Why ``path`` cannot be written ("" if it can, or if there is none): its directory is
-    made and the file created now, before any viewer, session or input is opened."""
+    """Why ``path`` cannot be written ("" if it looks writable, or if there is none), found
+    before any viewer, session or input is opened, and without creating anything: the file
+    if it exists, else its nearest existing directory. (The write itself may still fail:
+    see :func:`_output_error`.)"""
     if path is None:
         return ""
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("ab"):
-            pass
-    except OSError as e:
-        return e.strerror or str(e)
-    return ""
+    if path.is_dir():
+        return "it is a directory"
+    if path.exists():
+        return "" if os.access(path, os.W_OK) else "not writable"
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        return f"{parent} is not a directory"
+    return "" if os.access(parent, os.W_OK | os.X_OK) else f"{parent} is not writable"
+
+
+def _output_error(e: OSError, *paths: Path | None) -> str:
+    """The message for an output of ``paths`` that failed as it was written ("" if ``e``
+    is about something else)."""
+    names = {str(p) for p in paths if p is not None}
+    where = {str(f) for f in (e.filename, e.filename2) if f}
+    mine = [p for p in paths if p is not None and any(w.startswith(str(p.parent)) for w in where)]
+    if not (where & names or mine):
+        return ""
+    return f"cannot write {(where & names or {str(mine[0])}).pop()}: {e.strerror or e}"
 
 
 def _dashboard(args: argparse.Namespace, robot) -> int:
@@ -1018,6 +1034,12 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
         except ValueError as e:
             print(f"hpfc dashboard: {e}", file=sys.stderr)
             return EXIT_USAGE
+        except OSError as e:
+            problem = _output_error(e, args.save, args.mcap)
+            if not problem:
+                raise
+            print(f"hpfc dashboard: {problem}", file=sys.stderr)
+            return EXIT_CONFIG
         written = " and ".join(str(p) for p in (args.save, args.mcap) if p is not None)
         print(f"{out.rows} cycles of {args.source} written to {written}")
         return EXIT_OK
@@ -1061,7 +1083,16 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
         stop = threading.Event()
         signal.signal(signal.SIGTERM, lambda *_: stop.set())  # SIGTERM as Ctrl-C: send what is queued
         counters = run_live(robot, opts, stop=stop, announce=lambda line: print(line, flush=True))
-    except (ViewerError, FileNotFoundError) as e:
+    except OSError as e:
+        problem = _output_error(e, args.save, args.mcap, args.record_raw)
+        if problem:
+            print(f"hpfc dashboard: {problem}", file=sys.stderr)
+            return EXIT_CONFIG
+        if not isinstance(e, FileNotFoundError):
+            raise
+        print(f"hpfc dashboard: the Rerun viewer could not be started: {e}", file=sys.stderr)
+        return EXIT_REFUSED
+    except ViewerError as e:
         print(f"hpfc dashboard: the Rerun viewer could not be started: {e}", file=sys.stderr)
         return EXIT_REFUSED
     sinks = [name for name, on in (("Rerun", opts.rerun), (str(args.mcap), args.mcap is not None)) if on]

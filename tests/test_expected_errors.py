@@ -70,15 +70,10 @@ CASES = {
         cli.EXIT_NO_DAEMON,
         "no daemon",
     ),
-    "dashboard, an MCAP that cannot be written": (
-        ["dashboard", "--from", "/etc/hostname", "--mcap", "/proc/no/x.mcap"],
-        cli.EXIT_CONFIG,
-        "--mcap /proc/no/x.mcap: cannot write it",
-    ),
     "dashboard live, an .rrd that cannot be written": (
-        ["dashboard", "--save", "/proc/no/x.rrd", "--connect", "tcp/127.0.0.1:9"],
+        ["dashboard", "--save", "/etc/hostname/x.rrd", "--connect", "tcp/127.0.0.1:9"],
         cli.EXIT_CONFIG,
-        "--save /proc/no/x.rrd: cannot write it",
+        "--save /etc/hostname/x.rrd: cannot write it (/etc/hostname is not a directory)",
     ),
     "dashboard, a port out of range": (
         ["dashboard", "--serve-web", "--web-port", "0"],
@@ -158,3 +153,23 @@ def test_an_eds_the_emulator_cannot_serve_is_a_config_error(verb, procs, tmp_pat
     assert "Traceback" not in err and "not properly shut down" not in err, err
     assert rc == cli.EXIT_CONFIG, err
     assert "hds_servo_144.eds" in err and "lacks 0x6077:00" in err
+
+
+def test_an_mcap_that_cannot_be_written_is_a_config_error(procs, tmp_path):
+    """`hpfc dashboard --from RUN.bin --mcap X` where X's directory cannot be made."""
+    from hpfc_hil.service.telemetry import TelemetrySample, encode  # noqa: PLC0415
+
+    zero = (0.0, 0.0, 0.0)
+    sample = TelemetrySample(
+        1, 0.001, "idle", (False,) * 3, zero, zero, zero, zero, zero, zero, 0.0, 0.0, zero, 0.0, 0.0
+    )
+    raw = tmp_path / "run.bin"
+    raw.write_bytes(encode(sample) * 3)
+    rc, err = _run(procs, tmp_path, ["dashboard", "--from", str(raw), "--mcap", "/proc/no/x.mcap"])
+    assert "Traceback" not in err, err
+    assert rc == cli.EXIT_CONFIG, err
+    assert "hpfc dashboard: cannot write /proc/no/x.mcap: No such file or directory" in err
+    rc, err = _run(
+        procs, tmp_path, ["dashboard", "--from", str(raw), "--mcap", str(tmp_path / "new" / "x.mcap")]
+    )
+    assert rc == cli.EXIT_OK and (tmp_path / "new" / "x.mcap").stat().st_size > 0, err
