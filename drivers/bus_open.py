@@ -41,6 +41,10 @@ from drivers.bus_config import (
     BusConfig,
 )
 
+#: the one line that makes a private network namespace fit for python-can's udp_multicast:
+#: lo up, multicast on lo and a route for the multicast range on it
+NETNS_SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
+
 log = logging.getLogger(__name__)
 
 UDP_GROUP = "239.74.163.2"  #: python-can's default IPv4 group (scope: this netns's lo)
@@ -206,7 +210,9 @@ def open_bus(
         if not ok:
             raise UnsafeNetworkError(
                 f"udp_multicast needs a private network namespace with lo alone; this one has "
-                f"{', '.join(names) or 'no readable interface list'} (run inside `unshare -n` with lo up)"
+                f"{', '.join(names) or 'no readable interface list'}; every process of the bus in one such "
+                f"namespace: `sudo unshare -n sh -c '{NETNS_SETUP} && exec hpfc ...'`, or "
+                "tools/netns_session.sh"
             )
         inner = can.Bus(interface="udp_multicast", channel=UDP_GROUP, port=UDP_PORT, fd=False)
         return BusTap(inner, produced, Path(record) if record else None, log_channel)

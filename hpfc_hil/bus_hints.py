@@ -7,9 +7,7 @@ The recipes here are the ones the README's quick start and ``tools/netns_session
 
 from __future__ import annotations
 
-#: the one line that makes a private network namespace fit for python-can's udp_multicast:
-#: lo up, multicast on lo and a route for the multicast range on it
-NETNS_SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
+from drivers.bus_open import NETNS_SETUP
 
 
 def open_failure(interface: str, channel: str, exc: BaseException | str) -> str:
