@@ -1151,6 +1151,8 @@ def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
         )
         return EXIT_USAGE
     jobs = args.jobs or default_jobs()
+    if not args.verbose:  # 17 bring-ups of the same emulated arm: their lines would bury the progress
+        logging.getLogger("drivers.bring_up").setLevel(logging.WARNING)
     print(f"{len(runs)} run(s), {min(jobs, len(runs))} at a time", file=sys.stderr, flush=True)
     results = run_many(
         runs, robot, cfg, bus, args.short, args.out, jobs, progress_mode="off" if args.no_progress else None
