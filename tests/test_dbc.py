@@ -199,3 +199,34 @@ def test_hpfc_bus_dbc_to_a_file_it_cannot_write_is_one_line_and_exit_3(tmp_path,
     assert bus_cli.run_bus(parse(["bus", "dbc", "-o", str(target)]), None) == bus_cli.EXIT_CONFIG
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"hpfc bus dbc: cannot write {target}: ") and "\n" not in err
+
+
+def test_bus_yaml_eds_and_dbc_agree_on_every_mapped_object(cfg, db):
+    """One source of truth: each object the PDO layouts (from bus.yaml) map is in the node's
+    EDS with that bit length and signedness, and the DBC has a signal at its bit offset in
+    that frame with the same length and signedness."""
+    import canopen.objectdictionary as cod  # noqa: PLC0415
+
+    from drivers.bus_config import load_eds  # noqa: PLC0415
+
+    signed_types = {cod.INTEGER8, cod.INTEGER16, cod.INTEGER32}
+    lay = layouts_for(cfg)
+    frames = [(d.node_id, lay.drive_tpdo[i]) for i, d in enumerate(cfg.drives)]
+    frames.append((cfg.load_cell.node_id, lay.load_cell_tpdo))
+    frames += [(d.node_id, lay.shared_frame) for d in cfg.drives[:1]] if lay.shared else []
+    checked = 0
+    for node, layout in frames:
+        od = load_eds(cfg.eds_for(node), node)
+        message = db.get_message_by_frame_id(layout.cob_id)
+        by_start = {s.start: s for s in message.signals}
+        offset = 0
+        for obj in layout.objects:
+            if not obj.is_dummy:
+                var = od.get_variable(obj.index, obj.subindex)
+                assert var is not None, f"node {node}: 0x{obj.index:04X} not in its EDS"
+                assert len(var) == obj.bits and (var.data_type in signed_types) == obj.signed, obj
+                sig = by_start[offset]
+                assert (sig.length, sig.is_signed) == (obj.bits, obj.signed), (hex(layout.cob_id), sig.name)
+                checked += 1
+            offset += obj.bits
+    assert checked == 3 * 3 + 3 + 3  # three TPDO objects per drive, three of the cell, three torques
