@@ -23,6 +23,7 @@ import canopen
 import pytest
 from bus_helpers import bring_up, buses, emulator
 from canopen import objectdictionary as od
+from eds_edit import eds_with, eds_without
 
 from drivers import cia402 as ds
 from drivers.bring_up import BringUpError, Master
@@ -51,52 +52,6 @@ def cfg() -> BusConfig:
 
 def _plant(robot) -> RigidArmPlant:
     return RigidArmPlant(robot, PlantOptions(wall_x=None))
-
-
-# --- editing EDS text (for the variants) ------------------------------------------------
-
-
-def _section(line: str) -> str | None:
-    s = line.strip()
-    return s[1:-1] if s.startswith("[") and s.endswith("]") else None
-
-
-def eds_with(src: Path, changes: dict[tuple[str, str], str]) -> str:
-    """The text of EDS ``src`` with ``changes[(section, key)] = value``; each must exist."""
-    out, section, done = [], "", set()
-    for line in src.read_text().splitlines():
-        section = _section(line) or section
-        key = line.strip().split("=", 1)[0]
-        if (section, key) in changes:
-            done.add((section, key))
-            out.append(f"{key}={changes[section, key]}")
-        else:
-            out.append(line)
-    assert done == set(changes), set(changes) - done
-    return "\n".join(out) + "\n"
-
-
-def eds_without(text: str, index: int) -> str:
-    """``text`` without object ``index``: its sections and its entry in [OptionalObjects]."""
-    name = f"{index:04X}"
-    sections: list[tuple[str, list[str]]] = []
-    for line in text.splitlines():
-        section = _section(line)
-        if section is not None or not sections:
-            sections.append((section or "", [line]))
-        else:
-            sections[-1][1].append(line)
-    out: list[str] = []
-    for section, lines in sections:
-        if section == name or section.startswith(name + "sub"):
-            continue
-        if section != "OptionalObjects":
-            out += lines
-            continue
-        kept = [x.split("=", 1)[1] for x in lines[1:] if x.split("=")[0].isdigit()]
-        kept = [x for x in kept if x != f"0x{name}"]
-        out += [lines[0], f"SupportedObjects={len(kept)}", *(f"{k + 1}={x}" for k, x in enumerate(kept)), ""]
-    return "\n".join(out) + "\n"
 
 
 def _variant(

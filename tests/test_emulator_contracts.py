@@ -22,6 +22,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from eds_edit import eds_with
 
 from drivers import pdo as master_pdo
 from drivers.bus_config import DriveConfig, LoadCellConfig
@@ -124,24 +125,6 @@ DUMMIES = {0x0002: 8, 0x0003: 16, 0x0004: 32, 0x0005: 8, 0x0006: 16, 0x0007: 32}
 COB_INVALID = 0x80000000  #: CiA 301 PDO COB-ID bit 31: PDO does not exist / is not valid
 
 # --- literal configurations ------------------------------------------------------------
-
-
-def eds_with(src: Path, changes: dict[tuple[str, str], str]) -> str:
-    """The text of EDS ``src`` with ``changes[(section, key)] = value`` applied; each key
-    must be found in its section."""
-    out, section, done = [], "", set()
-    for line in src.read_text().splitlines():
-        stripped = line.strip()
-        if stripped.startswith("["):
-            section = stripped[1:-1]
-        key = stripped.split("=", 1)[0]
-        if (section, key) in changes:
-            done.add((section, key))
-            out.append(f"{key}={changes[section, key]}")
-        else:
-            out.append(line)
-    assert done == set(changes), set(changes) - done
-    return "\n".join(out) + "\n"
 
 
 SHIPPED_EDS = default_config_dir() / "eds"

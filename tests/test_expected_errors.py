@@ -5,12 +5,12 @@ of its own (tests/processes.py: its group is killed at the end, passed or failed
 
 from __future__ import annotations
 
-import configparser
 import os
 import shutil
 from pathlib import Path
 
 import pytest
+from eds_edit import eds_with, eds_without
 
 from hpfc_base.paths import default_config_dir
 from hpfc_hil import cli
@@ -111,12 +111,9 @@ def test_a_drive_without_cst_is_refused_by_the_daemon_naming_node_and_object(pro
     conf = tmp_path / "config"
     shutil.copytree(default_config_dir(), conf)
     eds = conf / "eds" / "hds_servo_144.eds"
-    ini = configparser.ConfigParser(interpolation=None)
-    ini.optionxform = str  # keep the keys' case
-    ini.read(eds)
-    ini["6502"]["DefaultValue"] = "0x00000080"  # cyclic synchronous position only
-    with eds.open("w") as f:
-        ini.write(f, space_around_delimiters=False)
+    eds.write_text(
+        eds_with(eds, {("6502", "DefaultValue"): "0x00000080"})
+    )  # cyclic synchronous position only
     rc, err = _run(procs, tmp_path, ["daemon", "--sim", "--config-dir", str(conf), "--seconds", "5"])
     assert "Traceback" not in err, err
     assert rc == cli.EXIT_BUS, err
@@ -135,20 +132,7 @@ def test_an_eds_the_emulator_cannot_serve_is_a_config_error(verb, procs, tmp_pat
     conf = tmp_path / "config"
     shutil.copytree(default_config_dir(), conf)
     eds = conf / "eds" / "hds_servo_144.eds"
-    ini = configparser.ConfigParser(interpolation=None)
-    ini.optionxform = str
-    ini.read(eds)
-    ini.remove_section("6077")
-    for section in ("MandatoryObjects", "OptionalObjects", "ManufacturerObjects"):
-        if ini.has_section(section):
-            kept = [v for k, v in ini.items(section) if k != "SupportedObjects" and v.upper() != "0X6077"]
-            ini.remove_section(section)
-            ini.add_section(section)
-            ini[section]["SupportedObjects"] = str(len(kept))
-            for i, v in enumerate(kept, 1):
-                ini[section][str(i)] = v
-    with eds.open("w") as f:
-        ini.write(f, space_around_delimiters=False)
+    eds.write_text(eds_without(eds.read_text(), 0x6077))
     rc, err = _run(procs, tmp_path, [*verb, "--config-dir", str(conf)])
     assert "Traceback" not in err and "not properly shut down" not in err, err
     assert rc == cli.EXIT_CONFIG, err
