@@ -65,15 +65,8 @@ def add_bus_parser(sub: Any) -> Any:
         "that answers, note heartbeats; in at most --timeout seconds. No NMT command, no SDO write. "
         "Exit 5 if no node answered.",
     )
-    s.add_argument(
-        "--interface", choices=INTERFACES, default=None, help="python-can interface (default: bus.yaml)"
-    )
-    s.add_argument("--channel", default=None, help="bus channel, e.g. can0 (default: bus.yaml)")
-    s.add_argument(
-        "--timeout",
-        type=_scan_timeout,
-        default=1.5,
-        help="bound on the whole scan [s] (default 1.5; a node has a third of it to answer each request)",
+    _bus_args(
+        s, 1.5, "bound on the whole scan [s] (default 1.5; a node has a third of it to answer each request)"
     )
     s.add_argument("--json", action="store_true", help="print the nodes as JSON")
     d = verbs.add_parser(
@@ -91,18 +84,20 @@ def add_bus_parser(sub: Any) -> Any:
         "the bus cannot be opened or the node does not answer, 1 if it refused some objects.",
     )
     i.add_argument("node", type=_node_id, help="the node id (one of bus.yaml's drives or the load cell)")
-    i.add_argument(
-        "--interface", choices=INTERFACES, default=None, help="python-can interface (default: bus.yaml)"
-    )
-    i.add_argument("--channel", default=None, help="bus channel, e.g. can0 (default: bus.yaml)")
-    i.add_argument(
-        "--timeout",
-        type=_scan_timeout,
-        default=0.3,
-        help="how long each SDO read may wait [s] (default 0.3; three unanswered reads in a row end it)",
+    _bus_args(
+        i, 0.3, "how long each SDO read may wait [s] (default 0.3; three unanswered reads in a row end it)"
     )
     i.add_argument("--json", action="store_true", help="print the objects as JSON")
     return verbs
+
+
+def _bus_args(p: argparse.ArgumentParser, timeout: float, timeout_help: str) -> None:
+    """--interface, --channel (bus.yaml's by default) and --timeout of a sub-verb on the bus."""
+    p.add_argument(
+        "--interface", choices=INTERFACES, default=None, help="python-can interface (default: bus.yaml)"
+    )
+    p.add_argument("--channel", default=None, help="bus channel, e.g. can0 (default: bus.yaml)")
+    p.add_argument("--timeout", type=_scan_timeout, default=timeout, help=timeout_help)
 
 
 def _node_id(text: str) -> int:
