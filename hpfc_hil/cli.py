@@ -747,7 +747,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "config":  # before robot.yaml is loaded: a broken one must not block it
         from hpfc_hil.config.schemas import run_config_schema  # noqa: PLC0415
 
-        return run_config_schema(args.out or (args.config_dir / "schema" if args.config_dir else None))
+        out = args.out or (args.config_dir / "schema" if args.config_dir else None)
+        return _guard_stdout(lambda: run_config_schema(out))
     if getattr(args, "connect", None) is not None:
         from hpfc_hil.service import access, endpoints  # noqa: PLC0415
 
@@ -769,14 +770,24 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
+    return _guard_stdout(lambda: _run(args, robot, cfg))
+
+
+def _guard_stdout(run) -> int:
+    """``run()``'s exit code, its output flushed here; the errors every verb may meet on
+    the way: :class:`_ExitError`, a config error found late (a bus.yaml or EDS that only
+    this verb reads), and a reader that closed stdout (`hpfc watch --json | head`)."""
     try:
-        code = _run(args, robot, cfg)
+        code = run()
         sys.stdout.flush()  # here, not at exit: a reader that is gone is met below
         return code
     except _ExitError as e:
         print(e.message, file=sys.stderr)
         return e.code
-    except BrokenPipeError:  # `hpfc watch --json | head`: the reader has all it wanted
+    except ConfigError as e:
+        print(f"hpfc: config error: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    except BrokenPipeError:
         if not _stdout_gone():
             raise  # another pipe broke (a socket, a worker): that is an error, not the reader
         devnull = os.open(os.devnull, os.O_WRONLY)
@@ -864,8 +875,11 @@ def _run(args: argparse.Namespace, robot, cfg) -> int:
             if args.bus
             else demo(*sequence, progress_mode=mode)
         )
-        if args.json:
-            print(json.dumps({"controller": args.controller, "fx_ref": args.fx, **figures}))
+        if args.json:  # NaN (no contact in the run) is not JSON: null
+            shown = {
+                k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in figures.items()
+            }
+            print(json.dumps({"controller": args.controller, "fx_ref": args.fx, **shown}, allow_nan=False))
         else:
             print(
                 f"{args.controller} on the {'emulated arm over CAN' if args.bus else 'nominal plant'}: "
@@ -983,13 +997,16 @@ def _unwritable(path: Path | None) -> str:
     see :func:`_output_error`.)"""
     if path is None:
         return ""
-    if path.is_dir():
-        return "it is a directory"
-    if path.exists():
-        return "" if os.access(path, os.W_OK) else "not writable"
-    parent = path.parent
-    while not parent.exists():
-        parent = parent.parent
+    try:
+        if path.is_dir():
+            return "it is a directory"
+        if path.exists():
+            return "" if os.access(path, os.W_OK) else "not writable"
+        parent = path.parent
+        while not parent.exists():
+            parent = parent.parent
+    except PermissionError as e:  # a directory on the way that this user may not enter
+        return f"{e.filename or path} is not accessible"
     if not parent.is_dir():
         return f"{parent} is not a directory"
     return "" if os.access(parent, os.W_OK | os.X_OK) else f"{parent} is not writable"
@@ -998,12 +1015,15 @@ def _unwritable(path: Path | None) -> str:
 def _output_error(e: OSError, *paths: Path | None) -> str:
     """The message for an output of ``paths`` that failed as it was written ("" if ``e``
     is about something else)."""
-    names = {str(p) for p in paths if p is not None}
-    where = {str(f) for f in (e.filename, e.filename2) if f}
-    mine = [p for p in paths if p is not None and any(w.startswith(str(p.parent)) for w in where)]
-    if not (where & names or mine):
-        return ""
-    return f"cannot write {(where & names or {str(mine[0])}).pop()}: {e.strerror or e}"
+    failed = [Path(f).absolute() for f in (e.filename, e.filename2) if f]
+    for p in paths:
+        if p is None:
+            continue
+        out = p.absolute()
+        # the file itself, or a directory on its way that could not be made
+        if any(f == out or out.is_relative_to(f) for f in failed):
+            return f"cannot write {p}: {e.strerror or e}"
+    return ""
 
 
 def _dashboard(args: argparse.Namespace, robot) -> int:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import logging
 import math
 import os
 import sys
@@ -25,17 +26,23 @@ from typing import TextIO
 ENV = "HPFC_PROGRESS"
 MODES = ("auto", "bar", "lines", "off")
 
+log = logging.getLogger(__name__)
+
 
 def resolve_mode(mode: str | None = None, stream: TextIO | None = None) -> str:
     """``bar``, ``lines`` or ``off``: ``mode`` if given, else ``$HPFC_PROGRESS``, else
     ``auto`` — a bar when ``stream`` (default stderr) is a terminal, lines otherwise."""
-    source = "mode"
     if mode is None:
-        source, mode = ENV, os.environ.get(ENV, "").strip().lower() or "auto"
+        mode = os.environ.get(ENV, "").strip().lower() or "auto"
+        if mode not in MODES:  # a user's setting: said once per job, never a traceback
+            log.warning("%s = %r; accepted: %s (auto is used)", ENV, mode, ", ".join(MODES))
+            mode = "auto"
     if mode not in MODES:
-        raise ValueError(f"progress {source} = {mode!r}; accepted: {', '.join(MODES)}")
+        raise ValueError(f"progress mode = {mode!r}; accepted: {', '.join(MODES)}")
+    s = stream if stream is not None else sys.stderr
+    if s is None:  # stderr closed (2>&-): nowhere to write, and never stdout instead
+        return "off"
     if mode == "auto":
-        s = stream if stream is not None else sys.stderr
         try:
             mode = "bar" if s.isatty() else "lines"
         except (AttributeError, ValueError):  # no isatty, or a closed stream
@@ -85,13 +92,16 @@ class Progress:
         share: float = 0.1,
         delay: float = 2.0,
     ):
-        if not (math.isfinite(total) and total > 0):
-            raise ValueError(f"progress total = {total!r}; accepted: a finite number > 0")
+        if not (math.isfinite(total) and total >= 0):
+            raise ValueError(f"progress total = {total!r}; accepted: a finite number >= 0")
         if not 0.0 < share <= 1.0:
             raise ValueError(f"progress share = {share!r}; accepted: a number in (0, 1]")
         self.total, self.desc, self.unit, self.decimals = float(total), desc, unit, decimals
         self.stream = stream if stream is not None else sys.stderr
-        self.mode = resolve_mode(mode, self.stream)
+        # a job of nothing (an empty selection, --seconds 0) shows nothing
+        self.mode = resolve_mode(mode, self.stream) if total > 0 else "off"
+        total = total if total > 0 else 1.0
+        self.total = float(total)
         self.done = 0.0
         self.note = ""
         self._step = share * self.total
@@ -151,6 +161,7 @@ class Progress:
         out = file if file is not None else sys.stdout
         if self._bar is not None:
             self._bar.write(text, file=out)
+            out.flush()  # a row of a table piped to a file streams as without the bar
         else:
             print(text, file=out, flush=True)
 

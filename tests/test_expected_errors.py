@@ -152,8 +152,33 @@ def test_an_mcap_that_cannot_be_written_is_a_config_error(procs, tmp_path):
     rc, err = _run(procs, tmp_path, ["dashboard", "--from", str(raw), "--mcap", "/proc/no/x.mcap"])
     assert "Traceback" not in err, err
     assert rc == cli.EXIT_CONFIG, err
-    assert "hpfc dashboard: cannot write /proc/no/x.mcap: No such file or directory" in err
+    # root passes the check before the write (it may write /proc's entries), so the write
+    # itself fails; a user is stopped by the check: either is one line and exit 3
+    assert (
+        "hpfc dashboard: cannot write /proc/no/x.mcap: No such file or directory" in err
+        if os.geteuid() == 0
+        else "hpfc dashboard: --mcap /proc/no/x.mcap: cannot write it (/proc is not writable)" in err
+    ), err
     rc, err = _run(
         procs, tmp_path, ["dashboard", "--from", str(raw), "--mcap", str(tmp_path / "new" / "x.mcap")]
     )
     assert rc == cli.EXIT_OK and (tmp_path / "new" / "x.mcap").stat().st_size > 0, err
+
+
+def test_demo_bus_on_a_config_dir_without_bus_yaml_is_a_config_error(procs, tmp_path):
+    """An older config dir (robot.yaml and controller.yaml, no bus.yaml): exit 3 naming it."""
+    conf = tmp_path / "config"
+    shutil.copytree(default_config_dir(), conf)
+    (conf / "bus.yaml").unlink()
+    rc, err = _run(procs, tmp_path, ["demo", "--bus", "--force-seconds", "0.5", "--config-dir", str(conf)])
+    assert "Traceback" not in err, err
+    assert rc == cli.EXIT_CONFIG, err
+    assert "bus.yaml" in err and "config error" in err
+
+
+def test_a_bad_progress_setting_is_a_warning(procs, tmp_path):
+    env = {**_env(tmp_path), "HPFC_PROGRESS": "loud"}
+    p = procs.hpfc("demo", "--force-seconds", "0.5", env=env, cwd=tmp_path)
+    rc = p.wait(120)
+    assert rc == cli.EXIT_OK and "Traceback" not in p.stderr_text
+    assert "HPFC_PROGRESS = 'loud'; accepted: auto, bar, lines, off" in p.stderr_text

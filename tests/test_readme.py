@@ -129,7 +129,8 @@ def test_every_tool_in_the_readme_takes_the_flags_it_shows(cmd, tool):
     if "--" in own:
         own = own[: own.index("--")]
     for flag in (w.split("=")[0] for w in own if w.startswith("--")):
-        assert flag in done.stdout, f"README: `{cmd}`: {tool} has no {flag} in its --help"
+        shown = re.search(rf"(?<![\w-]){re.escape(flag)}(?![\w-])", done.stdout)
+        assert shown, f"README: `{cmd}`: {tool} has no {flag} in its --help"
 
 
 def test_every_make_target_in_the_readme_exists():
@@ -155,7 +156,7 @@ def test_the_quick_start_runs_verbatim(tmp_path, procs):
     happened (the ``procs`` fixture)."""
     why = _can_make_a_namespace()
     if why:
-        pytest.skip(f"the quick start's network namespace cannot be made: {why}")
+        pytest.skip(f"the quick start's private network namespace cannot be made: {why}")
     lines = [c for c in _quick_start() if c not in NOT_RUN_IN_QUICK_START]
     script = "set -e\n" + "\n".join(f"echo '+ {c}'\n{c}" for c in lines) + "\n"
     env = {k: v for k, v in os.environ.items() if not k.startswith("HPFC_")}

@@ -25,6 +25,7 @@ none).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 import tempfile
@@ -133,6 +134,10 @@ def main() -> int:
     if find_chromium() is None:
         print("dashboard_screenshot: no Chromium (apt-get install chromium)", file=sys.stderr)
         return 2
+    # SIGTERM/SIGHUP (timeout, a closed terminal) unwind like Ctrl-C: the finally blocks
+    # continue the paused dashboard and stop every child
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, lambda *_: sys.exit(143))
     if not only_loopback()[0]:
         return reexec_in_netns(__file__, "dashboard_screenshot")
     try:
@@ -195,11 +200,11 @@ def shoot(args: argparse.Namespace) -> int:
             done(STEPS[4])
             _, st = cli(endpoint, "status")
             dashboard = children[-1]
-            dashboard.popen.send_signal(signal.SIGSTOP)  # the viewer's feed paused
-            # the experiment is over: the two cores are the software renderer's now
-            for c in children[:-1]:
-                c.send(signal.SIGTERM)  # waited for at the end
             try:
+                dashboard.popen.send_signal(signal.SIGSTOP)  # the viewer's feed paused
+                # the experiment is over: the two cores are the software renderer's now
+                for c in children[:-1]:
+                    c.send(signal.SIGTERM)  # waited for at the end
                 browser = HeadlessChromium(url.strip(), (1600, 1000), load_timeout=args.timeout)
                 wait_until_drawing(browser, args.timeout)
                 done(STEPS[5])
@@ -216,10 +221,11 @@ def shoot(args: argparse.Namespace) -> int:
                 dashboard.popen.send_signal(signal.SIGCONT)
             pr.write(f"screenshot: {shot} (daemon mode {st.get('mode')} at cycle {st.get('cycles')})")
         finally:
-            if browser is not None:
-                browser.close()
-            for c in reversed(children):  # the dashboard ends on SIGINT (it saves the .rrd)
-                c.stop(signal.SIGINT if c.name == "hpfc dashboard" else signal.SIGTERM)
+            with contextlib.ExitStack() as cleanup:  # every step runs, whichever raises
+                for c in children:  # the dashboard ends on SIGINT (it saves the .rrd)
+                    cleanup.callback(c.stop, signal.SIGINT if c.name == "hpfc dashboard" else signal.SIGTERM)
+                if browser is not None:
+                    cleanup.callback(browser.close)
     print(f"dashboard_screenshot: {time.monotonic() - t0:.1f} s", file=sys.stderr)
     return 0
 

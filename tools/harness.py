@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -43,12 +44,17 @@ PY = [sys.executable, "-m", "hpfc_hil.cli"]
 
 
 def cli(endpoint: str, *args: str) -> tuple[int, dict]:
-    """``hpfc ARGS --connect ENDPOINT --json``: its exit code and its JSON reply."""
-    r = subprocess.run(
-        [*PY, *args, "--connect", endpoint, "--json"], capture_output=True, text=True, timeout=30, check=False
-    )
-    out = r.stdout.strip().splitlines()
-    return r.returncode, json.loads(out[-1]) if out else {}
+    """``hpfc ARGS --connect ENDPOINT --json``: its exit code and its JSON reply;
+    RuntimeError naming the command if it hangs or answers something that is not JSON."""
+    cmd = [*PY, *args, "--connect", endpoint, "--json"]
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=30, check=False)
+        out = r.stdout.strip().splitlines()
+        return r.returncode, json.loads(out[-1]) if out else {}
+    except subprocess.TimeoutExpired:
+        raise RuntimeError(f"`hpfc {' '.join(args)}` did not end within 30 s") from None
+    except json.JSONDecodeError as e:
+        raise RuntimeError(f"`hpfc {' '.join(args)}` printed no JSON reply ({e})") from None
 
 
 class Child:
@@ -58,8 +64,15 @@ class Child:
     def __init__(self, name: str, args: list[str], cwd: str | Path | None = None):
         self.name, self.args = name, args
         self.signalled = False
+        # a group of its own: what it starts (the dashboard's rerun server) ends with it
         self.popen = subprocess.Popen(
-            args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd, bufsize=1
+            args,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=cwd,
+            bufsize=1,
+            start_new_session=True,
         )
         self.lines: dict[str, list[str]] = {"stdout": [], "stderr": []}
         self._cond = threading.Condition()
@@ -99,6 +112,10 @@ class Child:
                     )
                 self._cond.wait(min(left, 1.0))
 
+    def _kill_group(self) -> None:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.popen.pid, signal.SIGKILL)
+
     def tail(self, n: int = 15) -> str:
         return "\n".join(self.lines["stderr"][-n:])
 
@@ -109,16 +126,19 @@ class Child:
             self.signalled = True
 
     def stop(self, sig: int = signal.SIGTERM, timeout: float = 30.0) -> int:
-        """``sig`` (unless :meth:`send` sent one), then SIGKILL if it has not ended after
-        ``timeout`` s; its exit code."""
+        """``sig`` (unless :meth:`send` sent one) and SIGCONT (a stopped process acts on
+        it), then SIGKILL to its whole group if it has not ended after ``timeout`` s; its
+        exit code. Whatever is left of its group is killed too."""
         if self.popen.poll() is None:
             if not self.signalled:
                 self.popen.send_signal(sig)
+            self.popen.send_signal(signal.SIGCONT)
             try:
                 self.popen.wait(timeout=timeout)
             except subprocess.TimeoutExpired:
-                self.popen.kill()
+                self._kill_group()
                 self.popen.wait()
+        self._kill_group()
         for t in self._threads:
             t.join(timeout=5)
         return self.popen.returncode

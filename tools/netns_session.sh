@@ -26,13 +26,14 @@ if [ -x "$here/.venv/bin/hpfc" ]; then HPFC="$here/.venv/bin/hpfc"; else HPFC=hp
 
 if [ "${HPFC_IN_NETNS:-}" != 1 ]; then  # outer half: make the namespace, run the inner half
   for a in "$@"; do
-    case "$a" in -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0 ;; esac
+    case "$a" in --) break ;; -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0 ;; esac
   done
   if [ "$(id -u)" = 0 ]; then flags=-n; else flags=-rn; fi
   HPFC_IN_NETNS=1 exec unshare $flags --kill-child=SIGTERM sh "$0" "$@"
 fi
 
-# inner half, in the namespace
+# inner half, in the namespace; a session started from inside this one makes its own
+unset HPFC_IN_NETNS
 mode=shell profile=soft dir=""
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -49,7 +50,7 @@ if [ "$mode" = command ] && [ $# -eq 0 ]; then echo "netns_session: -- needs a c
 
 ip link set lo up
 ip link set lo multicast on
-ip route add 224.0.0.0/4 dev lo
+ip route replace 224.0.0.0/4 dev lo
 
 made_dir=""
 if [ -z "$dir" ]; then dir=$(mktemp -d /tmp/hpfc-session.XXXXXX); made_dir=1; fi
@@ -57,6 +58,26 @@ mkdir -p "$dir"
 chmod 700 "$dir"
 export HPFC_RUNTIME_DIR="$dir"
 echo "netns_session: logs, socket and recordings in $dir"
+
+stop_child() {  # stop_child PID SECONDS: SIGTERM, wait up to SECONDS, then SIGKILL
+  [ -n "$1" ] || return 0
+  kill -TERM "$1" 2>/dev/null || return 0
+  i=0
+  while kill -0 "$1" 2>/dev/null && [ $i -lt $(($2 * 10)) ]; do sleep 0.1; i=$((i + 1)); done
+  kill -KILL "$1" 2>/dev/null || true
+}
+
+cleanup() {
+  stop_child "$daemon" 10  # the daemon first: it disables the drives while the emulator answers
+  stop_child "$sim" 5
+  # `-- CMD` leaves nothing behind; the tour and the shell keep their logs and recordings
+  if [ "$mode" = command ] && [ -n "$made_dir" ]; then rm -rf "$dir"; fi
+}
+
+sim="" daemon=""
+trap cleanup EXIT
+trap 'exit 130' INT
+trap 'exit 143' TERM HUP
 
 "$HPFC" sim --interface udp_multicast --profile "$profile" >"$dir/sim.log" 2>&1 &
 sim=$!
@@ -66,22 +87,7 @@ sim=$!
   >"$dir/daemon.log" 2>&1 &
 daemon=$!
 
-cleanup() {
-  kill -TERM "$daemon" 2>/dev/null || true
-  i=0
-  while kill -0 "$daemon" 2>/dev/null && [ $i -lt 100 ]; do sleep 0.1; i=$((i + 1)); done
-  kill -KILL "$daemon" 2>/dev/null || true
-  kill -TERM "$sim" 2>/dev/null || true
-  i=0
-  while kill -0 "$sim" 2>/dev/null && [ $i -lt 50 ]; do sleep 0.1; i=$((i + 1)); done
-  kill -KILL "$sim" 2>/dev/null || true
-  # `-- CMD` leaves nothing behind; the tour and the shell keep their logs and recordings
-  if [ "$mode" = command ] && [ -n "$made_dir" ]; then rm -rf "$dir"; fi
-}
-trap cleanup EXIT
-trap 'exit 130' INT TERM
-
-# the daemon answers `status` once the bus is up (bounded: 90 s on a loaded 2-core machine)
+# the daemon answers `status` once the bus is up (bounded: 45 tries of at most 3 s each)
 i=0
 until "$HPFC" status --timeout 2 >/dev/null 2>&1; do
   i=$((i + 1))

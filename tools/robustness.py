@@ -62,31 +62,36 @@ def main() -> None:
         flush=True,
     )
     chosen = [n for n in VARIATIONS if not args.only or n in args.only]
-    pr = Progress(max(len(chosen) * len(base.runs), 1), "robustness", "runs")
-    for name, change in VARIATIONS.items():
-        if args.only and name not in args.only:
-            continue
-        exp = dataclasses.replace(base, plant=dataclasses.replace(base.plant, **change))
-        for run in base.runs:
-            r = run_one(exp, run, robot, ctrl_cfg, bus, short=args.short)
-            tr, m = r.trace, r.metrics
-            last = tr.t >= timing.duration - 10.0 if not args.short else tr.t >= timing.duration - 2.0
-            std = float(np.std(tr.force_filtered[last]))
-            late_losses = contact_losses(tr.force[last], 0.05, 20)
-            finite = bool(np.all(np.isfinite(tr.q)) and np.max(np.abs(tr.q)) < 2 * np.pi)
-            within = bool(np.all(np.abs(tr.tau) <= np.array(r.torque_limits)))
-            in_contact = abs(float(np.mean(tr.force_filtered[last])) - run.fx) < 0.1 * run.fx
-            stable = finite and within and in_contact and late_losses == 0 and std < 0.1
-            rows.append(
-                {"variation": name, "run": run.label, "stable": stable, "force_std_last": std, **m.as_dict()}
-            )
-            pr.write(
-                f"{name:22s} {run.label:12s} {'yes' if stable else 'NO':>6s} {m.max_force_N:7.2f} "
-                f"{m.contact_ms:10.0f} {m.mean_force_error_N:9.4f} {std:10.4f} {m.contact_losses:6d} "
-                f"{m.rms_y_mm:8.2f}"
-            )
-            pr.advance(1, f"{name} {run.label}")
-    pr.close()
+    with Progress(max(len(chosen) * len(base.runs), 1), "robustness", "runs") as pr:
+        for name, change in VARIATIONS.items():
+            if args.only and name not in args.only:
+                continue
+            exp = dataclasses.replace(base, plant=dataclasses.replace(base.plant, **change))
+            for run in base.runs:
+                r = run_one(exp, run, robot, ctrl_cfg, bus, short=args.short)
+                tr, m = r.trace, r.metrics
+                last = tr.t >= timing.duration - 10.0 if not args.short else tr.t >= timing.duration - 2.0
+                std = float(np.std(tr.force_filtered[last]))
+                late_losses = contact_losses(tr.force[last], 0.05, 20)
+                finite = bool(np.all(np.isfinite(tr.q)) and np.max(np.abs(tr.q)) < 2 * np.pi)
+                within = bool(np.all(np.abs(tr.tau) <= np.array(r.torque_limits)))
+                in_contact = abs(float(np.mean(tr.force_filtered[last])) - run.fx) < 0.1 * run.fx
+                stable = finite and within and in_contact and late_losses == 0 and std < 0.1
+                rows.append(
+                    {
+                        "variation": name,
+                        "run": run.label,
+                        "stable": stable,
+                        "force_std_last": std,
+                        **m.as_dict(),
+                    }
+                )
+                pr.write(
+                    f"{name:22s} {run.label:12s} {'yes' if stable else 'NO':>6s} {m.max_force_N:7.2f} "
+                    f"{m.contact_ms:10.0f} {m.mean_force_error_N:9.4f} {std:10.4f} {m.contact_losses:6d} "
+                    f"{m.rms_y_mm:8.2f}"
+                )
+                pr.advance(1, f"{name} {run.label}")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "robustness.json").write_text(json.dumps(rows, indent=2))
 

@@ -27,6 +27,7 @@ import logging
 import os
 import select
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -219,7 +220,9 @@ class HeadlessChromium:
             close_fds=False,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            start_new_session=True,  # its zygote and renderers end with it (close)
         )
+        self._closed = False
         os.close(to_r)
         os.close(from_w)
         self._fds = (to_w, from_r)
@@ -324,17 +327,22 @@ class HeadlessChromium:
         return out
 
     def close(self) -> None:
-        with contextlib.suppress(RuntimeError, TimeoutError, OSError):
+        """Browser.close, then the process group killed if anything of it is left; once."""
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(RuntimeError, TimeoutError, OSError, ValueError):
             self._pipe.call("Browser.close", timeout=5)
         for fd in self._fds:
             with contextlib.suppress(OSError):
                 os.close(fd)
-        try:
+        with contextlib.suppress(subprocess.TimeoutExpired):
             self._proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            self._proc.wait()
-        self._profile.cleanup()
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self._proc.pid, signal.SIGKILL)  # the renderers too
+        self._proc.wait()
+        with contextlib.suppress(OSError):
+            self._profile.cleanup()
 
     def __enter__(self) -> HeadlessChromium:
         return self

@@ -31,7 +31,7 @@ from hpfc_hil.control import References, RefMode, make_controller
 from hpfc_hil.demo import X0_REF, q0_reference
 from hpfc_hil.experiments.metrics import PushMetrics, RunMetrics, compute, push_metrics
 from hpfc_hil.experiments.scenario import ExperimentCfg, RunCfg, TimingCfg
-from hpfc_hil.progress import Progress
+from hpfc_hil.progress import Progress, resolve_mode
 from hpfc_hil.trace import Phase, Trace
 from sim_bus.in_process import in_process_arm
 from sim_bus.pybullet_arm import PybulletArmPlant
@@ -206,6 +206,11 @@ def run_many(
     The runs done of the total, with the label of the one just finished, are shown on
     stderr as they finish (:class:`hpfc_hil.progress.Progress`; ``progress_mode``:
     ``"off"`` for none, None for ``$HPFC_PROGRESS`` or the default)."""
+    forked = jobs > 1 and len(runs) > 1 and "fork" in multiprocessing.get_all_start_methods()
+    if forked and resolve_mode(progress_mode) == "bar":
+        # forked workers would inherit the bar and its logging redirect, and redraw stale
+        # copies of it with their log lines: plain lines when runs go to workers
+        progress_mode = "lines"
     with Progress(len(runs), "hpfc reproduce", "runs", mode=progress_mode, delay=0.0) as shown:
 
         def finished(i: int, exp: ExperimentCfg, run: RunCfg, r: RunResult) -> None:
@@ -213,7 +218,7 @@ def run_many(
             if progress is not None:
                 progress(i, exp, run, r)
 
-        if jobs <= 1 or len(runs) <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+        if not forked:
             out = []
             for i, (exp, run) in enumerate(runs, 1):
                 r = run_one(exp, run, robot, ctrl_cfg, bus, short=short, out_dir=out_dir)
