@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import shutil
 import signal
@@ -90,10 +91,25 @@ def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> None:
         proc.wait()
 
 
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the dashboard that started it dies, even by
+    SIGKILL (Linux's PR_SET_PDEATHSIG; a group of its own keeps it from a terminal's
+    Ctrl-C, so nothing else would end it). Elsewhere nothing."""
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
 def start_server(args: list[str], ports: tuple[int, ...]) -> subprocess.Popen:
-    """``rerun`` with ``args``, in a process group of its own; returns once it listens."""
+    """``rerun`` with ``args``, in a process group of its own, ended with the dashboard
+    (:func:`_die_with_parent`; started from the main thread, whose end is the process's);
+    returns once it listens."""
     proc = subprocess.Popen(
-        [rerun_command(), *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        [rerun_command(), *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+        preexec_fn=_die_with_parent,  # noqa: PLW1509 - one prctl call before exec
     )
     try:
         for port in ports:
