@@ -185,10 +185,15 @@ def test_the_live_dashboard_writes_every_sample_it_receives(robot, ctrl_cfg, tmp
         status, audit = _matched(pub_session, STATUS_KEY), _matched(pub_session, AUDIT_KEY)
         for b in samples:
             telemetry.put(b)
-        status.put('{"mode": "fault", "fault": "drive 2 in fault", "reaction": "zero torque", "cycles": 550}')
         audit.put('{"command": "position", "from": "alice (operator)", "cycle": 201}')
         wait_until(lambda: bridges, 10, what="the bridge")
         c = bridges[0].counters
+        wait_until(lambda: c.audits >= 1, 30, what="the audit at the bridge")  # then the status
+        # 40 deadlines skipped: the loop's time, and so the fault's, is (cycles + missed) x T
+        status.put(
+            '{"mode": "fault", "fault": "drive 2 in fault", "reaction": "zero torque", "cycles": 550, '
+            '"missed": 40}'
+        )
         wait_until(
             lambda: c.received >= 600 and c.statuses >= 1 and c.audits >= 1,
             30,
@@ -229,7 +234,7 @@ def test_the_live_dashboard_writes_every_sample_it_receives(robot, ctrl_cfg, tmp
     assert ev == {
         f"cycle {expected[0].cycle}: mode idle": (round(expected[0].t * 1e9), 2),
         "cycle 201: mode idle → position": (round(expected[200].t * 1e9), 2),
-        "fault: drive 2 in fault (reaction: zero torque)": (round(550 * robot.sample_time * 1e9), 4),
+        "fault: drive 2 in fault (reaction: zero torque)": (round(590 * robot.sample_time * 1e9), 4),
         "position from alice (operator): accepted (cycle 201)": (round(201 * robot.sample_time * 1e9), 2),
     }
 

@@ -79,6 +79,9 @@ class Bridge:
         self._q: deque[tuple[bytes, int]] = deque()
         self._last_cycle: int | None = None
         self._last_fault = ""
+        #: deadlines the loop skipped, as last seen: a row's time is (cycle + missed) x T,
+        #: so an event named by its cycle is placed the same way
+        self._missed = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rerun-bridge", daemon=True)
         self._subs = [
@@ -98,8 +101,10 @@ class Bridge:
         except ValueError:
             return
         fault = st.get("fault", "") if isinstance(st, dict) else ""
+        if isinstance(st, dict) and isinstance(st.get("missed"), int):
+            self._missed = st["missed"]
         if fault and fault != self._last_fault:
-            t = st.get("cycles", 0) * self.loggers[0].robot.sample_time
+            t = (st.get("cycles", 0) + self._missed) * self.loggers[0].robot.sample_time
             reaction = st.get("reaction", "")
             text = f"fault: {fault}" + (f" (reaction: {reaction})" if reaction else "")
             for lg in self.loggers:
@@ -116,7 +121,7 @@ class Bridge:
             self.counters.audits_rejected += 1
             return
         self.counters.audits += 1
-        t = cycle * self.loggers[0].robot.sample_time
+        t = (cycle + self._missed) * self.loggers[0].robot.sample_time
         for lg in self.loggers:
             lg.event(t, text, "INFO")
 
@@ -156,6 +161,7 @@ class Bridge:
         steps = np.diff(np.concatenate([[first - 1], cyc]))
         self.counters.gaps += int(np.clip(steps - 1, 0, None).sum())
         self._last_cycle = int(cyc[-1])
+        self._missed = int(rows["missed"][-1])
         for lg in self.loggers:
             lg.send(rows)
         if self.raw_out is not None:
