@@ -118,3 +118,22 @@ def brought_up(robot, cfg, plan=None, sdo_timeout: float = 0.1):
         while sniff.recv(0) is not None:
             pass
         yield master, emu, sniff
+
+
+def short_run_csv(robot, ctrl_cfg, csv_path):
+    """A 1 s closed loop on the nominal plant (0.5 s holding q0_ref, then force control on
+    2 N against the wall put in place at 0.5 s) written as a reproduction CSV; its trace."""
+    from hpfc_hil.control import References  # noqa: PLC0415
+    from hpfc_hil.demo import run_closed_loop  # noqa: PLC0415
+    from hpfc_hil.experiments.reproduce import write_csv  # noqa: PLC0415
+    from hpfc_hil.trace import Phase  # noqa: PLC0415
+
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_from=0.5))
+    phases = [
+        Phase(0.5, References(RefMode.JOINT, q=q0)),
+        Phase(0.5, References(RefMode.FORCE, X=(0.45, 0.0, 0.0), fx=2.0)),
+    ]
+    tr = run_closed_loop(make_controller("proposed", robot, ctrl_cfg), plant, phases, q0, q0)
+    write_csv(csv_path, tr)
+    return tr

@@ -14,23 +14,19 @@ import numpy as np
 import pyarrow as pa
 import pytest
 import zenoh
-from bus_helpers import lockstep_telemetry
+from bus_helpers import lockstep_telemetry, short_run_csv
 from processes import wait_until
 from rerun.chunk import RrdReader
 
-from hpfc_hil.control import make_controller
 from hpfc_hil.dashboard import layout as lay
 from hpfc_hil.dashboard.bridge import Bridge
 from hpfc_hil.dashboard.columns import TelemetryLogger
 from hpfc_hil.dashboard.layout import blueprint
 from hpfc_hil.dashboard.offline import rows_from_csv, to_rrd
 from hpfc_hil.dashboard.sinks import open_sink
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.experiments.reproduce import write_csv
 from hpfc_hil.loopback import free_port
 from hpfc_hil.service.telemetry import DTYPE, MODES, SAMPLE, VERSION, decode_many
 from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, session_config
-from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 HPFC = [sys.executable, "-m", "hpfc_hil.cli"]
 
@@ -71,19 +67,8 @@ def test_a_lockstep_run_reads_back_from_the_rrd_with_every_cycle(robot, ctrl_cfg
 
 
 def test_the_cli_converts_a_reproduction_csv(robot, ctrl_cfg, tmp_path):
-    from hpfc_hil.control import References, RefMode  # noqa: PLC0415
-    from hpfc_hil.demo import run_closed_loop  # noqa: PLC0415
-    from hpfc_hil.trace import Phase  # noqa: PLC0415
-
-    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
-    plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_from=0.5))
-    phases = [
-        Phase(0.5, References(RefMode.JOINT, q=q0)),
-        Phase(0.5, References(RefMode.FORCE, X=(0.45, 0.0, 0.0), fx=2.0)),
-    ]
-    tr = run_closed_loop(make_controller("proposed", robot, ctrl_cfg), plant, phases, q0, q0)
     csv = tmp_path / "iv_b-2N-proposed.csv"
-    write_csv(csv, tr)
+    tr = short_run_csv(robot, ctrl_cfg, csv)
     rows = rows_from_csv(csv, robot.sample_time)
     assert rows.size == 1000 and set(rows["mode"]) == {MODES.index("position"), MODES.index("force")}
     assert np.allclose(rows["fx_ref"][-1], 2.0) and np.allclose(rows["q_ref"][0], tr.q_ref[0], atol=1e-6)

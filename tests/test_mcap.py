@@ -15,23 +15,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from bus_helpers import lockstep_telemetry
+from bus_helpers import lockstep_telemetry, short_run_csv
 from jsonschema import Draft202012Validator
 from mcap.reader import make_reader
 from processes import wait_until
 
-from hpfc_hil.control import References, RefMode, make_controller
+from hpfc_hil.control import RefMode
 from hpfc_hil.dashboard.bridge import Bridge
 from hpfc_hil.dashboard.live import LiveOptions, run_live
 from hpfc_hil.dashboard.mcap_sink import EVENTS_TOPIC, TOPICS, McapSink, schema_tables
 from hpfc_hil.dashboard.offline import convert, to_mcap
-from hpfc_hil.demo import q0_reference, run_closed_loop
-from hpfc_hil.experiments.reproduce import write_csv
 from hpfc_hil.loopback import free_port
 from hpfc_hil.service.telemetry import DTYPE, MODES, SAMPLE, VERSION, decode
 from hpfc_hil.service.zenoh_io import AUDIT_KEY, STATUS_KEY, TELEMETRY_KEY, session_config
-from hpfc_hil.trace import Phase
-from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 ROOT = Path(__file__).resolve().parents[1]
 PER_CYCLE = [t.topic for t in TOPICS]
@@ -75,15 +71,8 @@ def test_a_reproduction_csv_becomes_an_mcap_with_every_cycle_and_the_runs_values
     written as a reproduction CSV, converted once into .rrd and .mcap."""
     from rerun.chunk import RrdReader  # noqa: PLC0415
 
-    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
-    plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_from=0.5))
-    phases = [
-        Phase(0.5, References(RefMode.JOINT, q=q0)),
-        Phase(0.5, References(RefMode.FORCE, X=(0.45, 0.0, 0.0), fx=2.0)),
-    ]
-    tr = run_closed_loop(make_controller("proposed", robot, ctrl_cfg), plant, phases, q0, q0)
     csv = tmp_path / "iv_b-2N-proposed.csv"
-    write_csv(csv, tr)
+    tr = short_run_csv(robot, ctrl_cfg, csv)
     n = len(tr.t)
     assert n == 1000
 
