@@ -18,6 +18,7 @@ import numpy as np
 from hpfc_base.kinematics import PlanarArm3, Vec3
 from hpfc_hil.config import ControllerConfig, RobotConfig
 from hpfc_hil.control import Controller, Measurement, References, RefMode, make_controller
+from hpfc_hil.experiments.metrics import CONTACT_THRESHOLD_N, contact_index
 from hpfc_hil.progress import Progress
 from hpfc_hil.trace import Phase, Trace, TraceRecorder, cycles, references_per_cycle
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
@@ -28,10 +29,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 X0_REF: Vec3 = (0.45, 0.0, 0.0)
-
-#: raw load-cell force [N] above which the tip touches the wall: above the emulated cell's
-#: noise (σ 0.01 N), the same as :func:`hpfc_hil.experiments.metrics.compute`'s default
-CONTACT_THRESHOLD_N = 0.05
 
 #: cycles between two progress updates (0.1 s simulated at 1 kHz)
 PROGRESS_EVERY = 100
@@ -97,14 +94,6 @@ def demo(
     with _demo_progress(t_position, t_force, progress_mode) as progress:
         trace = run_closed_loop(ctrl, plant, phases, q_observer0=q0, progress=progress)
     return summarize(trace, robot, fx_ref)
-
-
-def contact_index(trace: Trace, threshold: float = CONTACT_THRESHOLD_N) -> int | None:
-    """The first cycle in force mode whose raw load-cell force is above ``threshold``
-    (None: no contact). The cell's noise alone stays below it: a bare ``> 0`` would count
-    the first noisy sample after force on as the touch."""
-    touched = np.flatnonzero((trace.mode == int(RefMode.FORCE)) & (trace.force > threshold))
-    return int(touched[0]) if touched.size else None
 
 
 def summarize(

@@ -20,6 +20,17 @@ import numpy as np
 from hpfc_hil.control import RefMode
 from hpfc_hil.trace import Trace
 
+#: raw load-cell force [N] above which the tip touches: above the load cell's noise (σ 0.01 N)
+CONTACT_THRESHOLD_N = 0.05
+
+
+def contact_index(trace: Trace, threshold: float = CONTACT_THRESHOLD_N) -> int | None:
+    """The first cycle in force mode whose raw load-cell force is above ``threshold``
+    (None: no contact). The cell's noise alone stays below it: a bare ``> 0`` would count
+    the first noisy sample after force on as the touch."""
+    touched = np.flatnonzero((trace.mode == int(RefMode.FORCE)) & (trace.force > threshold))
+    return int(touched[0]) if touched.size else None
+
 
 @dataclass(frozen=True)
 class RunMetrics:
@@ -61,7 +72,7 @@ def compute(
     torque_limits: tuple[float, ...],
     fx_ref: float,
     window: tuple[float, float] = (50.0, 100.0),
-    contact_threshold: float = 0.05,
+    contact_threshold: float = CONTACT_THRESHOLD_N,
     loss_min_cycles: int = 20,
 ) -> RunMetrics:
     force_mode = trace.mode == int(RefMode.FORCE)
@@ -70,8 +81,8 @@ def compute(
     i0 = int(np.argmax(force_mode))
     t0 = trace.t[i0]
     f_raw = trace.force[force_mode]
-    touched = np.flatnonzero(f_raw > contact_threshold)
-    contact_ms = float((trace.t[i0 + touched[0]] - t0) * 1e3) if touched.size else float("nan")
+    touch = contact_index(trace, contact_threshold)
+    contact_ms = float((trace.t[touch] - t0) * 1e3) if touch is not None else float("nan")
     w = force_mode & (trace.t >= window[0]) & (trace.t <= window[1])
     err = float(np.mean(trace.force_filtered[w] - fx_ref)) if w.any() else float("nan")
     lim = np.asarray(torque_limits, dtype=float)
