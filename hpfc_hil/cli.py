@@ -229,23 +229,22 @@ def build_parser() -> argparse.ArgumentParser:
     top_sub = p.add_subparsers(
         dest="command", required=True, metavar="VERB", help="`hpfc VERB --help` for each"
     )
-    flags_after = _global_flags(defaults=False)
 
     class _Sub:
-        """``add_subparsers()`` whose every verb also takes the global flags after it."""
+        """``add_subparsers()`` whose verbs' descriptions default to their help."""
 
         def add_parser(self, name: str, **kw):
             kw.setdefault("description", kw.get("help"))
-            return top_sub.add_parser(name, parents=[flags_after], **kw)
+            return top_sub.add_parser(name, **kw)
 
-    sub = _Sub()
-    _build_verbs(sub)
-    _flags_on_nested(p, flags_after)
+    _build_verbs(_Sub())
+    _flags_on_nested(p, _global_flags(defaults=False))
     return p
 
 
 def _flags_on_nested(p: argparse.ArgumentParser, flags: argparse.ArgumentParser) -> None:
-    """Give the parsers of sub-verbs (``bus scan``, ``config schema``) the global flags too."""
+    """Give every verb's and sub-verb's parser (``demo``, ``bus scan``, ``config schema``)
+    the global flags too, without defaults (a flag given before the verb stays)."""
     for action in p._actions:
         if isinstance(action, argparse._SubParsersAction):
             for child in action.choices.values():
@@ -547,7 +546,7 @@ def _build_verbs(sub) -> None:
 
 def _three(c: argparse.ArgumentParser, names: tuple[str, ...], kind, helps: tuple[str, ...]) -> None:
     """Three positionals, each with its own name in the usage (``X|Q1 Y|Q2 PHI|Q3``), read
-    back as ``args.values`` (:func:`main`). One ``nargs=3`` argument would show ``V V V``,
+    back as ``args.values`` (:class:`_Parser`). One ``nargs=3`` argument would show ``V V V``,
     and a tuple metavar breaks Python 3.11's help for positionals."""
     for i, (name, help_) in enumerate(zip(names, helps, strict=True)):
         c.add_argument(f"_value{i}", type=kind, metavar=name, help=help_)
@@ -1152,23 +1151,18 @@ def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
             file=sys.stderr,
         )
         return EXIT_USAGE
-    runs = [(e, r) for e in experiments for r in e.runs if not args.only or r.label in args.only]
-    if not runs:
-        labels = sorted({r.label for e in experiments for r in e.runs})
-        print(
-            f"hpfc reproduce: no run of {', '.join(names)} matches --only {' '.join(args.only or [])}; "
-            f"accepted: {', '.join(labels)}",
-            file=sys.stderr,
-        )
-        return EXIT_USAGE
-    unknown = sorted(set(args.only or []) - {r.label for e in experiments for r in e.runs})
+    labels = sorted({r.label for e in experiments for r in e.runs})
+    unknown = sorted(set(args.only or []) - set(labels))
     if unknown:
-        labels = sorted({r.label for e in experiments for r in e.runs})
         print(
             f"hpfc reproduce: --only {' '.join(unknown)}: no such run in {', '.join(names)}; "
             f"accepted: {', '.join(labels)}",
             file=sys.stderr,
         )
+        return EXIT_USAGE
+    runs = [(e, r) for e in experiments for r in e.runs if not args.only or r.label in args.only]
+    if not runs:
+        print(f"hpfc reproduce: {', '.join(names)} hold no run", file=sys.stderr)
         return EXIT_USAGE
     jobs = args.jobs or default_jobs()
     if not args.verbose:  # 17 bring-ups of the same emulated arm: their lines would bury the progress
@@ -1231,10 +1225,7 @@ def _sim(args: argparse.Namespace, robot) -> int:
     from hpfc_hil.bus_hints import open_failure  # noqa: PLC0415
 
     try:
-        run_emulator(robot, bus, opts)
-    except ConfigError as e:  # an EDS the emulated devices cannot serve
-        print(f"hpfc: config error: {e}", file=sys.stderr)
-        return EXIT_CONFIG
+        run_emulator(robot, bus, opts)  # a ConfigError (an EDS it cannot serve): _guard_stdout
     except UnsafeNetworkError as e:
         print(f"hpfc sim: {e}", file=sys.stderr)
         return EXIT_USAGE
