@@ -21,7 +21,7 @@ import threading
 import time
 from pathlib import Path
 
-SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
+from drivers.bus_open import NETNS_SETUP
 
 
 def _quote(a: str) -> str:
@@ -37,7 +37,7 @@ def reexec_in_netns(script: str, name: str) -> int:
         )
         return 2
     inner = " ".join([sys.executable, _quote(str(Path(script).resolve())), *map(_quote, sys.argv[1:])])
-    return subprocess.call(["unshare", "-n", "sh", "-c", f"{SETUP} && exec {inner}"])
+    return subprocess.call(["unshare", "-n", "sh", "-c", f"{NETNS_SETUP} && exec {inner}"])
 
 
 PY = [sys.executable, "-m", "hpfc_hil.cli"]
