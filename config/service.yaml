@@ -5,12 +5,17 @@ controller: proposed          # proposed | hpfc | drac
 gain_set: 2N                  # gains of the baselines: 2N | 5N (the paper's Table II)
 # commands, telemetry, status. local: the daemon's Unix socket ($HPFC_RUNTIME_DIR, else
 # /run/hpfc, else $XDG_RUNTIME_DIR/hpfc, else /tmp/hpfc-UID; zenoh.sock), which only the
-# daemon's user can create. tcp/127.0.0.1:PORT: loopback, any local user. Anything else is
-# refused unless config/zenoh-lab.json5's mTLS and access control are in the Zenoh config.
+# daemon's user can create. Any other endpoint, loopback TCP/UDP included, needs auth_dir
+# (hpfc auth init); off loopback tls/ or quic/ with mTLS (config/zenoh-lab.json5).
 zenoh_listen: [local]
 zenoh_config: zenoh.json5     # relative to this file's directory; zenoh-lab.json5 for a lab network
 fault_dir: runs/faults        # ring of the last 500 cycles, one .npz per fault (checked writable at start)
 fault_dumps_keep: 20          # newest dumps kept there (fault-<UTC time>-cycle<N>.npz); older ones deleted
+# the service process (Zenoh, commands, telemetry) is started again whenever it ends while the
+# daemon runs; after this many failed starts in a row the loop stops by itself (fault
+# "command path lost", the fault reaction below) and the daemon keeps trying
+service_restart_tries: 5      # 1-100
+service_restart_backoff: 1.0  # wait before the first restart [s], 0.05-10; doubled after each failure, up to 10 s
 
 realtime:
   fifo_priority: 0            # SCHED_FIFO 1-99 (the unit grants 80 via LimitRTPRIO); 0: leave it

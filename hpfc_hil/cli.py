@@ -29,6 +29,7 @@ from hpfc_hil.control import CONTROLLER_NAMES
 from hpfc_hil.demo import demo, demo_over_bus
 from hpfc_hil.exit_codes import (
     EXIT_BUS,
+    EXIT_BUS_TAKEN,
     EXIT_CONFIG,
     EXIT_INTERNAL,
     EXIT_NO_DAEMON,
@@ -51,8 +52,10 @@ EXIT_CODES = (
     (
         EXIT_CONFIG,
         "config: a config or scenario file is missing, unreadable, not UTF-8, not YAML or has a bad "
-        "value; the daemon also: the Zenoh config file, a fault dir that is not writable; any command: "
-        "the optional extra it needs is not installed; bus dbc, config schema: the output cannot be written",
+        "value; the daemon also: the Zenoh config file, an endpoint that would take commands without "
+        "authentication, a fault dir that is not writable, the bus lock file cannot be made or opened; "
+        "any command: the optional extra it needs is not installed; bus dbc, config schema: the output "
+        "cannot be written",
     ),
     (EXIT_NO_DAEMON, "no daemon: none answered on --connect, or no Zenoh session could be opened"),
     (
@@ -62,6 +65,11 @@ EXIT_CODES = (
     ),
     (EXIT_ZENOH, "daemon: the Zenoh session cannot open (port taken, bad endpoint)"),
     (EXIT_INTERNAL, "daemon: internal error, after a fail-safe shutdown (torque off)"),
+    (
+        EXIT_BUS_TAKEN,
+        "daemon: the bus has a master already (another daemon holds its lock, named by pid, or another "
+        "master's frames were heard); no frame was sent",
+    ),
 )
 
 NO_PROGRESS_HELP = (
@@ -369,8 +377,9 @@ def _build_verbs(sub) -> None:
     dm.add_argument(
         "--listen",
         default=None,
-        help="Zenoh endpoint to listen on: local (the Unix socket, the default) or e.g. tcp/127.0.0.1:7447; "
-        "off loopback only with mTLS and access control in the Zenoh config",
+        help="Zenoh endpoint to listen on: local (the Unix socket, the default; the only endpoint served "
+        "without credentials), or e.g. tcp/127.0.0.1:7447 with service.yaml's auth_dir; off loopback tls/ or "
+        "quic/ with the lab profile's mTLS",
     )
     dm.add_argument("--fifo-priority", type=int, default=None, help="SCHED_FIFO priority 1-99 (0: off)")
     dm.add_argument("--cpus", type=int, nargs="*", default=None, help="CPU affinity")
@@ -414,7 +423,8 @@ def _build_verbs(sub) -> None:
     for name, help_ in (
         ("status", "mode, fault and loop counters of the running daemon"),
         ("position", "joint move to q0_ref"),
-        ("stop", "torque off"),
+        ("stop", "torque off, latched: every motion command is refused until resume"),
+        ("resume", "clear a stop (the arm stays at zero torque, idle, until position)"),
         ("fault-reset", "leave fault for idle once the cause is gone (bus faults: bring-up first)"),
     ):
         c = sub.add_parser(name, help=help_)
@@ -459,7 +469,8 @@ def _build_verbs(sub) -> None:
         "--connect",
         type=_endpoint("--connect"),
         default="local",
-        help="the daemon's Zenoh endpoint: local (its Unix socket, the default) or e.g. tcp/127.0.0.1:7447",
+        help="the daemon's Zenoh endpoint: local (its Unix socket, the default) or e.g. tcp/127.0.0.1:7447 "
+        "with --credentials (every endpoint but the Unix socket needs them)",
     )
     db.add_argument(
         "--credentials",
@@ -558,7 +569,8 @@ def _client_args(c: argparse.ArgumentParser, timeout: float = 5.0) -> None:
         "--connect",
         type=_endpoint("--connect"),
         default="local",
-        help="the daemon's Zenoh endpoint: local (its Unix socket, the default) or e.g. tcp/127.0.0.1:7447",
+        help="the daemon's Zenoh endpoint: local (its Unix socket, the default) or e.g. tcp/127.0.0.1:7447 "
+        "with --credentials (every endpoint but the Unix socket needs them)",
     )
     c.add_argument(
         "--credentials",
@@ -628,6 +640,7 @@ def _client(args: argparse.Namespace, robot) -> int:
         "status": ("status", None),
         "position": ("position", None),
         "stop": ("stop", None),
+        "resume": ("resume", None),
         "fault-reset": ("fault_reset", None),
         "tref": ("tref", {"t_ref": getattr(args, "values", None)}),
         "watch": ("status", None),
@@ -844,7 +857,17 @@ def _run(args: argparse.Namespace, robot, cfg) -> int:
             file=sys.stderr,
         )
         return EXIT_CONFIG
-    if args.command in ("status", "position", "stop", "fault-reset", "ref", "force", "tref", "watch"):
+    if args.command in (
+        "status",
+        "position",
+        "stop",
+        "resume",
+        "fault-reset",
+        "ref",
+        "force",
+        "tref",
+        "watch",
+    ):
         return _client(args, robot)
     if args.command == "daemon":
         return _daemon(args, robot, cfg)
@@ -941,7 +964,7 @@ def service_config(args: argparse.Namespace):
 
 def _daemon(args: argparse.Namespace, robot, cfg) -> int:
     """``hpfc daemon``: config errors here give :data:`EXIT_CONFIG`; after that the code
-    of :func:`hpfc_hil.service.daemon.run_daemon`, unchanged (0, 3, 5, 6 or 7)."""
+    of :func:`hpfc_hil.service.daemon.run_daemon`, unchanged (0, 3, 5, 6, 7 or 9)."""
     from drivers.bus_config import load_bus  # noqa: PLC0415
     from hpfc_hil.service.daemon import DaemonOptions, run_daemon  # noqa: PLC0415
 

@@ -9,3 +9,6 @@ EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_CONFIG, EXIT_NO_DAEMON = 0, 1, 2, 3, 4
 EXIT_BUS, EXIT_ZENOH, EXIT_INTERNAL = 5, 6, 7
 #: the service process only (the loop's process is gone; systemd never sees it)
 EXIT_LOOP_GONE = 8
+#: ``hpfc daemon``: the bus has a master already (another daemon holds its lock, or a
+#: SYNC, RPDO, NMT or SDO request of another master was heard); no frame was sent
+EXIT_BUS_TAKEN = 9

@@ -1,4 +1,6 @@
-"""Loopback helpers shared by the tools, the tests and the dashboard's servers."""
+"""Loopback helpers shared by the tools, the tests and the dashboard's servers (the web
+viewer's ports). The daemon's command channel is its Unix socket; loopback TCP for it
+needs the credentials of ``hpfc auth init`` (:mod:`hpfc_hil.service.endpoints`)."""
 
 from __future__ import annotations
 

@@ -16,6 +16,13 @@ The request queue (what a stop must never wait behind):
 * ``stop`` is not queued: it raises a flag that the next cycle boundary reads first, and
   it empties the queue — STOPPED one cycle after it was accepted, whatever was waiting. A
   fault empties the queue too.
+* A stop **latches** (the restart rule of stop functions, IEC 60204-1 §9.2.5.3: resetting
+  a stop must not itself restart motion). From the moment it is accepted every motion
+  request (:data:`MOTION`: a reference, ``force_on``, ``force_off``; the loop refuses
+  ``tref`` by the same flag, :attr:`Supervisor.stop_latched`) is refused with "stopped:
+  send resume first", and one accepted just before it but not yet applied is dropped at its
+  boundary. Only ``resume``, an operator's explicit request, clears the latch; it moves
+  nothing: the arm stays at zero torque (``idle``) until a new ``position``.
 * The queue is bounded (``request_queue``); a full queue refuses with "busy".
 * A newer reference replaces a queued one of its kind (``position``/``joint`` are one kind,
   joint references; ``workspace`` the other), and so do ``force_on`` and ``force_off``;
@@ -35,7 +42,7 @@ references in the workspace (|x − x_ref|, |y − y_ref| < ``settle_tolerance``
 Modes: ``idle`` (torque off) → ``position`` (joint move to q0_ref) → ``force`` (only from
 a settled position) ⇄ ``hold`` (workspace hold of the current reference); any → ``fault``
 (on a detected fault) → ``idle`` by an explicit ``fault_reset`` once the cause is gone;
-``stopped`` by ``stop`` (torque off until a new ``position``).
+``stopped`` by ``stop`` (torque off; latched until ``resume``, which leads to ``idle``).
 
 Fault reaction (``fault_reaction`` in the service config):
 
@@ -68,6 +75,10 @@ log = logging.getLogger(__name__)
 
 #: request kinds that set a reference, and the kinds a newer one replaces in the queue
 REFERENCES = frozenset({"position", "joint", "workspace"})
+#: request kinds that can move the arm: refused while a stop is latched
+MOTION = REFERENCES | {"force_on", "force_off"}
+#: every request kind the supervisor takes
+KINDS = ("position", "joint", "workspace", "force_on", "force_off", "stop", "resume", "fault_reset")
 _FAMILY: dict[str, set[str]] = {
     "position": {"position", "joint"},
     "joint": {"position", "joint"},
@@ -93,8 +104,7 @@ UNTRUSTED_STATE = BUS_FAULTS | {"non_finite"}
 
 @dataclass(frozen=True)
 class Request:
-    """An operator request. ``kind``: position, joint, workspace, force_on, force_off,
-    stop, fault_reset."""
+    """An operator request. ``kind``: one of :data:`KINDS`."""
 
     kind: str
     values: tuple[float, ...] = ()
@@ -174,6 +184,11 @@ class Supervisor:
         self._queue: deque[Request] = deque()
         self._lock = threading.Lock()  #: guards _queue; the loop only ever tries it
         self._stop_flag = False  #: a stop accepted, for the next cycle boundary (no lock)
+        #: a stop was accepted and no resume since: every motion request is refused
+        self.stop_latched = False
+        self.stops = 0  #: stops accepted (a counter: what a request sent before one compares with)
+        #: why the command path to the operators is down ("": it is up); a fault cause
+        self._command_path_lost = ""
         self._flush = False  #: the loop wants the queue emptied (a fault) when it gets the lock
         self.dropped = 0  #: accepted requests dropped at their boundary (no longer valid)
         self._watch = _Watch()
@@ -191,6 +206,8 @@ class Supervisor:
 
         Called from command threads (any number); never from the loop."""
         if req.kind == "stop":
+            self.stop_latched = True  # before the flag: a request validated after this is refused
+            self.stops += 1
             self._stop_flag = True  # read first at the next boundary, lock or no lock
             with self._lock:
                 self._queue.clear()
@@ -241,6 +258,16 @@ class Supervisor:
             if self.braking:
                 return "fault_reset: the quick stop is still braking the arm; wait until it is at rest"
             return ""
+        if req.kind == "resume":
+            if not self.stop_latched:
+                return "resume: no stop to resume from (resume clears a stop)"
+            if mode == Mode.FAULT:
+                return f"resume: the supervisor is in fault ({self.fault_reason}); send fault_reset first"
+            if self._stop_flag:
+                return "resume: the stop has not reached a cycle boundary yet; try again"
+            return ""
+        if req.kind in MOTION and self.stop_latched:
+            return f"{req.kind}: stopped: send resume first"
         if mode == Mode.FAULT:
             return f"{req.kind}: the supervisor is in fault ({self.fault_reason}); send fault_reset first"
         if req.kind == "position":
@@ -279,10 +306,7 @@ class Supervisor:
             return ""
         if req.kind == "force_off":
             return "" if mode == Mode.FORCE else f"force_off: mode is {mode.value}, not force"
-        return (
-            f"unknown request {req.kind!r}; accepted: position, joint, workspace, force_on, force_off, "
-            "stop, fault_reset"
-        )
+        return f"unknown request {req.kind!r}; accepted: {', '.join(KINDS)}"
 
     def _outside_limits(self, X: Vec3) -> str:
         """Which coordinate of X leaves the workspace box and the box's range, or ""."""
@@ -323,6 +347,14 @@ class Supervisor:
         except UnreachableError as e:
             return str(e)
         return ""
+
+    def set_command_path_lost(self, reason: str) -> None:
+        """The loop's side of a command path that is down (the service process could not be
+        started again): while ``reason`` is not empty it is a fault cause of kind
+        ``command_path``, met with the configured fault reaction like any other; ``""``
+        clears the cause (an operator's ``fault_reset`` then clears the fault). Called on
+        the loop thread between cycles."""
+        self._command_path_lost = reason
 
     # --- the cycle ------------------------------------------------------------------------
     def begin_cycle(self) -> References:
@@ -372,6 +404,9 @@ class Supervisor:
             self._watch.settled = 0
         elif req.kind == "stop" and self.mode != Mode.FAULT:  # a fault stays until reset
             self.mode = Mode.STOPPED
+        elif req.kind == "resume":  # validated: latched, not in fault; nothing moves
+            self.stop_latched = False
+            self.mode = Mode.IDLE
         elif req.kind == "fault_reset":  # validated: the cause is gone, or a recoverable one
             self.mode, self.fault_reason, self.fault_kinds, self.reaction = Mode.IDLE, "", frozenset(), ""
             if self.cause_kinds == {"workspace"}:
@@ -423,6 +458,8 @@ class Supervisor:
             cause("cell_stale", f"load cell frozen ({why})")
         if inp.cell_overload:
             cause("cell_overload", "load cell overloaded (its status: beyond its range)")
+        if self._command_path_lost:
+            cause("command_path", f"command path lost: {self._command_path_lost}")
         X = None  # pragma: no mutate (equivalent: read only in hold, where a finite state has set it)
         if not all(math.isfinite(x) for x in (*inp.q, *inp.dq, *tau)):
             cause("non_finite", "a non-finite value in the state or the torque")

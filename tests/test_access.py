@@ -93,7 +93,8 @@ def test_listening_off_loopback_without_mtls_and_acl_is_refused_at_start(procs, 
     rc = d.wait(START)
     err = d.stderr_text
     assert rc == 3, err
-    assert f"config: zenoh_listen: {endpoint} is not loopback" in err and "nothing was started" in err
+    assert "config: " in err and f"listen endpoint {endpoint} is not loopback" in err, err
+    assert "nothing was started" in err
     assert ("not encrypted" in err) == endpoint.startswith("tcp/")
     assert ("lacks mTLS" in err) == endpoint.startswith("tls/")
     assert "bring-up" not in err and "service process" not in err and "Traceback" not in err

@@ -205,21 +205,19 @@ def test_other_client_values_are_checked(capsys, argv, needle):
     assert needle in _usage_error(capsys, argv)
 
 
-def test_a_zenoh_session_that_cannot_open_exits_4(capsys, monkeypatch):
+def test_a_zenoh_session_that_cannot_open_exits_4(capsys, monkeypatch, tmp_path):
     import zenoh  # noqa: PLC0415
 
     def refuse(_cfg):
         raise zenoh.ZError("no route at /somewhere/src/lib.rs:12.")
 
     monkeypatch.setattr(zenoh, "open", refuse)
-    assert main(["status", "--connect", "tcp/127.0.0.1:7447"]) == EXIT_NO_DAEMON
+    endpoint = f"unixsock-stream/{tmp_path / 'rt' / 'zenoh.sock'}"
+    assert main(["status", "--connect", endpoint]) == EXIT_NO_DAEMON
     err = capsys.readouterr().err
-    assert (
-        "hpfc status: no Zenoh session to reach the daemon at tcp/127.0.0.1:7447 could be opened: no route"
-        in err
-    )
+    assert f"hpfc status: no Zenoh session to reach the daemon at {endpoint} could be opened: no route" in err
     assert "lib.rs" not in err and "Traceback" not in err
-    assert main(["dashboard", "--save", "x.rrd", "--connect", "tcp/127.0.0.1:7447"]) == EXIT_NO_DAEMON
+    assert main(["dashboard", "--save", "x.rrd", "--connect", endpoint]) == EXIT_NO_DAEMON
     assert "hpfc dashboard: no Zenoh session" in capsys.readouterr().err
 
 
@@ -383,7 +381,8 @@ def test_help_lists_every_exit_code(capsys):
         main(["--help"])
     assert ei.value.code == 0
     out = capsys.readouterr().out
-    assert [c for c, _ in EXIT_CODES] == list(range(8))
+    # 8 is the service process's own (the loop's process is gone: nobody runs it by hand)
+    assert [c for c, _ in EXIT_CODES] == [0, 1, 2, 3, 4, 5, 6, 7, 9]
     for code, text in EXIT_CODES:
         assert f"  {code}  {text.split()[0]}" in out
     assert "not UTF-8" in out and "fail-safe shutdown" in out

@@ -106,6 +106,7 @@ def test_the_fields_of_each_command_are_those_of_the_table():
         "force_off": (),
         "tref": ("t_ref",),
         "stop": (),
+        "resume": (),
         "fault_reset": (),
     }
 
@@ -113,7 +114,7 @@ def test_the_fields_of_each_command_are_those_of_the_table():
 def test_an_unknown_command_is_refused_with_the_list_of_commands(lp):
     assert _refused(lp, "dance", "{}") == (
         "unknown command 'dance'; accepted: status, position, ref, ref_joint, force_on, force_off, tref, "
-        "stop, fault_reset"
+        "stop, resume, fault_reset"
     )
 
 

@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 
 import pytest
+from command_channel import runtime_env
 
-from hpfc_hil.loopback import free_port
 from hpfc_hil.service.sd_notify import Notifier
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,9 +64,11 @@ def test_daemon_notifies_and_stops_cleanly_on_sigterm(tmp_path, procs):
     path = str(tmp_path / "notify.sock")
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as srv:
         srv.bind(path)
-        env = {**os.environ, "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000", "WATCHDOG_PID": ""}
-        port = free_port()
-        daemon = procs.hpfc("daemon", "--sim", "--listen", f"tcp/127.0.0.1:{port}", env=env, cwd=tmp_path)
+        # the default channel (local), its socket in a runtime directory of this test's own
+        env = runtime_env(
+            tmp_path, {**os.environ, "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000", "WATCHDOG_PID": ""}
+        )
+        daemon = procs.hpfc("daemon", "--sim", env=env, cwd=tmp_path)
         msgs: list[str] = []
         deadline = time.monotonic() + 60  # for READY=1 and a WATCHDOG=1, together
 

@@ -19,11 +19,11 @@ import time
 from pathlib import Path
 
 import pytest
+from command_channel import auth_init, socket_endpoint
 from processes import wait_until
 
 from drivers.bus_open import only_loopback
 from hpfc_hil.config import default_config_dir
-from hpfc_hil.loopback import free_port
 
 in_private_netns = pytest.mark.skipif(
     not only_loopback()[0],
@@ -34,6 +34,7 @@ START = 90  #: seconds a daemon may take to load PyBullet and bring the bus up o
 
 
 def _cli(*args: str, endpoint: str, timeout: float = 5.0) -> tuple[int, dict]:
+    """``hpfc ARGS --connect ENDPOINT --json``: its exit code and its last JSON line."""
     r = subprocess.run(
         [
             sys.executable,
@@ -79,12 +80,23 @@ def _no_traceback(text: str) -> None:
 
 def test_a_port_taken_before_start_exits_6_before_any_drive_is_touched(procs, tmp_path):
     """Another process listens on the daemon's port first (it could answer the CLI in the
-    daemon's place): the daemon exits 6 at once, saying why, before the bus is opened."""
+    daemon's place): the daemon — on loopback TCP, so with the roles of `hpfc auth init`
+    (usrpwd and the access control list) — exits 6 at once, saying why, before the bus is
+    opened."""
+    auth = auth_init(tmp_path)
     with socket.socket() as squatter:
         squatter.bind(("127.0.0.1", 0))
         squatter.listen()
         port = squatter.getsockname()[1]
-        d = procs.hpfc("daemon", "--sim", "--listen", f"tcp/127.0.0.1:{port}", cwd=tmp_path)
+        d = procs.hpfc(
+            "daemon",
+            "--sim",
+            "--config",
+            str(auth.service_file),
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            cwd=tmp_path,
+        )
         rc = d.wait(START)
     err = d.stderr_text
     assert rc == 6, err
@@ -100,7 +112,7 @@ def test_a_fault_dir_that_cannot_be_written_exits_3_before_the_bus(procs, tmp_pa
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     cfg = _service_file(tmp_path, fault_dir=str(blocker / "faults"))
-    d = procs.hpfc("daemon", "--sim", "--config", str(cfg), "--listen", f"tcp/127.0.0.1:{free_port()}")
+    d = procs.hpfc("daemon", "--sim", "--config", str(cfg), "--listen", socket_endpoint(tmp_path))
     rc = d.wait(START)
     err = d.stderr_text
     assert rc == 3, err
@@ -126,7 +138,7 @@ def test_a_missing_can_interface_exits_5_without_a_traceback(procs, tmp_path):
         "--channel",
         "hpfcnosuch0",
         "--listen",
-        f"tcp/127.0.0.1:{free_port()}",
+        socket_endpoint(tmp_path),
         cwd=tmp_path,
     )
     rc = d.wait(START)
@@ -149,7 +161,7 @@ def test_a_stall_faults_the_loop_which_keeps_the_watchdog_fed_and_recovers_by_fa
         supervisor_overrun_limit=100_000,
         supervisor_missing_cycles=1000,
     )
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = socket_endpoint(tmp_path)
     sock_path = str(tmp_path / "notify.sock")
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as srv:
         srv.bind(sock_path)
@@ -232,7 +244,7 @@ def test_a_stall_faults_the_loop_which_keeps_the_watchdog_fed_and_recovers_by_fa
 @in_private_netns
 def test_a_daemon_with_nobody_on_the_bus_exits_5_naming_the_node(procs, tmp_path):
     d = procs.hpfc(
-        "daemon", "--interface", "udp_multicast", "--listen", f"tcp/127.0.0.1:{free_port()}", cwd=tmp_path
+        "daemon", "--interface", "udp_multicast", "--listen", socket_endpoint(tmp_path), cwd=tmp_path
     )
     rc = d.wait(START)
     err = d.stderr_text
@@ -242,8 +254,9 @@ def test_a_daemon_with_nobody_on_the_bus_exits_5_naming_the_node(procs, tmp_path
 
 @in_private_netns
 def test_a_port_taken_leaves_the_emulated_drives_untouched(procs, tmp_path):
-    """The same port squatter, with the emulator in a process of its own: it never saw
-    a SYNC, an NMT start or an enable."""
+    """The same port squatter (and the daemon with the same roles), with the emulator in a
+    process of its own: it never saw a SYNC, an NMT start or an enable."""
+    auth = auth_init(tmp_path)
     sim = procs.hpfc("sim", "--interface", "udp_multicast", cwd=tmp_path)
     assert sim.wait_for_line("emulator ready", START), sim.log(tail=40)
     with socket.socket() as squatter:
@@ -251,7 +264,14 @@ def test_a_port_taken_leaves_the_emulated_drives_untouched(procs, tmp_path):
         squatter.listen()
         port = squatter.getsockname()[1]
         d = procs.hpfc(
-            "daemon", "--interface", "udp_multicast", "--listen", f"tcp/127.0.0.1:{port}", cwd=tmp_path
+            "daemon",
+            "--interface",
+            "udp_multicast",
+            "--config",
+            str(auth.service_file),
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            cwd=tmp_path,
         )
         assert d.wait(START) == 6, d.log(tail=40)
     sim.signal(signal.SIGTERM)
@@ -271,9 +291,9 @@ def test_stop_over_zenoh_amid_10000_requests_is_applied_within_2_cycles(procs, t
     import zenoh  # noqa: PLC0415
 
     from hpfc_hil.service.telemetry import decode  # noqa: PLC0415
-    from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, command, session_config  # noqa: PLC0415
+    from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, NoDaemonError, command, session_config  # noqa: PLC0415
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = socket_endpoint(tmp_path)
     d = procs.hpfc("daemon", "--sim", "--listen", endpoint, cwd=tmp_path)
     wait_until(
         lambda: _cli("status", endpoint=endpoint)[1].get("mode") == "idle",
@@ -282,16 +302,20 @@ def test_stop_over_zenoh_amid_10000_requests_is_applied_within_2_cycles(procs, t
     )
     samples: list[tuple[int, str]] = []
     session = zenoh.open(session_config(connect=[endpoint]))
+    # telemetry on a session of its own: a reader that falls behind 1 kHz delays only the
+    # replies on its own link (tests/test_slow_reader.py), never the flood's
+    watcher = zenoh.open(session_config(connect=[endpoint]))
     try:
 
         def keep(sample) -> None:
             x = decode(bytes(sample.payload.to_bytes()))
             samples.append((x.cycle, x.mode))
 
-        session.declare_subscriber(TELEMETRY_KEY, keep)
+        watcher.declare_subscriber(TELEMETRY_KEY, keep)
         assert command(session, "position", timeout=10)["ok"]
         sent = [0]
         verdicts: list[bool] = []
+        lost: list[str] = []  #: requests no reply came to (a flood thread must not die on one)
         lock = threading.Lock()
 
         def flood() -> None:
@@ -301,7 +325,11 @@ def test_stop_over_zenoh_amid_10000_requests_is_applied_within_2_cycles(procs, t
                         return
                     sent[0] += 1
                     k = sent[0]
-                r = command(session, "ref_joint", {"q": [0.9, -1.2 - 1e-5 * (k % 100), 0.9]}, timeout=10)
+                try:
+                    r = command(session, "ref_joint", {"q": [0.9, -1.2 - 1e-5 * (k % 100), 0.9]}, timeout=10)
+                except NoDaemonError as e:
+                    lost.append(str(e))
+                    continue
                 verdicts.append(r["ok"])
 
         threads = [threading.Thread(target=flood) for _ in range(3)]
@@ -317,6 +345,7 @@ def test_stop_over_zenoh_amid_10000_requests_is_applied_within_2_cycles(procs, t
         for t in threads:
             t.join(300)
         assert not any(t.is_alive() for t in threads)
+        assert not lost, f"{len(lost)} requests got no reply, e.g. {lost[0]}\n{d.log(tail=30)}"
         stopped = wait_until(
             lambda: next((c for c, m in list(samples) if m == "stopped"), None),
             30,
@@ -331,6 +360,7 @@ def test_stop_over_zenoh_amid_10000_requests_is_applied_within_2_cycles(procs, t
         assert after and set(after) == {"stopped"}
         assert verdicts.count(True) > 0 and verdicts.count(False) > 0  # accepted before, refused after
     finally:
+        watcher.close()
         session.close()
     d.signal(signal.SIGTERM)
     assert d.wait(60) == 0

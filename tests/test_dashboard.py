@@ -1,5 +1,5 @@
 """The dashboard: telemetry → Rerun. Recordings are read back with Rerun's own reader
-(``rerun.chunk.RrdReader``); the bridge runs on real Zenoh sessions on loopback."""
+(``rerun.chunk.RrdReader``); the bridge runs on real Zenoh sessions on a Unix socket."""
 
 from __future__ import annotations
 
@@ -24,7 +24,6 @@ from hpfc_hil.dashboard.columns import TelemetryLogger
 from hpfc_hil.dashboard.layout import blueprint
 from hpfc_hil.dashboard.offline import rows_from_csv, to_rrd
 from hpfc_hil.dashboard.sinks import open_sink
-from hpfc_hil.loopback import free_port
 from hpfc_hil.service.telemetry import DTYPE, MODES, SAMPLE, VERSION, decode_many
 from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, session_config
 
@@ -115,7 +114,7 @@ def test_bad_offline_input_is_refused_with_the_reason(tmp_path):
 
 
 def test_a_live_dashboard_without_a_daemon_says_so(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens here
+    endpoint = f"unixsock-stream/{tmp_path / 'rt' / 'zenoh.sock'}"  # nothing listens here
     cmd = [*HPFC, "dashboard", "--connect", endpoint, "--save", str(tmp_path / "o.rrd"), "--seconds", "1"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
     assert r.returncode == 4 and f"no daemon answered on {endpoint}" in r.stderr
@@ -126,9 +125,10 @@ def test_a_live_dashboard_without_a_daemon_says_so(tmp_path):
 
 @contextmanager
 def bridged(robot, rrd: Path, batch_period: float = 0.05):
-    """A publishing session, a subscribing one connected to it, and a bridge from the
-    second into ``rrd``; yields (publisher session, bridge); closes all."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    """A publishing session, a subscribing one connected to it (on a Unix socket beside
+    ``rrd``), and a bridge from the second into ``rrd``; yields (publisher session,
+    bridge); closes all."""
+    endpoint = f"unixsock-stream/{rrd.with_suffix('.sock')}"
     pub_session = zenoh.open(session_config(listen=[endpoint]))
     sub_session = zenoh.open(session_config(connect=[endpoint]))
     sink = open_sink(blueprint(), save=rrd)

@@ -11,10 +11,10 @@ import signal
 import numpy as np
 import pytest
 import zenoh
+from command_channel import socket_endpoint
 from processes import Proc, hpfc, wait_until
 
 from drivers.bus_open import only_loopback
-from hpfc_hil.loopback import free_port
 from hpfc_hil.service.telemetry import decode, decode_many
 from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, session_config
 
@@ -91,7 +91,7 @@ def _force_on_once_settled(endpoint: str, fx: str = "2") -> None:
 
 
 def test_cli_runs_a_2n_force_experiment_against_separate_processes(tmp_path, procs, soft_config_dir):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = socket_endpoint(tmp_path)
     # the mount appears 2 s (of the emulator's SYNC time) in, once the joint move has taken
     # the tip back from the stretched start pose
     sim = _start_sim(procs, tmp_path, "--mount-from", "2.0")
@@ -176,7 +176,7 @@ def _rrd_force(path) -> np.ndarray:
 
 
 def test_emulator_killed_mid_run_the_daemon_faults_stays_up_and_recovers_once_it_is_back(tmp_path, procs):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = socket_endpoint(tmp_path)
     sim = _start_sim(procs, tmp_path)
     daemon = _start_daemon(procs, tmp_path, endpoint)
     rc, r = _cli("position", endpoint=endpoint)

@@ -65,13 +65,13 @@ CASES = {
         cli.EXIT_CONFIG,
         "/nonexistent/config",
     ),
-    "status, no daemon": (
-        ["status", "--connect", "tcp/127.0.0.1:9", "--timeout", "0.5"],
+    "status, no daemon": (  # on the default channel: the socket in the test's runtime directory
+        ["status", "--timeout", "0.5"],
         cli.EXIT_NO_DAEMON,
         "no daemon",
     ),
     "dashboard live, an .rrd that cannot be written": (
-        ["dashboard", "--save", "/etc/hostname/x.rrd", "--connect", "tcp/127.0.0.1:9"],
+        ["dashboard", "--save", "/etc/hostname/x.rrd"],
         cli.EXIT_CONFIG,
         "--save /etc/hostname/x.rrd: cannot write it (/etc/hostname is not a directory)",
     ),

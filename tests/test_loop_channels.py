@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 import threading
 import time
 
@@ -18,7 +16,7 @@ import pytest
 from bus_helpers import buses, supervised_lockstep
 
 from hpfc_hil.service import commands
-from hpfc_hil.service.loop_channels import LoopChannels, remove_stale_segments
+from hpfc_hil.service.loop_channels import LoopChannels
 from hpfc_hil.service.service_process import MailboxTarget
 from hpfc_hil.service.shm_mailbox import MailboxClient
 from hpfc_hil.service.shm_ring import ShmRing
@@ -159,18 +157,6 @@ def test_every_cycle_s_sample_reaches_the_service_in_order(wired):
     assert target.telemetry.dropped == 0
 
 
-def test_segments_of_loop_processes_that_ended_are_removed_and_no_others(tmp_path):
-    dead = subprocess.Popen([sys.executable, "-c", "pass"])
-    dead.wait(timeout=30)
-    kinds = ("telemetry", "status", "req", "verdict", "control")
-    stale = [tmp_path / f"hpfc-{dead.pid}-12-{k}" for k in kinds]
-    kept = [tmp_path / f"hpfc-{os.getpid()}-12-status", tmp_path / f"hpfc-{dead.pid}-12-x", tmp_path / "x"]
-    for p in stale + kept:
-        p.write_bytes(b"")
-    assert sorted(remove_stale_segments(tmp_path)) == sorted(p.name for p in stale)
-    assert all(p.exists() for p in kept) and not any(p.exists() for p in stale)
-
-
 def test_a_stop_does_not_wait_for_a_request_that_waits_for_its_verdict(wired):
     """The service's request lock and its stop are separate: with the loop not running a
     cycle (stalled), a ``position`` waits for its verdict on one thread while a ``stop``
@@ -222,18 +208,17 @@ def test_status_text_fields_stay_valid_json_within_their_room():
     assert small == {"fault": "reason", "causes": ["a"], "reaction": "quick stop", "fault_files": files[:3]}
 
 
-def test_over_zenoh_a_stop_is_answered_while_an_earlier_request_of_the_same_client_waits(wired):
+def test_over_zenoh_a_stop_is_answered_while_an_earlier_request_of_the_same_client_waits(wired, tmp_path):
     """Zenoh runs one connection's query callbacks one at a time; the command server
     answers ``stop`` in the callback and hands waiting requests to its worker, so the
     stop's reply does not queue behind a request that waits for its verdict."""
     import zenoh  # noqa: PLC0415
 
-    from hpfc_hil.loopback import free_port  # noqa: PLC0415
     from hpfc_hil.service.zenoh_io import CommandServer, command, session_config  # noqa: PLC0415
 
     loop, channels, target = wired
     _step(loop, channels)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"unixsock-stream/{tmp_path / 'zenoh.sock'}"  # the daemon's kind of channel
     server_session = zenoh.open(session_config(listen=[endpoint]))
     server = CommandServer(server_session, target).start()
     client = zenoh.open(session_config(connect=[endpoint]))

@@ -25,7 +25,6 @@ from hpfc_hil.dashboard.bridge import Bridge
 from hpfc_hil.dashboard.live import LiveOptions, run_live
 from hpfc_hil.dashboard.mcap_sink import EVENTS_TOPIC, TOPICS, McapSink, schema_tables
 from hpfc_hil.dashboard.offline import convert, to_mcap
-from hpfc_hil.loopback import free_port
 from hpfc_hil.service.telemetry import DTYPE, MODES, SAMPLE, VERSION, decode
 from hpfc_hil.service.zenoh_io import AUDIT_KEY, STATUS_KEY, TELEMETRY_KEY, session_config
 
@@ -153,13 +152,13 @@ def _matched(session: zenoh.Session, key: str) -> zenoh.Publisher:
 
 
 def test_the_live_dashboard_writes_every_sample_it_receives(robot, ctrl_cfg, tmp_path):
-    """``run_live`` with only an MCAP sink (no Rerun), subscribed over Zenoh on loopback
-    to a publisher of a supervised lockstep run's real samples, a fault in the status and
+    """``run_live`` with only an MCAP sink (no Rerun), subscribed over Zenoh on a Unix
+    socket to a publisher of a supervised lockstep run's real samples, a fault in the status and
     an accepted command."""
     raw = lockstep_telemetry(robot, ctrl_cfg, 600)
     samples = [raw[k : k + SAMPLE.size] for k in range(0, len(raw), SAMPLE.size)]
     expected = [decode(b) for b in samples]
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"unixsock-stream/{tmp_path / 'zenoh.sock'}"
     pub_session = zenoh.open(session_config(listen=[endpoint]))
     stop = threading.Event()
     bridges: list[Bridge] = []

@@ -422,7 +422,7 @@ def test_bad_requests_are_refused_at_either_end(mailbox):
         client.submit("stop")
     with pytest.raises(ValueError, match="7 values; accepted: at most 6"):
         client.submit("joint", (0.0,) * 7)
-    client.requests.push_packed(REQUEST, 99, 0, 200, 0, *(0.0,) * 6)  # a record no client makes
+    client.requests.push_packed(REQUEST, 99, 0, 0, 200, 0, *(0.0,) * 6)  # a record no client makes
     assert server.take() == []
     (v,) = client.collect()
     assert v.seq == 99 and not v.ok and "kind code 200" in v.message

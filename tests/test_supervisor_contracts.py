@@ -212,7 +212,7 @@ def test_joint_is_refused_in_force_and_stopped_mode(robot, ctrl_cfg):
     assert s.submit(Request("stop")) == Verdict(True, "")
     cycle(s)
     assert s.mode == Mode.STOPPED
-    assert s.submit(Request("joint", Q2)) == Verdict(False, "joint: not in stopped mode")
+    assert s.submit(Request("joint", Q2)) == Verdict(False, "joint: stopped: send resume first")
     assert s.queued == 0
 
 
@@ -232,7 +232,10 @@ def test_workspace_is_refused_in_idle_and_stopped_mode(robot, ctrl_cfg):
     apply(s, Request("position"))
     apply(s, Request("stop"))
     assert s.mode == Mode.STOPPED
-    assert s.submit(Request("workspace", X2)) == Verdict(False, "workspace: not in stopped mode")
+    assert s.submit(Request("workspace", X2)) == Verdict(False, "workspace: stopped: send resume first")
+    apply(s, Request("resume"))
+    assert s.mode == Mode.IDLE
+    assert s.submit(Request("workspace", X2)) == Verdict(False, "workspace: not in idle mode")
 
 
 def test_workspace_with_a_wrong_count_names_the_accepted_values(robot, ctrl_cfg):
@@ -260,7 +263,9 @@ def test_force_on_is_refused_outside_position_and_hold(robot, ctrl_cfg):
     in_position(s)
     apply(s, Request("stop"))
     cycle(s, 3)
-    assert s.submit(Request("force_on", (2.0,))) == Verdict(False, msg.format("stopped"))
+    assert s.submit(Request("force_on", (2.0,))) == Verdict(False, "force_on: stopped: send resume first")
+    apply(s, Request("resume"))
+    assert s.submit(Request("force_on", (2.0,))) == Verdict(False, msg.format("idle"))
 
 
 def test_force_on_with_a_bad_value_names_what_it_got_and_the_range(robot, ctrl_cfg):
@@ -519,11 +524,14 @@ def test_cycle_counts_the_boundaries(robot, ctrl_cfg):
     assert s.cycle == 3
 
 
-def test_a_stop_is_applied_once_a_new_position_leaves_stopped(robot, ctrl_cfg):
+def test_a_stop_is_left_by_resume_then_a_new_position(robot, ctrl_cfg):
     s = make(robot, ctrl_cfg)
     apply(s, Request("position"))
     apply(s, Request("stop"))
     assert s.mode == Mode.STOPPED
+    assert s.submit(Request("position")) == Verdict(False, "position: stopped: send resume first")
+    apply(s, Request("resume"))
+    assert s.mode == Mode.IDLE and cycle(s, 3) == (0.0, 0.0, 0.0)
     apply(s, Request("position"))
     assert s.mode == Mode.POSITION
     assert cycle(s, 3) == TAU and s.mode == Mode.POSITION
@@ -558,7 +566,7 @@ def test_an_unknown_request_lists_the_accepted_ones(robot, ctrl_cfg):
     assert s.submit(Request("dance", (1.0,))) == Verdict(
         False,
         "unknown request 'dance'; accepted: position, joint, workspace, force_on, force_off, "
-        "stop, fault_reset",
+        "stop, resume, fault_reset",
     )
 
 

@@ -2,7 +2,7 @@
 process (supervisor, controller, ArmIO, clock; systemd's main process) and the service
 process (Zenoh, commands, status, telemetry), meeting through shared memory only.
 
-Real processes (``hpfc daemon --sim``), real Zenoh sessions on loopback, a fake
+Real processes (``hpfc daemon --sim``), real Zenoh sessions on its Unix socket, a fake
 ``NOTIFY_SOCKET`` (a Unix datagram socket this test reads); every process is killed with
 its group at the end (the ``procs`` fixture), every wait is bounded, verdicts are on
 states, counts and log lines."""
@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from command_channel import socket_endpoint
 from processes import group_members, wait_until
 
-from hpfc_hil.loopback import free_port
 from hpfc_hil.service.zenoh_io import STATUS_KEY, TELEMETRY_KEY, NoDaemonError, command, session_config
 
 START = 90  #: seconds a daemon may take to load PyBullet and bring the bus up on a loaded machine
@@ -36,7 +36,7 @@ def _status(client) -> dict | None:
 @pytest.fixture
 def daemon(tmp_path, procs):
     """A daemon with the emulated arm, its fake notify socket, and a client session."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = socket_endpoint(tmp_path)  # the daemon's Unix socket, in a directory of this test's own
     sock_path = str(tmp_path / "notify.sock")
     srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     srv.bind(sock_path)
@@ -145,16 +145,25 @@ def test_the_loop_process_dies_the_service_process_reports_it_and_the_watchdog_f
     assert not any("WATCHDOG=1" in m for m in _notifications(srv))
 
 
-def test_a_service_process_asked_to_stop_is_not_started_again_and_the_loop_runs_on(daemon):
-    """Exit 0 means "asked to stop" (SIGTERM: systemd sends it to the whole unit as it
-    stops the daemon): the monitor must not start a new one while the drives are being
-    disabled. The loop is not affected."""
+def test_a_service_process_asked_to_stop_alone_is_started_again_and_the_loop_runs_on(daemon):
+    """SIGTERM to the service process alone (exit 0) is not the daemon's stop — only the
+    loop's own shutdown ends the service process (issue 23): a new one answers, and the
+    loop is not affected (tests/test_command_path.py has the whole supervision)."""
     d, client, _srv = daemon
-    st = _status(client)
-    assert st is not None
+    assert command(client, "position")["ok"]
+    st = wait_until(
+        lambda: (s := _status(client)) is not None and s["mode"] in ("position", "hold") and s,
+        30,
+        what="the joint move to start",
+    )
     pid = st["service"]["pid"]
     os.kill(pid, signal.SIGTERM)
-    assert d.wait_for_line(f"service process {pid} stopped (exit code 0); not started again", 30), d.log(20)
-    time.sleep(2.0)  # longer than the monitor's first back-off (1 s)
-    assert _status(client) is None  # nobody serves commands now
-    assert d.running() and "started (generation 2)" not in d.stderr_text
+    new = wait_until(
+        lambda: (s := _status(client)) is not None and s["service"]["pid"] != pid and s,
+        60,
+        interval=0.2,
+        what=f"a new service process to answer\n{d.log(tail=20)}",
+    )
+    assert new["service"]["generation"] == 2 and new["loop_pid"] == d.pid
+    assert new["mode"] in ("position", "hold") and new["cycles"] > st["cycles"] and new["fault"] == "", new
+    assert d.running()

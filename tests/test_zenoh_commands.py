@@ -1,5 +1,6 @@
-"""Commands and telemetry over real Zenoh sessions on loopback (multicast scouting off,
-explicit tcp/127.0.0.1 endpoints)."""
+"""Commands and telemetry over real Zenoh sessions on a Unix socket, the daemon's kind of
+channel (multicast scouting off, explicit ``unixsock-stream/`` endpoints in the test's
+own directory)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,6 @@ import zenoh
 from bus_helpers import buses, supervised_lockstep
 from processes import wait_until
 
-from hpfc_hil.loopback import free_port
 from hpfc_hil.service.commands import InProcessTarget
 from hpfc_hil.service.telemetry import SAMPLE, PublisherThread, TelemetryQueue, decode
 from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, CommandServer, NoDaemonError, command, session_config
@@ -27,9 +27,8 @@ def _answers(client) -> bool:
 
 
 @pytest.fixture
-def daemon(robot, ctrl_cfg):
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+def daemon(robot, ctrl_cfg, tmp_path):
+    endpoint = f"unixsock-stream/{tmp_path / 'zenoh.sock'}"
     with buses(2) as (mbus, ebus):
         loop, _, _ = supervised_lockstep(robot, ctrl_cfg, mbus, ebus)
         server_session = zenoh.open(session_config(listen=[endpoint]))
@@ -68,8 +67,8 @@ def test_commands_are_validated_and_applied_at_the_cycle_boundary(daemon):
     assert st["mode"] == "force" and st["cycles"] == 6002
 
 
-def test_no_daemon_is_an_error_not_a_silent_success():
-    client = zenoh.open(session_config(connect=[f"tcp/127.0.0.1:{free_port()}"]))
+def test_no_daemon_is_an_error_not_a_silent_success(tmp_path):
+    client = zenoh.open(session_config(connect=[f"unixsock-stream/{tmp_path / 'nobody-here.sock'}"]))
     try:
         with pytest.raises(NoDaemonError, match="no daemon answered hpfc/cmd/status"):
             command(client, "status", timeout=0.5)

@@ -9,7 +9,7 @@ priority 80 for the daemon's loop thread and for cyclictest):
 1. ``hpfc sim`` (PyBullet behind the emulated drives and load cell) in its own process on
    a ``udp_multicast`` bus — so the script needs a private network namespace with ``lo``
    alone; run as root it makes one itself (``unshare -n``);
-2. ``hpfc daemon`` on the same bus, Zenoh on 127.0.0.1;
+2. ``hpfc daemon`` on the same bus, Zenoh on its Unix socket (in the run's directory);
 3. this process subscribes to the daemon's telemetry (one sample per cycle, carrying
    the cycle number, the wake-up latency and the compute time), sends ``position`` and,
    once settled, ``force on --fx 2``;
@@ -54,7 +54,6 @@ sys.path.insert(0, str(ROOT))
 from harness import PY, cli, reexec_in_netns  # noqa: E402 - tools/harness.py
 
 from drivers.bus_open import only_loopback  # noqa: E402
-from hpfc_hil.loopback import free_port  # noqa: E402
 from hpfc_hil.progress import Progress  # noqa: E402
 from hpfc_hil.service.telemetry import decode  # noqa: E402
 
@@ -125,7 +124,7 @@ def run_one(
     from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, session_config  # noqa: PLC0415
 
     prio = 80 if policy == "fifo" else 0
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"unixsock-stream/{workdir / 'rt' / 'zenoh.sock'}"  # the daemon's own channel
     # the emulator stands in for the drives, which are hardware of their own: under the
     # fifo policy it gets SCHED_FIFO too (below the loop), so that it answers promptly
     chrt = ["chrt", "-f", "70"] if prio and shutil.which("chrt") else []

@@ -3,8 +3,8 @@
     .venv/bin/python tools/bench_dashboard.py [--seconds 60] [--no-web]
 
 A publisher in another process puts one telemetry sample (120 bytes) per millisecond on Zenoh
-(``tcp/127.0.0.1``, paced on absolute CLOCK_MONOTONIC deadlines, as the daemon's
-publisher thread would) and records when it put each cycle. This process runs the
+(a Unix socket, the daemon's own kind of channel; paced on absolute CLOCK_MONOTONIC
+deadlines, as the daemon's publisher thread would) and records when it put each cycle. This process runs the
 bridge of ``hpfc dashboard`` — Zenoh subscriber → batches → ``send_columns`` — into a
 ``.rrd`` file and, unless ``--no-web``, into a ``rerun --serve-web`` server on 127.0.0.1
 at the default live rate. For every cycle: lag = the moment its batch had been handed to
@@ -99,8 +99,8 @@ def main() -> int:
     from hpfc_hil.service.zenoh_io import session_config  # noqa: PLC0415
 
     robot = load_robot()
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
     with tempfile.TemporaryDirectory() as wd:
+        endpoint = f"unixsock-stream/{Path(wd) / 'zenoh.sock'}"
         put_file, rrd = Path(wd) / "put.npy", Path(wd) / "bench.rrd"
         pub = subprocess.Popen(
             [

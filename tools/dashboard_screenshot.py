@@ -149,10 +149,11 @@ def main() -> int:
 
 def shoot(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    grpc, web = free_port(), free_port()
+    grpc, web = free_port(), free_port()  # the web viewer's servers on 127.0.0.1
     children: list[Child] = []
     with tempfile.TemporaryDirectory() as wd, Progress(len(STEPS), "dashboard_screenshot", delay=0.0) as pr:
+        # the daemon's command channel: its Unix socket, in a runtime directory of this run's own
+        endpoint = f"unixsock-stream/{Path(wd) / 'rt' / 'zenoh.sock'}"
 
         def done(step: str) -> None:
             pr.advance(1, f"{step} at {time.monotonic() - t0:.1f} s")

@@ -73,6 +73,7 @@ import logging
 import os
 import re
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -93,7 +94,6 @@ from harness import PY, reexec_in_netns  # noqa: E402 - tools/harness.py
 
 from drivers.bus_open import only_loopback  # noqa: E402
 from hpfc_hil.config.service import SupervisorLimits, load_service  # noqa: E402
-from hpfc_hil.loopback import free_port  # noqa: E402
 from hpfc_hil.progress import Progress  # noqa: E402
 from hpfc_hil.service.telemetry import TelemetrySample, decode  # noqa: E402
 
@@ -427,7 +427,10 @@ class _Run:
         self.case, self.spawn, self.wd = case, spawn_, workdir
         self.flags, self.fifo, self.watch = flags, fifo, watch
         self.limits: SupervisorLimits = load_service().supervisor
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        # the daemon's command channel: its Unix socket, in a short runtime directory of this
+        # run's own (0700; a socket path has at most 107 bytes, a --workdir may be longer)
+        self.runtime_dir = Path(tempfile.mkdtemp(prefix="hpfc-rt-"))
+        self.endpoint = f"unixsock-stream/{self.runtime_dir / 'zenoh.sock'}"
         self.procs: list[ProcLike] = []
         self.sims: list[ProcLike] = []
         self.daemon: ProcLike | None = None
@@ -536,6 +539,7 @@ class _Run:
                 with contextlib.suppress(Exception):
                     p.signal(signal.SIGCONT)
             p.kill_group()
+        shutil.rmtree(self.runtime_dir, ignore_errors=True)
 
     # telemetry
     def last(self) -> TelemetrySample | None:

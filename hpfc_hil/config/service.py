@@ -1,10 +1,11 @@
 """Service configuration (``config/service.yaml``): what ``hpfc daemon --config`` reads.
 
-Sections: the controller and its gain set, Zenoh endpoints, where fault rings go, the
-real-time settings of the loop (:class:`RealtimeSettings`) and the supervisor's limits
-and fault reaction (:class:`SupervisorLimits`). Every value is range-checked on load; an
-error names the key, the value and the accepted range. Command-line flags of ``hpfc
-daemon`` override single values of the file.
+Sections: the controller and its gain set, Zenoh endpoints, where fault rings go, how
+the service process is restarted, the real-time settings of the loop
+(:class:`RealtimeSettings`) and the supervisor's limits and fault reaction
+(:class:`SupervisorLimits`). Every value is range-checked on load; an error names the
+key, the value and the accepted range. Command-line flags of ``hpfc daemon`` override
+single values of the file.
 """
 
 from __future__ import annotations
@@ -103,10 +104,25 @@ class ServiceConfig:
     auth_dir: str = text(
         default="",
         doc="roles on the command channel (hpfc auth init DIR); relative: from the service file's "
-        "directory; empty: none (the local socket's directory decides who may connect)",
+        "directory; empty: none (then only Unix socket endpoints are accepted; the socket's directory "
+        "decides who may connect)",
     )
     fault_dir: str = text(default="runs/faults", doc="where the ring of the last cycles goes on a fault")
     fault_dumps_keep: int = number(ge=1, le=10_000, default=20, doc="newest fault dumps kept in fault_dir")
+    service_restart_tries: int = number(
+        ge=1,
+        le=100,
+        default=5,
+        doc="failed starts in a row of the service process after which the loop stops by itself "
+        "(command path lost); the daemon keeps trying",
+    )
+    service_restart_backoff: float = number(
+        ge=0.05,
+        le=10.0,
+        default=1.0,
+        doc="wait before the first restart of the service process [s]; doubled after each failed "
+        "start, up to 10 s",
+    )
     realtime: RealtimeSettings = field(default_factory=RealtimeSettings)
     supervisor: SupervisorLimits = field(default_factory=SupervisorLimits)
 

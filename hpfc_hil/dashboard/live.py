@@ -18,6 +18,7 @@ import zenoh
 from hpfc_hil.config import RobotConfig
 from hpfc_hil.dashboard.bridge import Bridge, BridgeCounters, RowSink
 from hpfc_hil.dashboard.mcap_sink import McapSink
+from hpfc_hil.service.endpoints import LOCAL, resolve
 from hpfc_hil.service.zenoh_io import session_config
 
 log = logging.getLogger(__name__)
@@ -25,7 +26,7 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class LiveOptions:
-    connect: str = "tcp/127.0.0.1:7447"  #: the daemon's Zenoh endpoint
+    connect: str = LOCAL  #: the daemon's Zenoh endpoint; local: its Unix socket
     credentials: tuple[str, str | dict] | None = None  #: (user, password or certificate) with roles
     spawn: bool = False
     viewer: str | None = None  #: a running viewer/proxy, rerun+http://…/proxy
@@ -58,7 +59,7 @@ def run_live(
     if not (opts.rerun or opts.mcap):
         raise ValueError("dashboard: choose at least one of spawn, connect, serve_web, save, mcap")
     stop = stop or threading.Event()
-    cfg = session_config(connect=[opts.connect])
+    cfg = session_config(connect=resolve([opts.connect]))
     if opts.credentials is not None:
         from hpfc_hil.service.access import apply_client  # noqa: PLC0415
 

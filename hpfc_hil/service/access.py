@@ -21,7 +21,9 @@ the subject's rule allows.
 ``hpfc auth init DIR --operator NAME… --observer NAME…`` writes, in DIR (0700):
 ``users.txt`` (the dictionary, 0600: the daemon's), ``roles.json``, and one
 ``NAME.cred`` per user (0600: give each to its user; ``hpfc --credentials FILE`` or
-``$HPFC_CREDENTIALS``). ``service.yaml`` ``auth_dir: DIR`` switches it on.
+``$HPFC_CREDENTIALS``). ``service.yaml`` ``auth_dir: DIR`` switches it on; every
+endpoint but the daemon's Unix socket needs it
+(:func:`hpfc_hil.service.endpoints.exposure_problem`).
 """
 
 from __future__ import annotations
@@ -158,7 +160,10 @@ def _rule(rid: str, messages: list[str], keys: list[str]) -> dict:
 
 def apply_server(cfg, directory: Path, roles: Roles) -> None:
     """usrpwd (the dictionary) — or, for the lab profile, mTLS with the daemon's
-    certificate — and the ACL of the table above into the daemon's config."""
+    certificate — and the ACL of the table above (``default_permission: deny``) into the
+    daemon's config: what :func:`hpfc_hil.service.endpoints.exposure_problem` accepts for
+    loopback endpoints (usrpwd: any protocol; mTLS: tls/ and quic/) and, with mTLS, off
+    loopback."""
     if roles.lab:
         tls = {
             "root_ca_certificate": str(directory / "ca.pem"),

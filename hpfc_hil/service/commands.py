@@ -10,7 +10,8 @@ changes. Served over Zenoh as ``hpfc/cmd/<name>`` (see :mod:`hpfc_hil.service.ze
 | force_on | ``{"fx": N}`` | force control on x from a settled position |
 | force_off | — | back to a workspace hold |
 | tref | ``{"t_ref": [s, s, s]}`` | PFC target response times (proposed controller) |
-| stop | — | torque off |
+| stop | — | torque off; latched: every motion request (and tref) is refused until resume |
+| resume | — | clears a stop; the arm stays at zero torque (idle) until a new ``position`` |
 | fault_reset | — | fault → idle, once the cause is gone (after a bus fault: bring-up again first) |
 
 A command that is refused changes nothing, and its ``error`` says what was wrong and what
@@ -51,6 +52,7 @@ FIELDS: dict[str, tuple[str, ...]] = {
     "force_off": (),
     "tref": ("t_ref",),
     "stop": (),
+    "resume": (),
     "fault_reset": (),
 }
 
@@ -131,10 +133,18 @@ def parse(name: str, payload: bytes | str | None) -> dict[str, Any]:
     return data
 
 
-def handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
+def handle(loop, name: str, payload: bytes | str | None, stops: int | None = None) -> dict[str, Any]:
     """Validate and hand one command to the loop's supervisor (or controller); always a
-    reply, never an exception."""
+    reply, never an exception. ``stops``: the supervisor's stop count when the command
+    arrived; a stop accepted since cancels it."""
+    if stops is not None and stops < loop.supervisor.stops and name not in ("stop", "status"):
+        return cancelled(name)
     return guarded(name, lambda: _handle(loop, name, payload))
+
+
+def cancelled(name: str) -> dict[str, Any]:
+    """The reply to a command that a stop sent after it overtook before it was applied."""
+    return _err(f"{name}: cancelled by a stop sent after it")
 
 
 def request_of(name: str, d: dict[str, Any]) -> Request:
@@ -150,6 +160,7 @@ def request_of(name: str, d: dict[str, Any]) -> Request:
         "force_on": lambda: Request("force_on", (_number("fx", d["fx"]),)),
         "force_off": lambda: Request("force_off"),
         "stop": lambda: Request("stop"),
+        "resume": lambda: Request("resume"),
         "fault_reset": lambda: Request("fault_reset"),
     }
     if name not in make:
@@ -236,8 +247,11 @@ class InProcessTarget:
     def __init__(self, loop):
         self.loop = loop
 
-    def handle(self, name: str, payload: bytes | str | None) -> dict[str, Any]:
-        return handle(self.loop, name, payload)
+    def handle(self, name: str, payload: bytes | str | None, stops: int | None = None) -> dict[str, Any]:
+        return handle(self.loop, name, payload, stops)
+
+    def stop_count(self) -> int:
+        return self.loop.supervisor.stops
 
     def status(self) -> dict[str, Any]:
         return status(self.loop)

@@ -15,6 +15,28 @@ commands and publish telemetry over Zenoh, and talk to systemd.
   reset), not a reason for systemd to kill and restart the daemon; it stops only when the
   loop is stuck. STOPPING=1 on shutdown.
 * SIGTERM / SIGINT: zero torque, drives disabled (read back), NMT stop, exit 0.
+* One master per bus (:mod:`hpfc_hil.service.ownership`): before the service process is
+  started and before any frame is sent, the daemon takes the bus's lock, a ``flock`` on
+  ``hpfc-bus-<interface>-<channel>-net<netns inode>.lock`` in ``/run/lock`` (else
+  ``/var/lock``; ``$HPFC_LOCK_DIR`` overrides both, for a system without them), the
+  directory every daemon uses whatever its runtime directory. It holds it until it ends
+  (the kernel drops it if the process is killed). A lock held by another process: exit 9,
+  naming the bus, the lock file and the holder's pid. Then, on every bus but the
+  in-process virtual one, it listens for :data:`~hpfc_hil.service.ownership.LISTEN_WINDOW`
+  seconds before bring-up, sending nothing: a SYNC, an RPDO to a drive, an NMT command,
+  an SDO request to a node or the master's heartbeat from someone else is another master
+  (exit 9, naming what was heard). ``--sim`` (and ``interface: virtual``) is a bus private
+  to this process: no lock, no listening.
+* Shared memory: the segments to the service process are named from a prefix whose owner
+  lock in /dev/shm this process holds for its lifetime; at start the daemon removes the
+  segments of daemons whose owner lock is free (they are dead), never of one whose lock
+  is held, whatever PID namespace it runs in.
+* The command path is supervised: a service process that ends for any reason while the
+  daemon runs (a crash, SIGKILL, or SIGTERM sent to it alone) is started again; only the
+  daemon's own shutdown ends it. After ``service_restart_tries`` failed starts in a row
+  the loop stops by itself: the supervisor faults with "command path lost: …" (the
+  configured fault reaction), shown in the status block; the daemon keeps trying, and
+  once a service process is up again the cause clears and ``fault_reset`` is accepted.
 
 Fail early, fail safe. Everything that can fail without the bus is checked before a
 drive is touched: the config (the CLI), the fault directory (written to), the Zenoh
@@ -32,10 +54,14 @@ Exit codes (also in ``hpfc --help``):
 |---|---|
 | 0 | stopped by SIGTERM/SIGINT or ``--seconds``; drives disabled |
 | 3 | configuration: a config value, the Zenoh config file, the fault directory not writable, |
-|   | no shared memory (/dev/shm) for the channels to the service process |
+|   | no shared memory (/dev/shm) for the channels to the service process, the bus lock |
+|   | file cannot be made, opened or locked (no /run/lock, /var/lock or ``$HPFC_LOCK_DIR``) |
 | 5 | bus or bring-up: no such CAN interface, nobody on the bus, a drive refused (in fault) |
 | 6 | Zenoh: the session cannot open (port taken, endpoint refused) |
 | 7 | internal error after the drives were enabled: they were disabled before the exit |
+| 9 | the bus has a master already: another daemon holds the bus lock (its pid named), or |
+|   | another master's frames were heard; no frame was sent |
+
 * ``fault_reset`` after a bus fault: the loop thread brings the bus up again between two
   cycles (:mod:`hpfc_hil.service.recovery`), so that a power-cycled drive or a restarted emulator
   can be used again without restarting the daemon.
@@ -50,7 +76,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
-from contextlib import nullcontext
+from contextlib import ExitStack, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -67,11 +93,29 @@ from hpfc_hil.config import ControllerConfig, RobotConfig, default_config_dir
 from hpfc_hil.config.service import ServiceConfig
 from hpfc_hil.control import make_controller
 from hpfc_hil.demo import q0_reference
-from hpfc_hil.exit_codes import EXIT_BUS, EXIT_CONFIG, EXIT_INTERNAL, EXIT_OK, EXIT_ZENOH
+from hpfc_hil.exit_codes import (
+    EXIT_BUS,
+    EXIT_BUS_TAKEN,
+    EXIT_CONFIG,
+    EXIT_INTERNAL,
+    EXIT_OK,
+    EXIT_ZENOH,
+)
 from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, apply_realtime
 from hpfc_hil.service import access, endpoints
 from hpfc_hil.service.fault_dumps import FaultDirError, check_writable
-from hpfc_hil.service.loop_channels import LoopChannels, remove_stale_segments, segment_prefix
+from hpfc_hil.service.loop_channels import LoopChannels
+from hpfc_hil.service.ownership import (
+    LISTEN_WINDOW,
+    BusId,
+    BusLockError,
+    BusTakenError,
+    bus_id,
+    listen_for_master,
+    remove_stale_segments,
+    segment_prefix,
+    take_bus_lock,
+)
 from hpfc_hil.service.recovery import recover
 from hpfc_hil.service.sd_notify import Notifier
 from hpfc_hil.service.service_spawner import ServiceProcess, ServiceStartError
@@ -153,6 +197,15 @@ class _Sim:
         self.plant.close()
 
 
+def _shared_bus(bus_cfg: BusConfig, opts: DaemonOptions) -> BusId | None:
+    """The bus the daemon opens, if other processes can be on it (it needs the bus lock and
+    the listening); None for ``--sim`` and python-can's in-process ``virtual`` bus."""
+    interface = opts.interface or bus_cfg.interface
+    if opts.sim or interface == "virtual":
+        return None
+    return bus_id(interface, opts.channel or bus_cfg.channel)
+
+
 def run_daemon(
     robot: RobotConfig, ctrl_cfg: ControllerConfig, bus_cfg: BusConfig, opts: DaemonOptions
 ) -> int:
@@ -192,7 +245,7 @@ def run_daemon(
         )
         return EXIT_ZENOH
     if problem:
-        log.error("config: zenoh_listen: %s; nothing was started", problem)
+        log.error("config: zenoh: %s; nothing was started", problem)
         return EXIT_CONFIG
     try:
         for e in listen:
@@ -200,40 +253,59 @@ def run_daemon(
     except endpoints.EndpointError as e:
         log.error("zenoh: %s; no drive was touched", e)
         return EXIT_ZENOH
-    controller = make_controller(svc.controller, robot, ctrl_cfg, svc.gain_set)
-    remove_stale_segments()
-    try:
-        channels = LoopChannels(segment_prefix(), controller)
-    except OSError as e:
-        log.error("shared memory: the channels to the service process cannot be made: %s; nothing started", e)
-        return EXIT_CONFIG
-    service = ServiceProcess(
-        {
-            "names": channels.names.as_dict(),
-            "listen": listen,
-            "zenoh_config": str(zenoh_file),
-            "auth_dir": str(auth_dir) if auth_dir is not None else "",
-            "controller": controller.name,
-            "has_pfc": hasattr(controller, "design_t_ref"),
-            "log_level": logging.getLogger().getEffectiveLevel(),
-        }
-    )
-    try:
+    with ExitStack() as held:  # released last: the segments' owner lock, then the bus lock
+        bus = _shared_bus(bus_cfg, opts)
+        if bus is not None:
+            try:
+                lock = take_bus_lock(bus, about={"runtime_dir": str(endpoints.runtime_dir())})
+            except BusTakenError as e:
+                log.error("bus: %s; nothing was started, no frame was sent", e)
+                return EXIT_BUS_TAKEN
+            except BusLockError as e:
+                log.error("bus: %s; nothing was started (a daemon never runs without its bus lock)", e)
+                return EXIT_CONFIG
+            held.callback(lock.release)
+            log.info("bus lock %s taken (%s)", lock.path, bus.describe())
+        controller = make_controller(svc.controller, robot, ctrl_cfg, svc.gain_set)
+        remove_stale_segments()
         try:
-            service.start()  # its Zenoh session is open (the port bound) before any drive is touched
-        except (ServiceStartError, OSError) as e:
-            code = getattr(e, "code", None)
-            if code == EXIT_ZENOH:
-                return EXIT_ZENOH  # the service process logged the reason
-            log.error("the service process did not start: %s; no drive was touched", e)
-            return EXIT_INTERNAL if code is None else code
-        service.watch()
-        return _run_with_service(
-            _Setup(robot, ctrl_cfg, bus_cfg, opts, controller, channels, service, listen)
+            prefix, owner = segment_prefix()
+            held.callback(owner.release)
+            channels = LoopChannels(prefix, controller)
+        except OSError as e:
+            log.error(
+                "shared memory: the channels to the service process cannot be made: %s; nothing started", e
+            )
+            return EXIT_CONFIG
+        service = ServiceProcess(
+            {
+                "names": channels.names.as_dict(),
+                "listen": listen,
+                "zenoh_config": str(zenoh_file),
+                "auth_dir": str(auth_dir) if auth_dir is not None else "",
+                "controller": controller.name,
+                "has_pfc": hasattr(controller, "design_t_ref"),
+                "log_level": logging.getLogger().getEffectiveLevel(),
+            },
+            restart_tries=svc.service_restart_tries,
+            restart_backoff=svc.service_restart_backoff,
         )
-    finally:
-        service.close()
-        channels.close()
+        try:
+            try:
+                service.start()  # its Zenoh session is open (the port bound) before any drive is touched
+            except (ServiceStartError, OSError) as e:
+                code = getattr(e, "code", None)
+                if code == EXIT_ZENOH:
+                    return EXIT_ZENOH  # the service process logged the reason
+                log.error("the service process did not start: %s; no drive was touched", e)
+                return EXIT_INTERNAL if code is None else code
+            service.watch()
+            return _run_with_service(
+                _Setup(robot, ctrl_cfg, bus_cfg, opts, controller, channels, service, listen)
+            )
+        finally:
+            service.close()
+            channels.close()
 
 
 @dataclass(frozen=True)
@@ -269,6 +341,18 @@ def _run_with_service(setup: _Setup) -> int:
             sim.close()
         return EXIT_BUS
     try:
+        shared = _shared_bus(bus_cfg, opts)
+        if shared is not None:
+            heard = listen_for_master(bus, bus_cfg)
+            if heard:
+                log.error(
+                    "bus: %s has another master: heard %s within %g s before bring-up; one master per "
+                    "bus: stop the other one first; no frame was sent",
+                    shared.describe(),
+                    heard,
+                    LISTEN_WINDOW,
+                )
+                return EXIT_BUS_TAKEN
         return _run_on_bus(setup, bus, sim)
     finally:
         bus.shutdown()
@@ -338,9 +422,14 @@ def _run_on_bus(setup: _Setup, bus: can.BusABC, sim: _Sim | None) -> int:
         t_end = time.monotonic() + opts.seconds if opts.seconds else None
         loop.start(q0)
         last_mode = None
+        lost_seen = ""  #: the command path's state as last handed to the supervisor
         while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
             loop.step()
             channels.after_cycle(loop)
+            lost = service.lost  # the service monitor's verdict (a str: one atomic read)
+            if lost != lost_seen:
+                lost_seen = lost
+                sup.set_command_path_lost(lost)  # a fault cause while not "" (the monitor logs it)
             k = loop.stats.cycles
             if wd_every and k % wd_every == 0:  # the loop completes cycles: alive, in fault too
                 notifier.notify(WATCHDOG=1)

@@ -3,9 +3,10 @@
 On a fault the loop hands a *copy* of its ring (:meth:`hpfc_hil.rt_loop.FaultRing.snapshot`)
 to :class:`FaultDumpWriter` and goes on; a writer thread saves it as
 ``fault-<UTC time>-cycle<N>.npz`` (unique across restarts: the time has microseconds and
-the cycle is the loop's), then deletes the oldest dumps beyond ``keep``. A write that
-fails (a full disk, a directory that went away) is logged and counted, never raised into
-the loop. :func:`check_writable` is what the daemon runs before it touches the bus.
+the cycle is the loop's), then deletes the oldest dumps beyond ``keep``. Each dump is
+written to ``<name>.tmp.npz`` and renamed when complete; a write that fails (a full disk,
+a directory that went away) removes that file, and is logged and counted, never raised
+into the loop. :func:`check_writable` is what the daemon runs before it touches the bus.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from hpfc_hil.service.sched_other import become_sched_other
 log = logging.getLogger(__name__)
 
 PATTERN = "fault-*-cycle*.npz"
+TMP_SUFFIX = ".tmp.npz"  #: the file a dump is written to before it takes its name
 
 
 class FaultDirError(RuntimeError):
@@ -85,17 +87,30 @@ class FaultDumpWriter:
     def _write(self, snap: Snapshot) -> None:
         path = self.path_for(snap)
         try:
-            self.directory.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(".tmp.npz")
-            np.savez(tmp, reason=np.array(snap.reason), **snap.arrays)
-            tmp.replace(path)  # a reader never sees half a file
-        except OSError as e:
+            self._save(snap, path)
+        except Exception as e:  # OSError (a full disk, a directory gone) or numpy's own
             self.failed += 1
-            log.error("fault dump of cycle %d not written to %s: %s", snap.cycle, path, e.strerror or e)
+            reason = (e.strerror or e) if isinstance(e, OSError) else f"{type(e).__name__}: {e}"
+            log.error("fault dump of cycle %d not written to %s: %s", snap.cycle, path, reason)
             return
         self.files.append(path)
         log.error("last %d cycles written to %s", len(snap.arrays["cycle"]), path)
         self._prune()
+
+    def _save(self, snap: Snapshot, path: Path) -> None:
+        """Write ``path`` through a temporary file beside it (a reader never sees half a
+        file), which is removed whatever fails."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(TMP_SUFFIX)
+        try:
+            np.savez(tmp, reason=np.array(snap.reason), **snap.arrays)
+            tmp.replace(path)
+        except BaseException:
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError as e:
+                log.warning("partial fault dump %s not removed: %s", tmp, e.strerror or e)
+            raise
 
     def _prune(self) -> None:
         dumps = sorted(self.directory.glob(PATTERN))  # the UTC stamp sorts by time

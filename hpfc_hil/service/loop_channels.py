@@ -9,11 +9,13 @@ At every cycle boundary (:meth:`LoopChannels.boundary`, called by
 :meth:`hpfc_hil.rt_loop.ControlLoop.step` before the supervisor's ``begin_cycle``):
 
 1. the stop word: a stop the service asked for since the last boundary goes to the
-   supervisor first, ahead of anything queued;
+   supervisor first, ahead of anything queued (and latches there until ``resume``);
 2. a PFC design finished by the designer thread (``tref``) is handed to the loop, which
    swaps it in this cycle, and its verdict is posted;
 3. the requests waiting in the mailbox (at most four a cycle, never more than there is
-   room to answer): each is checked for its number of values and handed to the
+   room to answer), then the stop word once more: a request sent before any stop the
+   loop has seen is answered "cancelled" (whichever queue of the service it waited in);
+   each other is checked for its number of values and handed to the
    supervisor, whose verdict goes back with the cycle count; ``tref`` goes to the
    designer thread (a design takes 2–6 ms: never inside a cycle); a ``fault_reset`` that
    needs the bus brought up again is left for the daemon to run between two cycles
@@ -29,14 +31,9 @@ The loop process trusts nothing the service sends: the values are checked here a
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
-import re
 import threading
-import time
 from dataclasses import dataclass
-from pathlib import Path
 
 from hpfc_hil.service.commands import t_ref_of
 from hpfc_hil.service.recovery import needs_bus_recovery
@@ -58,6 +55,7 @@ VALUE_COUNTS = {
     "force_off": 0,
     "fault_reset": 0,
     "tref": 3,
+    "resume": 0,
 }
 TELEMETRY_CAPACITY = 16384  #: samples the ring holds: 16 s at 1 kHz for a slow service
 
@@ -87,44 +85,6 @@ class ChannelNames:
     @classmethod
     def from_dict(cls, d: dict[str, str]) -> ChannelNames:
         return cls(d["telemetry"], d["status"], MailboxNames(d["requests"], d["verdicts"], d["control"]))
-
-
-_SEGMENT = re.compile(r"^hpfc-(\d+)-\d+-(telemetry|status|req|verdict|control)$")
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's process
-        return True
-    return True
-
-
-def remove_stale_segments(directory: Path = Path("/dev/shm")) -> list[str]:
-    """Remove the segments of loop processes that no longer exist (killed with SIGKILL,
-    their resource tracker with them); their names carry the pid. Returns the names."""
-    removed = []
-    try:
-        entries = list(directory.iterdir())
-    except OSError:
-        return removed
-    for path in entries:
-        m = _SEGMENT.match(path.name)
-        if m is None or _alive(int(m.group(1))):
-            continue
-        with contextlib.suppress(OSError):
-            path.unlink()
-            removed.append(path.name)
-    if removed:
-        log.info("removed %d shared-memory segments of ended loop processes: %s", len(removed), removed[:5])
-    return removed
-
-
-def segment_prefix() -> str:
-    """A prefix no other live loop process uses: this pid and a clock reading."""
-    return f"hpfc-{os.getpid()}-{time.monotonic_ns() % 10**9}"
 
 
 class _Designer:
@@ -224,10 +184,17 @@ class LoopChannels:
                 loop.pending_pfc = designs  # swapped in by this very cycle
             mb.answer(seq, designs is not None, error, loop.stats.cycles)
         if mb.requests.available:
-            for req in mb.take():
-                self._serve(loop, req)
-            if mb.stop_requested():  # a stop sent while they were taken: it clears what they queued
+            taken = mb.take()
+            if mb.stop_requested():  # a stop sent while they were taken: it outranks them
                 loop.supervisor.submit(Request("stop"))
+            for req in taken:
+                if req.stops < mb.stops_seen:
+                    mb.cancelled += 1
+                    mb.answer(
+                        req.seq, False, f"{req.kind}: cancelled by a stop sent after it", loop.stats.cycles
+                    )
+                else:
+                    self._serve(loop, req)
 
     def _serve(self, loop, req: WireRequest) -> None:
         mb, k = self.mailbox, loop.stats.cycles
@@ -235,7 +202,9 @@ class LoopChannels:
         if want is None or len(req.values) != want:
             mb.answer(req.seq, False, f"request {req.seq}: {req.kind} with {len(req.values)} values", k)
         elif req.kind == "tref":
-            if self._designer.busy:
+            if loop.supervisor.stop_latched:
+                mb.answer(req.seq, False, "tref: stopped: send resume first", k)
+            elif self._designer.busy:
                 mb.answer(req.seq, False, "tref: the previous tref is still being designed; try again", k)
             else:
                 self._designer.submit(req.seq, req.values, mb.stops_seen)

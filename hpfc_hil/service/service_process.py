@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from hpfc_hil.exit_codes import EXIT_CONFIG, EXIT_LOOP_GONE, EXIT_OK, EXIT_ZENOH
-from hpfc_hil.service import access, commands
+from hpfc_hil.service import access, commands, endpoints
 from hpfc_hil.service.loop_channels import ChannelNames
 from hpfc_hil.service.shm_mailbox import MailboxClient
 from hpfc_hil.service.shm_ring import ShmLayoutError, ShmRing
@@ -104,10 +104,17 @@ class MailboxTarget:
             st["error"] = self.loop_gone
         return st
 
-    def handle(self, name: str, payload: bytes | str | None) -> dict[str, Any]:
-        return commands.guarded(name, lambda: self._handle(name, payload))
+    def stop_count(self) -> int:
+        """The stops this service has sent (the control word's count): taken when a
+        command arrives, so that a stop sent after it cancels it wherever it waits."""
+        return self.mailbox.stops_sent
 
-    def _handle(self, name: str, payload: bytes | str | None) -> dict[str, Any]:
+    def handle(self, name: str, payload: bytes | str | None, stops: int | None = None) -> dict[str, Any]:
+        if stops is not None and stops < self.mailbox.stops_sent and name not in ("stop", "status"):
+            return commands.cancelled(name)
+        return commands.guarded(name, lambda: self._handle(name, payload, stops))
+
+    def _handle(self, name: str, payload: bytes | str | None, stops: int | None) -> dict[str, Any]:
         try:
             d = commands.parse(name, payload)
             if name == "status":
@@ -125,7 +132,7 @@ class MailboxTarget:
             return self._stop()
         timeout = RECOVERY_TIMEOUT if kind == "fault_reset" else VERDICT_TIMEOUT + GRACE
         with self._request_lock:
-            return self._request(name, kind, values, timeout)
+            return self._request(name, kind, values, timeout, stops)
 
     def _stop(self) -> dict[str, Any]:
         """The control word, then a short bounded wait for the loop to report the stop seen
@@ -151,9 +158,13 @@ class MailboxTarget:
                 }
             time.sleep(0.0005)
 
-    def _request(self, name: str, kind: str, values: tuple[float, ...], timeout: float) -> dict[str, Any]:
+    def _request(
+        self, name: str, kind: str, values: tuple[float, ...], timeout: float, stops: int | None
+    ) -> dict[str, Any]:
         mb = self.mailbox
-        seq = mb.submit(kind, values, timeout=VERDICT_TIMEOUT)
+        if stops is not None and stops < mb.stops_sent:  # a stop overtook it while it waited for the lock
+            return commands.cancelled(name)
+        seq = mb.submit(kind, values, timeout=VERDICT_TIMEOUT, stops=stops)
         if seq is None:
             return _err(f"{name}: the loop has {mb.requests.capacity} requests waiting; try again")
         deadline = time.monotonic() + timeout
@@ -211,7 +222,12 @@ def serve(spec: dict[str, Any], ready) -> int:
     """Steps 1–5 of the module docstring; ``ready()`` is called once the session is open."""
     import zenoh  # noqa: PLC0415
 
-    from hpfc_hil.service.zenoh_io import CommandServer, error_text, session_config  # noqa: PLC0415
+    from hpfc_hil.service.zenoh_io import (  # noqa: PLC0415
+        RX_MAX_MESSAGE,
+        CommandServer,
+        error_text,
+        session_config,
+    )
 
     try:
         names = ChannelNames.from_dict(spec["names"])
@@ -234,6 +250,7 @@ def serve(spec: dict[str, Any], ready) -> int:
     roles = None
     try:
         cfg = session_config(listen=listen, path=spec.get("zenoh_config"))
+        cfg.insert_json5("transport/link/rx/max_message_size", str(RX_MAX_MESSAGE))
         if spec.get("auth_dir"):
             roles = access.load_roles(Path(spec["auth_dir"]))
             access.apply_server(cfg, Path(spec["auth_dir"]), roles)
@@ -243,12 +260,22 @@ def serve(spec: dict[str, Any], ready) -> int:
     except Exception as e:  # zenoh.ZError: the file is not a Zenoh config
         log.error("zenoh: the config is refused: %s; no drive was touched", error_text(e))
         return EXIT_ZENOH
+    umask = os.umask(endpoints.session_umask(listen))  # the socket is never born wider than 0660/0600
     try:
         session = zenoh.open(cfg)
     except Exception as e:  # zenoh.ZError: port taken, endpoint refused, bad config file
         log.error(
             "zenoh: the session cannot open on %s: %s; no drive was touched", ", ".join(listen), error_text(e)
         )
+        return EXIT_ZENOH
+    finally:
+        os.umask(umask)
+    try:
+        for endpoint in listen:
+            endpoints.restrict_socket(endpoint)  # 0660 in a directory its group may enter, else 0600
+    except endpoints.EndpointError as e:
+        log.error("zenoh: %s; no drive was touched", e)
+        session.close()
         return EXIT_ZENOH
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):

@@ -8,12 +8,23 @@ start it again when it dies, stop it at the end.
   session cannot open), so the daemon fails before bring-up.
 * :meth:`ServiceProcess.watch` starts a monitor thread — made before the loop thread asks
   for SCHED_FIFO, so it and what it starts run at SCHED_OTHER — that waits for the
-  process and, if it ended while the daemon runs, logs it and starts a new one (1 s, then
-  up to 10 s between attempts). The loop does not notice: it keeps its mode, its
-  segments and its cycle count; the new process attaches to the same segments.
-* :meth:`ServiceProcess.close`: SIGTERM, then SIGKILL after ``timeout``. A service
-  process that exits 0 was asked to stop (SIGTERM; systemd sends it to the whole unit
-  when it stops the daemon) and is not started again.
+  process and, whenever it ends while the daemon is not closing — for any reason: a
+  crash, SIGKILL, or a SIGTERM sent to it alone (exit 0) — logs it and starts a new one,
+  after ``restart_backoff`` seconds, doubled after each failed start up to
+  :data:`MAX_BACKOFF`. The loop keeps its mode, its segments and its cycle count; the new
+  process attaches to the same segments.
+* After ``restart_tries`` failures in a row, :attr:`ServiceProcess.lost` says why
+  (``""`` while the command path is up; a ``str``, read by the loop thread between
+  cycles, which makes it a fault cause: the loop goes to a stop by itself). A failure is
+  a start that did not get ready, or a process that ended within :data:`STABLE_AFTER` of
+  its start (a crash loop: each one gets ready, then dies). The monitor logs "command
+  path lost: …" once, keeps trying every :data:`MAX_BACKOFF` seconds at most, and clears
+  :attr:`~ServiceProcess.lost` once a service process has run for :data:`STABLE_AFTER`.
+* Only the daemon's shutdown ends the service process: :meth:`ServiceProcess.begin_close`
+  (the loop's SIGTERM handler: systemd sends SIGTERM to the whole unit, so the service
+  process may be ending already) stops the restarts; :meth:`ServiceProcess.close` also
+  SIGTERMs, then SIGKILLs after ``timeout``, whichever process was started last — a
+  restart that raced with the shutdown leaves nothing behind.
 
 The service process gets neither ``NOTIFY_SOCKET`` nor the watchdog variables: only the
 loop's process speaks to systemd.
@@ -25,6 +36,7 @@ import json
 import logging
 import os
 import selectors
+import signal
 import subprocess
 import sys
 import threading
@@ -45,13 +57,42 @@ class ServiceStartError(RuntimeError):
 _NO_INHERIT = ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID", "LISTEN_FDS", "LISTEN_PID")
 
 
+MAX_BACKOFF = 10.0  #: the longest wait between two starts of the service process [s]
+#: a service process that ran this long was a good start; one that ended sooner is
+#: counted as a failure, as a start that never got ready is [s]
+STABLE_AFTER = 5.0
+
+
+def _how(code: int | None) -> str:
+    """How a process ended, from its exit status: ``(exit code -9) by SIGKILL``."""
+    if code is None:
+        return "(exit code unknown)"
+    if code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        return f"(exit code {code}) by {name}"
+    return f"(exit code {code})"
+
+
 class ServiceProcess:
-    def __init__(self, spec: dict[str, Any], ready_timeout: float = 60.0):
+    def __init__(
+        self,
+        spec: dict[str, Any],
+        ready_timeout: float = 60.0,
+        restart_tries: int = 5,
+        restart_backoff: float = 1.0,
+    ):
         self.spec = dict(spec, loop_pid=os.getpid())
         self.ready_timeout = ready_timeout
+        self.restart_tries = restart_tries  #: failed starts in a row before the path is lost
+        self.restart_backoff = restart_backoff  #: first wait before a restart [s]
         self.proc: subprocess.Popen | None = None
         self.generation = 0  #: how many times it was started
         self.restarts = 0
+        #: why the command path is down after ``restart_tries`` failed starts ("" while up)
+        self.lost = ""
         self._closing = threading.Event()
         self._lock = threading.Lock()  # start() and close() on different threads
         self._monitor: threading.Thread | None = None
@@ -114,33 +155,76 @@ class ServiceProcess:
 
     def _watch(self) -> None:
         become_sched_other()  # and so what it starts
-        backoff = 1.0
+        early = 0  #: service processes in a row that ended within STABLE_AFTER of their start
         while not self._closing.is_set():
             proc = self.proc
             if proc is None:
                 return
-            code = proc.wait()
+            try:
+                code = proc.wait(timeout=STABLE_AFTER)
+                early += 1
+            except subprocess.TimeoutExpired:  # a good start: the command path is up
+                early = 0
+                self._back(proc)
+                code = proc.wait()
             if self._closing.is_set():
                 return
-            if code == 0:  # it was asked to stop (SIGTERM: systemd stops the whole unit)
-                log.info("service process %d stopped (exit code 0); not started again", proc.pid)
-                return
             log.error(
-                "service process %d ended (exit code %s): commands and telemetry are down; "
-                "the loop keeps its mode; starting a new one in %g s",
+                "service process %d ended %s while the daemon runs: commands and telemetry are "
+                "down; the loop keeps its mode; starting a new one in %g s",
                 proc.pid,
-                code,
-                backoff,
+                _how(code),
+                self.restart_backoff,
             )
-            while not self._closing.wait(backoff):
-                try:
-                    self.start()
-                    self.restarts += 1
-                    backoff = 1.0
-                    break
-                except (ServiceStartError, OSError) as e:
-                    backoff = min(10.0, backoff * 2)
-                    log.error("service process not started again: %s; next try in %g s", e, backoff)
+            self._restart(early)
+
+    def _back(self, proc: subprocess.Popen) -> None:
+        if self.lost:
+            log.warning(
+                "command path back: service process %d has run for %g s; the fault may be reset",
+                proc.pid,
+                STABLE_AFTER,
+            )
+            self.lost = ""
+
+    def _lose(self, failed: int, last: str) -> None:
+        if self.lost:
+            return
+        self.lost = f"the service process could not be started again ({failed} tries in a row; last: {last})"
+        log.error(
+            "command path lost: %s; the loop goes to a stop by itself (its fault reaction); still "
+            "trying, every %g s at most",
+            self.lost,
+            MAX_BACKOFF,
+        )
+
+    def _restart(self, early: int) -> None:
+        """Start a new service process, with back-off, until one starts or the daemon
+        closes; :attr:`lost` after :attr:`restart_tries` failures in a row (``early``: the
+        processes in a row that ended within :data:`STABLE_AFTER` of their start, each
+        counted as a failure). A start that gets ready does not clear :attr:`lost`: the
+        monitor does once the process has run for :data:`STABLE_AFTER`."""
+        failed = early
+        backoff = min(MAX_BACKOFF, self.restart_backoff * 2 ** max(0, min(early - 1, 8)))
+        if failed >= self.restart_tries:
+            self._lose(failed, f"each one ended within {STABLE_AFTER:g} s of its start")
+        while not self._closing.wait(backoff):
+            try:
+                self.start()
+            except (ServiceStartError, OSError) as e:
+                failed += 1
+                backoff = min(MAX_BACKOFF, backoff * 2)
+                if self._closing.is_set():
+                    return
+                if failed >= self.restart_tries:
+                    self._lose(failed, str(e))
+                else:
+                    log.error(
+                        "service process not started again (try %d): %s; next try in %g s", failed, e, backoff
+                    )
+                continue
+            self.restarts += 1
+            return
 
     @staticmethod
     def _kill(proc: subprocess.Popen, timeout: float = 3.0) -> None:
@@ -153,10 +237,14 @@ class ServiceProcess:
                 proc.wait(timeout=timeout)
 
     def begin_close(self) -> None:
-        """No more restarts from now on (the daemon is stopping)."""
+        """No more restarts from now on (the daemon is stopping). Safe in a signal handler."""
         self._closing.set()
 
     def close(self, timeout: float = 3.0) -> None:
+        """End the service process: no more restarts, then SIGTERM (SIGKILL after
+        ``timeout``) to the one started last. A start() racing with this either sees
+        the daemon closing before it makes a process, or has made it (under the same
+        lock) and it is the one killed here."""
         self._closing.set()
         with self._lock:  # a start() under way has finished making its process
             proc = self.proc

@@ -24,6 +24,11 @@ never waits behind anything.
   the requests still waiting that were submitted before it are answered "cancelled" and
   never reach the supervisor (as the supervisor's own stop clears its queue), so nothing
   queued before a stop moves the arm after it.
+* Stops a request was sent after: each request carries the stop count the service had
+  when the client's command *arrived* (in Zenoh's callback, before any queue of the
+  service), so a request that waited in the service's own queues while a stop overtook
+  it is cancelled by the loop too, whenever it reaches the ring: the loop cancels every
+  request whose count is below the stops it has seen.
 * Deadlines: each request carries a CLOCK_MONOTONIC deadline (the service's wait for
   its verdict); a request the loop takes after it is answered "expired" and not applied,
   so a client told "no verdict in time" can rely on nothing having happened.
@@ -42,9 +47,10 @@ from dataclasses import dataclass
 from hpfc_hil.service.shm_ring import ShmBlock, ShmRing
 
 #: request kinds on the wire (index = code); "stop" travels as the control word, not here
-KINDS = ("position", "joint", "workspace", "force_on", "force_off", "fault_reset", "tref")
+KINDS = ("position", "joint", "workspace", "force_on", "force_off", "fault_reset", "tref", "resume")
 MAX_VALUES = 6
-REQUEST = struct.Struct("<QQBB6x6d")  # seq, deadline [ns, CLOCK_MONOTONIC], kind code, count, values
+#: seq, deadline [ns, CLOCK_MONOTONIC], stops sent when the command arrived, kind code, count, values
+REQUEST = struct.Struct("<QQQBB6x6d")
 MESSAGE_BYTES = 1024  #: the longest verdict (a recovery that failed, naming four causes) is ~400
 VERDICT = struct.Struct(f"<QBxH4xQ{MESSAGE_BYTES}s")  # seq, ok, message length, cycle, message
 CONTROL = struct.Struct("<QQ")  # stops requested (a counter), requests written before the last
@@ -57,6 +63,7 @@ class WireRequest:
     kind: str
     values: tuple[float, ...]
     deadline_ns: int = 0  #: CLOCK_MONOTONIC; 0: none
+    stops: int = 0  #: the stops the service had sent when the command arrived
 
 
 @dataclass(frozen=True)
@@ -135,11 +142,11 @@ class MailboxServer:
             raw = self.requests.pop()
             if raw is None:
                 break
-            seq, deadline, code, n, *values = REQUEST.unpack(raw)
+            seq, deadline, stops, code, n, *values = REQUEST.unpack(raw)
             if code >= len(KINDS) or n > MAX_VALUES:
                 self.answer(seq, False, f"request {seq}: kind code {code}, {n} values; not a request")
                 continue
-            if at < self._cancel_below:
+            if at < self._cancel_below or stops < self._stops_seen:
                 self.cancelled += 1
                 self.answer(seq, False, f"{KINDS[code]}: cancelled by a stop sent after it")
                 continue
@@ -147,7 +154,7 @@ class MailboxServer:
                 self.expired += 1
                 self.answer(seq, False, f"{KINDS[code]}: expired before the loop could take it; not applied")
                 continue
-            out.append(WireRequest(seq, KINDS[code], tuple(values[:n]), deadline))
+            out.append(WireRequest(seq, KINDS[code], tuple(values[:n]), deadline, stops))
         return out
 
     def answer(self, seq: int, ok: bool, message: str = "", cycle: int = 0) -> bool:
@@ -197,9 +204,17 @@ class MailboxClient:
         finally:
             now.close()
 
-    def submit(self, kind: str, values: tuple[float, ...] = (), timeout: float | None = None) -> int | None:
+    def submit(
+        self,
+        kind: str,
+        values: tuple[float, ...] = (),
+        timeout: float | None = None,
+        stops: int | None = None,
+    ) -> int | None:
         """The request's sequence number, or None if the mailbox is full (try again).
-        ``timeout`` [s]: the loop refuses the request ("expired") if it takes it later."""
+        ``timeout`` [s]: the loop refuses the request ("expired") if it takes it later.
+        ``stops``: :attr:`stops_sent` when the command arrived (default: now); the loop
+        cancels the request if it has seen more stops than that."""
         if kind not in KINDS:
             raise ValueError(f"kind = {kind!r}; accepted: {', '.join(KINDS)}")
         if len(values) > MAX_VALUES:
@@ -207,7 +222,9 @@ class MailboxClient:
         seq = self._seq + 1
         padded = (*values, *(0.0,) * (MAX_VALUES - len(values)))
         deadline = time.monotonic_ns() + round(timeout * 1e9) if timeout is not None else 0
-        if not self.requests.push_packed(REQUEST, seq, deadline, KINDS.index(kind), len(values), *padded):
+        sent = self.stops_sent if stops is None else stops
+        code = KINDS.index(kind)
+        if not self.requests.push_packed(REQUEST, seq, deadline, sent, code, len(values), *padded):
             return None
         self._seq = seq
         return seq

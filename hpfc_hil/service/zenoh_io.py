@@ -32,11 +32,24 @@ CMD_PREFIX = "hpfc/cmd"
 TELEMETRY_KEY = "hpfc/telemetry"
 STATUS_KEY = "hpfc/status"
 AUDIT_KEY = "hpfc/audit"  #: accepted commands, JSON {command, from, cycle}: the dashboard's text log
+#: the largest message the daemon's session takes off a link [bytes] (Zenoh's
+#: ``transport/link/rx/max_message_size``, default 1 GiB): a bigger one is dropped by
+#: Zenoh before it is put together, so a hostile payload never costs the daemon its size
+RX_MAX_MESSAGE = 65536
 
 
 def error_text(e: Exception) -> str:
     """Zenoh's error text on one line, without the Rust source locations it appends."""
     return re.sub(r"\s+at \S+\.rs:\d+\.?", "", " ".join(str(e).split())).strip() or type(e).__name__
+
+
+#: the largest payload a command is read from [bytes] (:data:`hpfc_hil.service.commands.MAX_PAYLOAD`,
+#: which tests keep equal: this module is the clients' too and imports no server code)
+MAX_PAYLOAD = 4096
+
+
+def _err(msg: str) -> dict:
+    return {"ok": False, "error": msg}
 
 
 class NoDaemonError(RuntimeError):
@@ -58,13 +71,19 @@ def session_config(
 
 
 class CommandServer:
-    """``target``: ``handle(name, payload) -> dict`` (never raises) and ``status() -> dict``.
+    """``target``: ``handle(name, payload, stops) -> dict`` (never raises), ``status() ->
+    dict`` and ``stop_count() -> int`` (the stops it has sent).
 
     Zenoh runs the callbacks of one client connection one at a time, so a request that
     waits for its verdict (up to seconds: a bus recovery) would hold every later query
     of that client behind it — a ``stop`` too. So only ``stop`` and ``status`` are
     answered in Zenoh's callback; every other command goes to a worker thread, in order,
-    and is answered from there (at most :data:`PENDING` waiting: beyond, "busy")."""
+    and is answered from there (at most :data:`PENDING` waiting: beyond, "busy").
+
+    A stop outranks everything in flight: each command takes the target's stop count when
+    its query arrives (in Zenoh's callback, before any queue here); the worker answers
+    "cancelled" to one a stop has overtaken, and hands the count on, so that the loop
+    cancels it too if the stop overtakes it further down (the ring, the boundary)."""
 
     IMMEDIATE = frozenset({"stop", "status"})
     PENDING = 64
@@ -79,9 +98,15 @@ class CommandServer:
         self._queryables = [
             session.declare_queryable(k, self._on_query) for k in (keys or [f"{CMD_PREFIX}/*"])
         ]
-        self._status_pub = session.declare_publisher(STATUS_KEY)
-        self._telemetry_pub = session.declare_publisher(TELEMETRY_KEY)
-        self._audit_pub = session.declare_publisher(AUDIT_KEY)
+        # below the replies' priority (a query's: DATA), and dropped rather than waited for:
+        # a client slow to read its 1 kHz telemetry fills its link's queue, and a reply
+        # queued behind it would block query.reply() — in the worker, or in the one callback
+        # thread that answers stop and status for every client — until Zenoh closes the
+        # link after 5 s (tools/stop_flood_stress.py --telemetry-cost reproduces it)
+        low = {"priority": zenoh.Priority.DATA_LOW, "congestion_control": zenoh.CongestionControl.DROP}
+        self._status_pub = session.declare_publisher(STATUS_KEY, **low)
+        self._telemetry_pub = session.declare_publisher(TELEMETRY_KEY, **low)
+        self._audit_pub = session.declare_publisher(AUDIT_KEY, **low)
         self._stop = threading.Event()
         self._status_thread = threading.Thread(target=self._status_loop, name="status", daemon=True)
         self._worker = threading.Thread(target=self._work_loop, name="commands", daemon=True)
@@ -89,7 +114,14 @@ class CommandServer:
     def _on_query(self, query: zenoh.Query) -> None:
         """Every query gets one reply; nothing raised here reaches Zenoh's thread."""
         try:
+            stops = self.target.stop_count()  # before anything else: what this command came after
             name, _user = parse_key(str(query.key_expr))
+            size = len(query.payload) if query.payload is not None else 0
+            if size > MAX_PAYLOAD:  # refused before it is copied out of Zenoh's buffer
+                reply = _err(f"{name}: the payload is {size} bytes; accepted: at most {MAX_PAYLOAD}")
+                self._audit(query, name, reply)
+                self._reply(query, reply)
+                return
             payload = query.payload.to_bytes() if query.payload is not None else None
         except Exception as e:  # reading the query failed
             log.exception("query on %s", query.key_expr)
@@ -98,12 +130,12 @@ class CommandServer:
             )
             return
         if name in self.IMMEDIATE:
-            reply = self.target.handle(name, payload)
+            reply = self.target.handle(name, payload, stops)
             self._audit(query, name, reply)
             self._reply(query, reply)
             return
         try:
-            self._work.put_nowait((query, name, payload))
+            self._work.put_nowait((query, name, payload, stops))
         except queue.Full:
             self._reply(
                 query, {"ok": False, "error": f"{name}: {self.PENDING} commands are waiting; try again"}
@@ -112,11 +144,14 @@ class CommandServer:
     def _work_loop(self) -> None:
         while not self._stop.is_set():
             try:
-                query, name, payload = self._work.get(timeout=0.2)
+                query, name, payload, stops = self._work.get(timeout=0.2)
             except queue.Empty:
                 continue
             try:
-                reply = self.target.handle(name, payload)
+                if self.target.stop_count() > stops:  # a stop overtook it in this queue
+                    reply = _err(f"{name}: cancelled by a stop sent after it")
+                else:
+                    reply = self.target.handle(name, payload, stops)
                 self._audit(query, name, reply)
                 self._reply(query, reply, final=True)
             except Exception:  # a bug of ours: the worker must go on serving
