@@ -38,6 +38,11 @@ def socket_endpoint(tmp_path: Path) -> str:
     return f"{UNIX_PREFIX}{runtime_dir(tmp_path) / SOCKET_NAME}"
 
 
+def runtime_dir_env(runtime: Path) -> dict[str, str]:
+    """This process's environment with ``HPFC_RUNTIME_DIR`` at ``runtime``."""
+    return {**os.environ, "HPFC_RUNTIME_DIR": str(runtime)}
+
+
 def runtime_env(tmp_path: Path, env: dict[str, str] | None = None) -> dict[str, str]:
     """``env`` (default: this process's) with ``HPFC_RUNTIME_DIR`` at :func:`runtime_dir`."""
     return {**(os.environ if env is None else env), "HPFC_RUNTIME_DIR": str(runtime_dir(tmp_path))}

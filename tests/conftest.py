@@ -3,6 +3,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import tempfile
 from pathlib import Path
 
 import processes
@@ -94,3 +95,19 @@ def pytest_runtest_makereport(item, call):
     if any(k in reason for k in CI_REQUIRED):
         rep.outcome = "failed"
         rep.longrepr = f"CI=true: this test must run in CI but would skip: {reason}"
+
+
+@pytest.fixture
+def runtime_dirs():
+    """``runtime_dirs(tag)``: a short runtime directory for a daemon (a Unix socket path has
+    at most 107 bytes, so not under pytest's tmp_path), removed after the test."""
+    made: list[Path] = []
+
+    def make(tag: str) -> Path:
+        d = Path(tempfile.mkdtemp(prefix=f"hpfc-{tag}-", dir="/tmp"))
+        made.append(d)
+        return d
+
+    yield make
+    for d in made:
+        shutil.rmtree(d, ignore_errors=True)

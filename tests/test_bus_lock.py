@@ -28,6 +28,7 @@ from pathlib import Path
 import can
 import pytest
 import zenoh
+from command_channel import runtime_dir_env
 from processes import wait_until
 
 from drivers.bus_config import SDO_RX_BASE, load_bus
@@ -276,25 +277,6 @@ def test_a_quiet_bus_and_the_devices_frames_are_no_master():
 # --- real daemons on the netns udp_multicast bus ----------------------------------------
 
 
-@pytest.fixture
-def runtime_dirs():
-    """Short runtime directories (a Unix socket path has at most 107 bytes), removed after."""
-    made: list[Path] = []
-
-    def make(tag: str) -> Path:
-        d = Path(tempfile.mkdtemp(prefix=f"hpfc-{tag}-", dir="/tmp"))
-        made.append(d)
-        return d
-
-    yield make
-    for d in made:
-        shutil.rmtree(d, ignore_errors=True)
-
-
-def _env(runtime: Path) -> dict[str, str]:
-    return {**os.environ, "HPFC_RUNTIME_DIR": str(runtime)}
-
-
 def _client(runtime: Path):
     return zenoh.open(session_config(connect=[f"unixsock-stream/{runtime}/zenoh.sock"]))
 
@@ -345,7 +327,9 @@ def test_a_second_daemon_on_the_same_bus_exits_9_before_any_frame_and_the_first_
     sim = procs.hpfc("sim", "--interface", "udp_multicast", "--profile", "soft", cwd=tmp_path)
     assert sim.wait_for_line("emulator ready", START), sim.log()
     run_a, run_b = runtime_dirs("a"), runtime_dirs("b")
-    a = procs.hpfc("daemon", "--interface", "udp_multicast", *DAEMON_FLAGS, cwd=tmp_path, env=_env(run_a))
+    a = procs.hpfc(
+        "daemon", "--interface", "udp_multicast", *DAEMON_FLAGS, cwd=tmp_path, env=runtime_dir_env(run_a)
+    )
     client = _client(run_a)
     try:
         wait_until(
@@ -363,7 +347,12 @@ def test_a_second_daemon_on_the_same_bus_exits_9_before_any_frame_and_the_first_
         listener = _Listener()
         try:
             b = procs.hpfc(
-                "daemon", "--interface", "udp_multicast", *DAEMON_FLAGS, cwd=tmp_path, env=_env(run_b)
+                "daemon",
+                "--interface",
+                "udp_multicast",
+                *DAEMON_FLAGS,
+                cwd=tmp_path,
+                env=runtime_dir_env(run_b),
             )
             rc = b.wait(START)
         finally:
@@ -398,7 +387,12 @@ def test_a_daemon_that_hears_another_masters_sync_exits_9_and_sends_nothing(proc
     listener = _Listener()
     try:
         d = procs.hpfc(
-            "daemon", "--interface", "udp_multicast", *DAEMON_FLAGS, cwd=tmp_path, env=_env(runtime_dirs("c"))
+            "daemon",
+            "--interface",
+            "udp_multicast",
+            *DAEMON_FLAGS,
+            cwd=tmp_path,
+            env=runtime_dir_env(runtime_dirs("c")),
         )
         rc = d.wait(START)
     finally:

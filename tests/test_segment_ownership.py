@@ -20,15 +20,14 @@ from __future__ import annotations
 
 import fcntl
 import os
-import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import pytest
 import zenoh
+from command_channel import runtime_dir_env
 from processes import wait_until
 
 from hpfc_hil.service.ownership import SHM_DIR, remove_stale_segments, segment_prefix
@@ -177,25 +176,6 @@ def test_a_leftover_temporary_lock_file_is_removed_when_unlocked_and_old(tmp_pat
 # --- real daemons -------------------------------------------------------------------------
 
 
-@pytest.fixture
-def runtime_dirs():
-    """Short runtime directories (a Unix socket path has at most 107 bytes), removed after."""
-    made: list[Path] = []
-
-    def make(tag: str) -> Path:
-        d = Path(tempfile.mkdtemp(prefix=f"hpfc-{tag}-", dir="/tmp"))
-        made.append(d)
-        return d
-
-    yield make
-    for d in made:
-        shutil.rmtree(d, ignore_errors=True)
-
-
-def _env(runtime: Path) -> dict[str, str]:
-    return {**os.environ, "HPFC_RUNTIME_DIR": str(runtime)}
-
-
 def _status(client) -> dict | None:
     try:
         return command(client, "status", timeout=2.0)
@@ -210,7 +190,9 @@ def _daemon_files(pid: int) -> list[str]:
 
 def _start(procs, cwd: Path, runtime: Path, *prefix: str, args: tuple[str, ...] = ()):
     return procs.spawn(
-        [*prefix, sys.executable, "-m", "hpfc_hil.cli", "daemon", "--sim", *args], cwd=cwd, env=_env(runtime)
+        [*prefix, sys.executable, "-m", "hpfc_hil.cli", "daemon", "--sim", *args],
+        cwd=cwd,
+        env=runtime_dir_env(runtime),
     )
 
 
