@@ -264,7 +264,7 @@ class Supervisor:
             if mode == Mode.FAULT:
                 return f"resume: the supervisor is in fault ({self.fault_reason}); send fault_reset first"
             if self._stop_flag:
-                return "resume: the stop has not reached a cycle boundary yet; try again"
+                return "resume: a stop is being applied at this cycle boundary; try again"
             return ""
         if req.kind in MOTION and self.stop_latched:
             return f"{req.kind}: stopped: send resume first"
@@ -402,8 +402,10 @@ class Supervisor:
         elif req.kind == "force_off":
             self.mode, self.refs = Mode.HOLD, References(RefMode.WORKSPACE, X=self.refs.X)
             self._watch.settled = 0
-        elif req.kind == "stop" and self.mode != Mode.FAULT:  # a fault stays until reset
-            self.mode = Mode.STOPPED
+        elif req.kind == "stop":
+            self.stop_latched = True  # again: a resume applied since it was accepted must not undo it
+            if self.mode != Mode.FAULT:  # a fault stays until reset
+                self.mode = Mode.STOPPED
         elif req.kind == "resume":  # validated: latched, not in fault; nothing moves
             self.stop_latched = False
             self.mode = Mode.IDLE

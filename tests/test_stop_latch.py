@@ -80,7 +80,7 @@ def test_resume_moves_nothing_and_a_new_position_moves_again(sup):
     _cycle(sup)
     assert sup.submit(Request("stop")).ok
     assert sup.submit(Request("resume")) == Verdict(
-        False, "resume: the stop has not reached a cycle boundary yet; try again"
+        False, "resume: a stop is being applied at this cycle boundary; try again"
     )
     _cycle(sup)
     assert sup.submit(Request("resume")).ok

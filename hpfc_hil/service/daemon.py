@@ -343,7 +343,15 @@ def _run_with_service(setup: _Setup) -> int:
     try:
         shared = _shared_bus(bus_cfg, opts)
         if shared is not None:
-            heard = listen_for_master(bus, bus_cfg)
+            try:
+                heard = listen_for_master(bus, bus_cfg)
+            except (OSError, can.CanError) as e:
+                log.error(
+                    "bus: %s cannot be listened to before bring-up: %s; no frame was sent",
+                    shared.describe(),
+                    e,
+                )
+                return EXIT_BUS
             if heard:
                 log.error(
                     "bus: %s has another master: heard %s within %g s before bring-up; one master per "

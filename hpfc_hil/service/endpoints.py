@@ -309,12 +309,16 @@ def _dir_stat(d: Path, what: str, verdict: str) -> os.stat_result | None:
 
 def group_may_enter(d: Path) -> bool:
     """Whether ``d`` is a directory (itself, not a link to one) that lets its group reach
-    what is in it (group search permission)."""
+    what is in it (group search permission), and that group is this process's own (the
+    group a socket made here gets: the unit's ``Group=hpfc-operators`` on /run/hpfc). A
+    runtime directory the daemon makes is 0700; one given by ``$HPFC_RUNTIME_DIR`` that
+    lets this process's group in says that group may command the arm. A directory of
+    another group gives the socket to its owner alone."""
     try:
         st = os.lstat(d)
     except OSError:
         return False
-    return stat.S_ISDIR(st.st_mode) and bool(st.st_mode & stat.S_IXGRP)
+    return stat.S_ISDIR(st.st_mode) and bool(st.st_mode & stat.S_IXGRP) and st.st_gid == os.getegid()
 
 
 def socket_umask(endpoint: str) -> int:

@@ -260,6 +260,12 @@ def serve(spec: dict[str, Any], ready) -> int:
     except Exception as e:  # zenoh.ZError: the file is not a Zenoh config
         log.error("zenoh: the config is refused: %s; no drive was touched", error_text(e))
         return EXIT_ZENOH
+    # every start checks again what the daemon checked at its own: a restart reads the
+    # Zenoh config and auth_dir anew, and an edit since must not open an unchecked endpoint
+    problem = endpoints.exposure_problem(listen, cfg)
+    if problem:
+        log.error("service process: config: zenoh: %s; not started", problem)
+        return EXIT_SPEC
     umask = os.umask(endpoints.session_umask(listen))  # the socket is never born wider than 0660/0600
     try:
         session = zenoh.open(cfg)

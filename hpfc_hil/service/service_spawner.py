@@ -58,6 +58,11 @@ _NO_INHERIT = ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID", "LISTEN_FDS", "
 
 
 MAX_BACKOFF = 10.0  #: the longest wait between two starts of the service process [s]
+#: the command path is lost once no service process has been ready this long [s]
+LOST_AFTER = 15.0
+#: the longest a restarted service process may take to get ready [s] (the first start
+#: waits ``ready_timeout``: the daemon is not running yet)
+RESTART_READY_TIMEOUT = 15.0
 #: a service process that ran this long was a good start; one that ended sooner is
 #: counted as a failure, as a start that never got ready is [s]
 STABLE_AFTER = 5.0
@@ -92,17 +97,33 @@ class ServiceProcess:
         self.generation = 0  #: how many times it was started
         self.restarts = 0
         #: why the command path is down after ``restart_tries`` failed starts ("" while up)
-        self.lost = ""
+        self._lost = ""
+        self._down_since: float | None = None  #: when the last one ended (monotonic), until one starts
         self._closing = threading.Event()
         self._lock = threading.Lock()  # start() and close() on different threads
         self._monitor: threading.Thread | None = None
 
     @property
+    def lost(self) -> str:
+        """Why the command path is down ("" while it is up): after :attr:`restart_tries`
+        failures in a row, or once no service process has been ready for
+        :data:`LOST_AFTER` seconds (back-offs and starts that hang add up). Read by the loop
+        thread between cycles."""
+        if self._lost:
+            return self._lost
+        down = self._down_since
+        if down is not None and time.monotonic() - down > LOST_AFTER:
+            return f"no service process has been ready for more than {LOST_AFTER:g} s"
+        return ""
+
+    @property
     def pid(self) -> int | None:
         return self.proc.pid if self.proc is not None else None
 
-    def start(self) -> ServiceProcess:
-        """Start it and wait for ``ready``; ServiceStartError if it ends or times out first."""
+    def start(self, ready_timeout: float | None = None) -> ServiceProcess:
+        """Start it and wait for ``ready`` (at most ``ready_timeout``, default the
+        instance's); ServiceStartError if it ends or times out first."""
+        wait = self.ready_timeout if ready_timeout is None else ready_timeout
         env = {k: v for k, v in os.environ.items() if k not in _NO_INHERIT}
         with self._lock:
             if self._closing.is_set():
@@ -122,14 +143,14 @@ class ServiceProcess:
         except BrokenPipeError:
             pass
         line = b""
-        deadline = time.monotonic() + self.ready_timeout
+        deadline = time.monotonic() + wait
         with selectors.DefaultSelector() as sel:
             sel.register(proc.stdout, selectors.EVENT_READ)
             while b"\n" not in line:
                 left = deadline - time.monotonic()
                 if left <= 0 or not sel.select(left):
                     self._kill(proc)
-                    msg = f"the service process did not get ready in {self.ready_timeout:g} s"
+                    msg = f"the service process did not get ready in {wait:g} s"
                     raise ServiceStartError(msg, None)
                 chunk = os.read(proc.stdout.fileno(), 64)
                 if not chunk:  # it ended before ready
@@ -169,6 +190,7 @@ class ServiceProcess:
                 code = proc.wait()
             if self._closing.is_set():
                 return
+            self._down_since = time.monotonic()
             log.error(
                 "service process %d ended %s while the daemon runs: commands and telemetry are "
                 "down; the loop keeps its mode; starting a new one in %g s",
@@ -179,22 +201,22 @@ class ServiceProcess:
             self._restart(early)
 
     def _back(self, proc: subprocess.Popen) -> None:
-        if self.lost:
+        if self._lost:
             log.warning(
                 "command path back: service process %d has run for %g s; the fault may be reset",
                 proc.pid,
                 STABLE_AFTER,
             )
-            self.lost = ""
+            self._lost = ""
 
     def _lose(self, failed: int, last: str) -> None:
-        if self.lost:
+        if self._lost:
             return
-        self.lost = f"the service process could not be started again ({failed} tries in a row; last: {last})"
+        self._lost = f"the service process could not be started again ({failed} tries in a row; last: {last})"
         log.error(
             "command path lost: %s; the loop goes to a stop by itself (its fault reaction); still "
             "trying, every %g s at most",
-            self.lost,
+            self._lost,
             MAX_BACKOFF,
         )
 
@@ -210,7 +232,7 @@ class ServiceProcess:
             self._lose(failed, f"each one ended within {STABLE_AFTER:g} s of its start")
         while not self._closing.wait(backoff):
             try:
-                self.start()
+                self.start(ready_timeout=min(self.ready_timeout, RESTART_READY_TIMEOUT))
             except (ServiceStartError, OSError) as e:
                 failed += 1
                 backoff = min(MAX_BACKOFF, backoff * 2)
@@ -224,6 +246,7 @@ class ServiceProcess:
                     )
                 continue
             self.restarts += 1
+            self._down_since = None
             return
 
     @staticmethod
