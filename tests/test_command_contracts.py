@@ -504,6 +504,7 @@ def _status_loop(**extra):
         causes=("drive 2 in fault", "TPDO missing 3 cycles"),
         reaction="quick stop",
         recovering=True,
+        stop_latched=True,
         queued=4,
         dropped=5,
     )
@@ -521,6 +522,7 @@ BASE_STATUS = {
     "causes": ["drive 2 in fault", "TPDO missing 3 cycles"],
     "reaction": "quick stop",
     "recovering": True,
+    "stop_latched": True,
     "cycles": 1000,
     "overruns": 25,
     "deadline_met_last_100": 97,
@@ -588,6 +590,7 @@ def test_status_of_the_running_loop(robot, ctrl_cfg):
         "causes": [],
         "reaction": "",
         "recovering": False,
+        "stop_latched": False,
         "cycles": 50,
         "overruns": 0,
         "deadline_met_last_100": 100,

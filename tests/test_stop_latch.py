@@ -239,8 +239,10 @@ def _resume_then_move(client) -> None:
 
     r = command(client, "position", timeout=10)
     assert r == {"ok": False, "error": f"position: {STOPPED}"}, r
+    assert _status(client)["stop_latched"] is True
     assert command(client, "resume", timeout=10)["ok"]
     wait_until(lambda: _mode(client) == "idle", 30, what="idle after resume")
+    assert _status(client)["stop_latched"] is False
     assert command(client, "position", timeout=10)["ok"]
     wait_until(lambda: _mode(client) == "position", 30, what="position after resume")
 

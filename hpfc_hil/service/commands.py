@@ -220,6 +220,7 @@ def status(loop) -> dict[str, Any]:
         "causes": list(sup.causes),
         "reaction": sup.reaction,
         "recovering": sup.recovering,
+        "stop_latched": sup.stop_latched,
         "cycles": s.cycles,
         "overruns": s.overruns,
         "deadline_met_last_100": s.last100_met,

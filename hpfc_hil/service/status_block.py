@@ -78,7 +78,7 @@ class StatusWriter:
         self.block.write_packed(
             STATUS,
             MODES.index(sup.mode.value),
-            int(sup.recovering),
+            int(sup.recovering) | int(sup.stop_latched) << 1,  # flags: one byte
             s.last100_met,
             s.cycles,
             s.overruns,
@@ -106,7 +106,7 @@ def decode_status(raw: bytes) -> dict[str, Any]:
     to add: ``queued`` is in ``_telemetry_written``, published/dropped are the service's)."""
     (
         mode,
-        recovering,
+        flags,
         last100,
         cycles,
         overruns,
@@ -130,7 +130,8 @@ def decode_status(raw: bytes) -> dict[str, Any]:
         "fault": t.get("fault", ""),
         "causes": t.get("causes", []),
         "reaction": t.get("reaction", ""),
-        "recovering": bool(recovering),
+        "recovering": bool(flags & 1),
+        "stop_latched": bool(flags & 2),
         "cycles": cycles,
         "overruns": overruns,
         "deadline_met_last_100": last100,
