@@ -337,19 +337,20 @@ def test_a_symlink_in_place_of_the_socket_is_refused_by_daemon_and_client(tmp_pa
     assert path.is_symlink()  # not removed: it is not the daemon's to remove
 
 
+def _python(code: str, endpoint: str) -> subprocess.CompletedProcess:
+    """``code`` in a fresh interpreter (its own umask) with ``endpoint`` as argv[1]."""
+    return subprocess.run(
+        [sys.executable, "-c", code, endpoint], capture_output=True, text=True, timeout=60, check=False
+    )
+
+
 def test_a_socket_directory_made_under_umask_000_is_0700(tmp_path):
     code = (
         "import os, sys; os.umask(0); from hpfc_hil.service import endpoints as ep; "
         "ep.prepare_for_daemon(sys.argv[1])"
     )
     d = tmp_path / "rt"
-    r = subprocess.run(
-        [sys.executable, "-c", code, f"unixsock-stream/{d / 'zenoh.sock'}"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    r = _python(code, f"unixsock-stream/{d / 'zenoh.sock'}")
     assert r.returncode == 0, r.stderr
     assert stat.S_IMODE(d.stat().st_mode) == 0o700
 
@@ -401,13 +402,7 @@ print(oct(born), oct(stat.S_IMODE(os.lstat(ep.socket_path(endpoint)).st_mode)))
         d = tmp_path / f"run-{dir_mode:o}"
         d.mkdir()
         d.chmod(dir_mode)
-        r = subprocess.run(
-            [sys.executable, "-c", code, f"unixsock-stream/{d / 'zenoh.sock'}"],
-            capture_output=True,
-            text=True,
-            timeout=60,
-            check=False,
-        )
+        r = _python(code, f"unixsock-stream/{d / 'zenoh.sock'}")
         assert r.returncode == 0, r.stderr
         assert r.stdout.split() == [born, final]
 

@@ -30,7 +30,7 @@ from processes import wait_until
 from hpfc_hil.config import load_controller, load_robot
 from hpfc_hil.demo import q0_reference
 from hpfc_hil.service.shm_mailbox import MailboxClient, MailboxServer, create_mailbox
-from hpfc_hil.supervisor import MOTION, Mode, Request, Supervisor, Verdict
+from hpfc_hil.supervisor import MOTION, CycleInput, Mode, Request, Supervisor, Verdict
 
 START = 90  #: s a daemon may take to load PyBullet and bring the bus up on a loaded machine
 STOPPED = "stopped: send resume first"
@@ -43,8 +43,6 @@ def sup() -> Supervisor:
 
 
 def _cycle(s: Supervisor, n: int = 1) -> tuple[float, float, float]:
-    from hpfc_hil.supervisor import CycleInput  # noqa: PLC0415
-
     tau = (0.0, 0.0, 0.0)
     for _ in range(n):
         s.begin_cycle()
@@ -104,8 +102,6 @@ def test_a_request_accepted_just_before_a_stop_is_never_applied(sup):
 
 
 def test_a_stop_in_fault_stays_latched_through_the_fault_reset(sup):
-    from hpfc_hil.supervisor import CycleInput  # noqa: PLC0415
-
     sup.submit(Request("position"))
     sup.begin_cycle()
     sup.end_cycle(CycleInput(sup.q0_ref, (0.0,) * 3, 99.0, (True,) * 4), (0.0,) * 3)  # a collision

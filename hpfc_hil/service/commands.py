@@ -36,6 +36,7 @@ from typing import Any
 
 from hpfc_hil.config.controller import T_REF_MAX, T_REF_MIN
 from hpfc_hil.service.recovery import needs_bus_recovery
+from hpfc_hil.service.shm_mailbox import CANCELLED
 from hpfc_hil.supervisor import Request
 
 log = logging.getLogger(__name__)
@@ -144,7 +145,7 @@ def handle(loop, name: str, payload: bytes | str | None, stops: int | None = Non
 
 def cancelled(name: str) -> dict[str, Any]:
     """The reply to a command that a stop sent after it overtook before it was applied."""
-    return _err(f"{name}: cancelled by a stop sent after it")
+    return _err(f"{name}: {CANCELLED}")
 
 
 def request_of(name: str, d: dict[str, Any]) -> Request:

@@ -33,10 +33,11 @@ commands and publish telemetry over Zenoh, and talk to systemd.
   is held, whatever PID namespace it runs in.
 * The command path is supervised: a service process that ends for any reason while the
   daemon runs (a crash, SIGKILL, or SIGTERM sent to it alone) is started again; only the
-  daemon's own shutdown ends it. After ``service_restart_tries`` failed starts in a row
-  the loop stops by itself: the supervisor faults with "command path lost: …" (the
-  configured fault reaction), shown in the status block; the daemon keeps trying, and
-  once a service process is up again the cause clears and ``fault_reset`` is accepted.
+  daemon's own shutdown ends it. After ``service_restart_tries`` failures in a row, or once
+  none has been ready for 15 s (:mod:`hpfc_hil.service.service_spawner`), the loop stops
+  by itself: the supervisor faults with "command path lost: …" (the configured fault
+  reaction), shown in the status block; the daemon keeps trying, and once a service
+  process has run for 5 s the cause clears and ``fault_reset`` is accepted.
 
 Fail early, fail safe. Everything that can fail without the bus is checked before a
 drive is touched: the config (the CLI), the fault directory (written to), the Zenoh
@@ -254,10 +255,10 @@ def run_daemon(
         log.error("zenoh: %s; no drive was touched", e)
         return EXIT_ZENOH
     with ExitStack() as held:  # released last: the segments' owner lock, then the bus lock
-        bus = _shared_bus(bus_cfg, opts)
-        if bus is not None:
+        shared_bus = _shared_bus(bus_cfg, opts)
+        if shared_bus is not None:
             try:
-                lock = take_bus_lock(bus, about={"runtime_dir": str(endpoints.runtime_dir())})
+                lock = take_bus_lock(shared_bus, about={"runtime_dir": str(endpoints.runtime_dir())})
             except BusTakenError as e:
                 log.error("bus: %s; nothing was started, no frame was sent", e)
                 return EXIT_BUS_TAKEN
@@ -265,7 +266,7 @@ def run_daemon(
                 log.error("bus: %s; nothing was started (a daemon never runs without its bus lock)", e)
                 return EXIT_CONFIG
             held.callback(lock.release)
-            log.info("bus lock %s taken (%s)", lock.path, bus.describe())
+            log.info("bus lock %s taken (%s)", lock.path, shared_bus.describe())
         controller = make_controller(svc.controller, robot, ctrl_cfg, svc.gain_set)
         remove_stale_segments()
         try:
@@ -301,7 +302,7 @@ def run_daemon(
                 return EXIT_INTERNAL if code is None else code
             service.watch()
             return _run_with_service(
-                _Setup(robot, ctrl_cfg, bus_cfg, opts, controller, channels, service, listen)
+                _Setup(robot, ctrl_cfg, bus_cfg, opts, controller, channels, service, listen, shared_bus)
             )
         finally:
             service.close()
@@ -320,6 +321,8 @@ class _Setup:
     channels: LoopChannels
     service: ServiceProcess
     listen: list[str]  #: the resolved endpoints
+    #: the bus, when other processes can be on it (locked; listened to before bring-up)
+    shared_bus: BusId | None
 
 
 def _run_with_service(setup: _Setup) -> int:
@@ -341,7 +344,7 @@ def _run_with_service(setup: _Setup) -> int:
             sim.close()
         return EXIT_BUS
     try:
-        shared = _shared_bus(bus_cfg, opts)
+        shared = setup.shared_bus
         if shared is not None:
             try:
                 heard = listen_for_master(bus, bus_cfg)
@@ -434,7 +437,7 @@ def _run_on_bus(setup: _Setup, bus: can.BusABC, sim: _Sim | None) -> int:
         while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
             loop.step()
             channels.after_cycle(loop)
-            lost = service.lost  # the service monitor's verdict (a str: one atomic read)
+            lost = service.lost  # the service monitor's verdict ("" while up: no work then)
             if lost != lost_seen:
                 lost_seen = lost
                 sup.set_command_path_lost(lost)  # a fault cause while not "" (the monitor logs it)

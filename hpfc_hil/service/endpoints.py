@@ -211,7 +211,8 @@ def _loopback_problem(endpoint: str, side: str, zenoh_config) -> str | None:
 def _unix_connect_problem(endpoint: str) -> str | None:
     """A Unix socket the session connects to: its directory must be one only this user,
     root or the service user can have made the socket in (:func:`check_for_client`)."""
-    path = socket_path(resolve([endpoint])[0])
+    resolved = resolve([endpoint])[0]
+    path = socket_path(resolved)
     if path is None:  # "unixsock-stream/" with no path: Zenoh refuses it at open
         return None
     try:
@@ -221,7 +222,7 @@ def _unix_connect_problem(endpoint: str) -> str | None:
                 "there); accepted: a socket in an existing directory of this user, root or "
                 f"{SERVICE_USER!r} that nobody else may write"
             )
-        check_for_client(resolve([endpoint])[0])
+        check_for_client(resolved)
     except EndpointError as e:
         return str(e)
     return None

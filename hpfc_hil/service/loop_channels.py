@@ -187,14 +187,8 @@ class LoopChannels:
             taken = mb.take()
             if mb.stop_requested():  # a stop sent while they were taken: it outranks them
                 loop.supervisor.submit(Request("stop"))
-            for req in taken:
-                if req.stops < mb.stops_seen:
-                    mb.cancelled += 1
-                    mb.answer(
-                        req.seq, False, f"{req.kind}: cancelled by a stop sent after it", loop.stats.cycles
-                    )
-                else:
-                    self._serve(loop, req)
+            for req in mb.not_overtaken(taken, loop.stats.cycles):
+                self._serve(loop, req)
 
     def _serve(self, loop, req: WireRequest) -> None:
         mb, k = self.mailbox, loop.stats.cycles

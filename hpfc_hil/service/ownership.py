@@ -313,16 +313,16 @@ def take_bus_lock(
     return BusLock(bus, path, fd, writable)
 
 
-#: what only a master sends, by COB-ID, for :func:`listen_for_master`
 def _master_frames(cfg: BusConfig) -> dict[int, str]:
+    """What only a master sends, by COB-ID, for :func:`listen_for_master`."""
     nodes = [d.node_id for d in cfg.drives] + [cfg.load_cell.node_id]
     kinds: dict[int, str] = {0x000: "an NMT command"}
     for n in nodes:
         kinds[SDO_RX_BASE + n] = f"an SDO request to node {n}"
     for d in cfg.drives:
         kinds[RPDO1_BASE + d.node_id] = f"an RPDO to drive {d.node_id}"
-    for cob in set(cfg.rpdo_cob_ids()):
-        kinds[cob] = "an RPDO to the drives"
+    for cob in set(cfg.rpdo_cob_ids()):  # the shared layout's one RPDO (per drive: named above)
+        kinds.setdefault(cob, "an RPDO to the drives")
     kinds[HEARTBEAT_BASE + cfg.master_node_id] = f"a heartbeat of the master's node id {cfg.master_node_id}"
     kinds[cfg.sync_cob_id] = "a SYNC"
     return kinds

@@ -191,14 +191,20 @@ class ServiceProcess:
             if self._closing.is_set():
                 return
             self._down_since = time.monotonic()
+            backoff = self._first_backoff(early)
             log.error(
                 "service process %d ended %s while the daemon runs: commands and telemetry are "
                 "down; the loop keeps its mode; starting a new one in %g s",
                 proc.pid,
                 _how(code),
-                self.restart_backoff,
+                backoff,
             )
-            self._restart(early)
+            self._restart(early, backoff)
+
+    def _first_backoff(self, early: int) -> float:
+        """The wait before the first restart: doubled for each process in a row that ended
+        within :data:`STABLE_AFTER` of its start, after the first."""
+        return min(MAX_BACKOFF, self.restart_backoff * 2 ** max(0, min(early - 1, 8)))
 
     def _back(self, proc: subprocess.Popen) -> None:
         if self._lost:
@@ -220,14 +226,14 @@ class ServiceProcess:
             MAX_BACKOFF,
         )
 
-    def _restart(self, early: int) -> None:
+    def _restart(self, early: int, backoff: float) -> None:
         """Start a new service process, with back-off, until one starts or the daemon
         closes; :attr:`lost` after :attr:`restart_tries` failures in a row (``early``: the
         processes in a row that ended within :data:`STABLE_AFTER` of their start, each
         counted as a failure). A start that gets ready does not clear :attr:`lost`: the
-        monitor does once the process has run for :data:`STABLE_AFTER`."""
+        monitor does once the process has run for :data:`STABLE_AFTER`. ``backoff``: the
+        first wait [s]."""
         failed = early
-        backoff = min(MAX_BACKOFF, self.restart_backoff * 2 ** max(0, min(early - 1, 8)))
         if failed >= self.restart_tries:
             self._lose(failed, f"each one ended within {STABLE_AFTER:g} s of its start")
         while not self._closing.wait(backoff):

@@ -55,6 +55,7 @@ MESSAGE_BYTES = 1024  #: the longest verdict (a recovery that failed, naming fou
 VERDICT = struct.Struct(f"<QBxH4xQ{MESSAGE_BYTES}s")  # seq, ok, message length, cycle, message
 CONTROL = struct.Struct("<QQ")  # stops requested (a counter), requests written before the last
 _STOPS, _BEFORE = 0, 1  # the control words
+CANCELLED = "cancelled by a stop sent after it"  #: the verdict of a request a stop overtook
 
 
 @dataclass(frozen=True)
@@ -147,8 +148,7 @@ class MailboxServer:
                 self.answer(seq, False, f"request {seq}: kind code {code}, {n} values; not a request")
                 continue
             if at < self._cancel_below or stops < self._stops_seen:
-                self.cancelled += 1
-                self.answer(seq, False, f"{KINDS[code]}: cancelled by a stop sent after it")
+                self._cancel(seq, KINDS[code])
                 continue
             if deadline and time.monotonic_ns() > deadline:
                 self.expired += 1
@@ -156,6 +156,21 @@ class MailboxServer:
                 continue
             out.append(WireRequest(seq, KINDS[code], tuple(values[:n]), deadline, stops))
         return out
+
+    def not_overtaken(self, taken: list[WireRequest], cycle: int) -> list[WireRequest]:
+        """Those of ``taken`` that no stop seen since overtook (a stop read by
+        :meth:`stop_requested` after :meth:`take`); the others are answered "cancelled"."""
+        kept = []
+        for req in taken:
+            if req.stops < self._stops_seen:
+                self._cancel(req.seq, req.kind, cycle)
+            else:
+                kept.append(req)
+        return kept
+
+    def _cancel(self, seq: int, kind: str, cycle: int = 0) -> None:
+        self.cancelled += 1
+        self.answer(seq, False, f"{kind}: {CANCELLED}", cycle)
 
     def answer(self, seq: int, ok: bool, message: str = "", cycle: int = 0) -> bool:
         raw = _cut_utf8(message, MESSAGE_BYTES)

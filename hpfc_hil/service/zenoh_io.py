@@ -43,11 +43,6 @@ def error_text(e: Exception) -> str:
     return re.sub(r"\s+at \S+\.rs:\d+\.?", "", " ".join(str(e).split())).strip() or type(e).__name__
 
 
-#: the largest payload a command is read from [bytes] (:data:`hpfc_hil.service.commands.MAX_PAYLOAD`,
-#: which tests keep equal: this module is the clients' too and imports no server code)
-MAX_PAYLOAD = 4096
-
-
 def _err(msg: str) -> dict:
     return {"ok": False, "error": msg}
 
@@ -81,9 +76,10 @@ class CommandServer:
     and is answered from there (at most :data:`PENDING` waiting: beyond, "busy").
 
     A stop outranks everything in flight: each command takes the target's stop count when
-    its query arrives (in Zenoh's callback, before any queue here); the worker answers
-    "cancelled" to one a stop has overtaken, and hands the count on, so that the loop
-    cancels it too if the stop overtakes it further down (the ring, the boundary)."""
+    its query arrives (in Zenoh's callback, before any queue here) and hands it to the
+    target, which answers "cancelled" to one a stop has overtaken in this queue, and hands
+    it on, so that the loop cancels it too if the stop overtakes it further down (the
+    ring, the boundary)."""
 
     IMMEDIATE = frozenset({"stop", "status"})
     PENDING = 64
@@ -91,6 +87,9 @@ class CommandServer:
     def __init__(self, session: zenoh.Session, target, keys: list[str] | None = None, roles=None):
         """``keys``: the queryables to declare (:func:`hpfc_hil.service.access.queryable_keys`;
         default ``hpfc/cmd/*``); ``roles``: who is who, for the audit log."""
+        from hpfc_hil.service.commands import MAX_PAYLOAD  # noqa: PLC0415 - server code: not for clients
+
+        self.max_payload = MAX_PAYLOAD  #: bytes; a larger payload is refused before it is copied
         self.target = target
         self.session = session
         self.roles = roles
@@ -117,8 +116,8 @@ class CommandServer:
             stops = self.target.stop_count()  # before anything else: what this command came after
             name, _user = parse_key(str(query.key_expr))
             size = len(query.payload) if query.payload is not None else 0
-            if size > MAX_PAYLOAD:  # refused before it is copied out of Zenoh's buffer
-                reply = _err(f"{name}: the payload is {size} bytes; accepted: at most {MAX_PAYLOAD}")
+            if size > self.max_payload:  # refused before it is copied out of Zenoh's buffer
+                reply = _err(f"{name}: the payload is {size} bytes; accepted: at most {self.max_payload}")
                 self._audit(query, name, reply)
                 self._reply(query, reply)
                 return
@@ -148,10 +147,7 @@ class CommandServer:
             except queue.Empty:
                 continue
             try:
-                if self.target.stop_count() > stops:  # a stop overtook it in this queue
-                    reply = _err(f"{name}: cancelled by a stop sent after it")
-                else:
-                    reply = self.target.handle(name, payload, stops)
+                reply = self.target.handle(name, payload, stops)  # cancelled there if a stop overtook it
                 self._audit(query, name, reply)
                 self._reply(query, reply, final=True)
             except Exception:  # a bug of ours: the worker must go on serving
