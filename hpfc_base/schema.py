@@ -17,6 +17,7 @@ range, wrong vector length, value not among the choices; and for a file: cannot 
 
 from __future__ import annotations
 
+import copyreg
 import dataclasses
 import math
 import re
@@ -135,6 +136,15 @@ def text(*, default: Any = dataclasses.MISSING, doc: str = "") -> Any:
 def choice(*options: str, default: Any = dataclasses.MISSING, doc: str = "") -> Any:
     """A string field restricted to ``options``."""
     return dataclasses.field(default=default, metadata={"choices": options, "doc": doc})
+
+
+def _read_only(data: dict) -> types.MappingProxyType:
+    """A read-only mapping of ``data`` (what a config's mapping unpickles into)."""
+    return types.MappingProxyType(data)
+
+
+# configs hold read-only mappings: pickle them as their items (a process pool's tasks)
+copyreg.pickle(types.MappingProxyType, lambda m: (_read_only, (dict(m),)))
 
 
 def _join(path: str, key: str | int) -> str:

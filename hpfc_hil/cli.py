@@ -9,6 +9,7 @@ by :mod:`hpfc_hil.config` (exit 3).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -23,13 +24,18 @@ from pathlib import Path
 from drivers.bus_config import INTERFACES
 from hpfc_base.schema import ENDPOINT_FORMS, NO_VALUE, Bounds, endpoint_problem, field_bounds, read_text
 from hpfc_hil.bus_cli import add_bus_parser, run_bus
+from hpfc_hil.calibration.command import add_parser as add_calibrate_parser
+from hpfc_hil.calibration.command import run as run_calibrate
 from hpfc_hil.config import ConfigError, default_config_dir, load_controller, load_robot
 from hpfc_hil.config.controller import PfcConfig
 from hpfc_hil.control import CONTROLLER_NAMES
 from hpfc_hil.demo import demo, demo_over_bus
+from hpfc_hil.identify_cli import add_identify_parser, run_identify
 from hpfc_hil.exit_codes import (
     EXIT_BUS,
+    EXIT_ABORTED,
     EXIT_BUS_TAKEN,
+    EXIT_CLUSTER,
     EXIT_CONFIG,
     EXIT_INTERNAL,
     EXIT_NO_DAEMON,
@@ -38,9 +44,25 @@ from hpfc_hil.exit_codes import (
     EXIT_USAGE,
     EXIT_ZENOH,
 )
+from sim_bus.plant_profiles import DEFAULT_PROFILE
 
-#: sim_bus.plant_profiles.PROFILES' names (that module loads PyBullet: not at parse time)
-PLANT_PROFILES = ("paper-hardware", "soft")
+
+def _plant_profile(text: str) -> str:
+    """argparse type: a plant profile's name or a path to its YAML file
+    (:mod:`sim_bus.plant_profiles`, which loads PyBullet only when a plant is built)."""
+    from sim_bus.plant_profiles import check_profile  # noqa: PLC0415
+
+    try:
+        return check_profile(text)
+    except ConfigError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+PROFILE_HELP = (
+    "emulator physics: a profile name or a .yaml path (sim_bus/plant_profiles.py; default paper-fit: "
+    "fitted to the paper's Table IV-B; steel-mount: the stress case, flexible joints and a 1 MN/m cell; "
+    "soft: the first wave's quiet plant)"
+)
 
 log = logging.getLogger("hpfc")
 
@@ -70,6 +92,8 @@ EXIT_CODES = (
         "daemon: the bus has a master already (another daemon holds its lock, named by pid, or another "
         "master's frames were heard); no frame was sent",
     ),
+    (EXIT_CLUSTER, "calibrate, reproduce --cluster: the Dask scheduler cannot be reached or has no workers"),
+    (EXIT_ABORTED, "identify: the excitation was cut short once started (a stop, a fault, the arm left its range)"),
 )
 
 NO_PROGRESS_HELP = (
@@ -316,14 +340,13 @@ def _build_verbs(sub) -> None:
         default=None,
         help="YAML with faults: and pushes: for the emulator (config/scenarios/faults_example.yaml)",
     )
-    s.add_argument("--mount-x", type=_positive("--mount-x", 1.0), default=0.48, help="mount face x [m]")
     s.add_argument(
-        "--profile",
-        choices=PLANT_PROFILES,
-        default="soft",
-        help="emulator physics (sim_bus/plant_profiles.py; default soft: rigid joints, 1 kN/m damped; "
-        "paper-hardware: flexible joints, a 1e6 N/m load cell on a steel mount)",
+        "--mount-x",
+        type=_positive("--mount-x", 1.0),
+        default=None,
+        help="mount face x [m] (default: the profile's)",
     )
+    s.add_argument("--profile", type=_plant_profile, default=DEFAULT_PROFILE, help=PROFILE_HELP)
     s.add_argument(
         "--mount-from",
         type=_nonnegative("--mount-from", 1e6),
@@ -331,6 +354,8 @@ def _build_verbs(sub) -> None:
         help="simulated time when the mount is put in place [s]",
     )
     add_bus_parser(sub)
+    add_calibrate_parser(sub, _positive_int, NO_PROGRESS_HELP)
+    add_identify_parser(sub)
     r = sub.add_parser(
         "reproduce",
         help="run the paper's experiments (config/scenarios/iv_*.yaml) through the CAN stack",
@@ -349,6 +374,17 @@ def _build_verbs(sub) -> None:
         type=_positive_int("--jobs", 64),
         default=None,
         help="runs at once, each in a process of its own (default: the CPUs this process may use)",
+    )
+    r.add_argument(
+        "--cluster",
+        default=None,
+        help="a Dask scheduler's address (tcp://HOST:8786): the runs go to its workers",
+    )
+    r.add_argument(
+        "--profile",
+        type=_plant_profile,
+        default=None,
+        help="the plant of every scenario (default: each one's); " + PROFILE_HELP,
     )
     dm = sub.add_parser("daemon", help="run the 1 kHz control daemon (bring-up, loop, Zenoh, systemd notify)")
     dm.add_argument(
@@ -389,10 +425,7 @@ def _build_verbs(sub) -> None:
     )
     dm.add_argument("--seconds", type=_positive("--seconds", 1e7), default=None, help="stop after this long")
     dm.add_argument(
-        "--sim-profile",
-        choices=PLANT_PROFILES,
-        default="soft",
-        help="--sim: emulator physics (default soft; paper-hardware: flexible joints, a stiff load cell)",
+        "--sim-profile", type=_plant_profile, default=DEFAULT_PROFILE, help="--sim: " + PROFILE_HELP
     )
     dm.add_argument(
         "--sim-mount-from",
@@ -821,16 +854,25 @@ def _stdout_gone() -> bool:
 
 #: the optional extras (pyproject.toml) and every module of each that its verbs import (an
 #: install from before ``mcap`` joined the dashboard extra has rerun without it)
-EXTRA_MODULES = {"emulator": ("pybullet",), "plots": ("matplotlib",), "dashboard": ("rerun", "mcap")}
+EXTRA_MODULES = {
+    "emulator": ("pybullet",),
+    "plots": ("matplotlib",),
+    "dashboard": ("rerun", "mcap"),
+    "calibrate": ("optuna", "cmaes"),
+    "cluster": ("distributed",),
+}
 
 
 def extras_needed(args: argparse.Namespace) -> tuple[str, ...]:
     """The extras a parsed command needs beyond the controller PC's install."""
     c = args.command
-    if c == "sim" or (c == "demo" and args.bus) or (c == "daemon" and args.sim):
+    cluster = ("cluster",) if getattr(args, "cluster", None) else ()
+    if c == "sim" or (c == "demo" and args.bus) or (c in ("daemon", "identify") and args.sim):
         return ("emulator",)
+    if c == "calibrate":
+        return ("emulator", "plots", "calibrate", *cluster)
     if c == "reproduce":
-        return ("emulator", "plots")
+        return ("emulator", "plots", *cluster)
     if c == "dashboard":
         return ("dashboard",)
     return ()
@@ -875,6 +917,10 @@ def _run(args: argparse.Namespace, robot, cfg) -> int:
         return _auth(args)
     if args.command == "dashboard":
         return _dashboard(args, robot)
+    if args.command == "identify":
+        return run_identify(args)
+    if args.command == "calibrate":
+        return run_calibrate(args, robot, cfg, args.config_dir / "bus.yaml" if args.config_dir else None)
     if args.command == "reproduce":
         return _reproduce(args, robot, cfg)
     if args.command == "sim":
@@ -1147,9 +1193,9 @@ def _dashboard(args: argparse.Namespace, robot) -> int:
 
 def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
     from drivers.bus_config import load_bus  # noqa: PLC0415 - PyBullet loads only here
+    from hpfc_hil.experiments.engine import EngineError, default_jobs  # noqa: PLC0415
     from hpfc_hil.experiments.figures import write_figures  # noqa: PLC0415 - matplotlib loads only here
     from hpfc_hil.experiments.reproduce import (  # noqa: PLC0415
-        default_jobs,
         format_push_table,
         format_table,
         run_many,
@@ -1162,6 +1208,11 @@ def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
     try:
         bus = load_bus(args.config_dir / "bus.yaml" if args.config_dir else None)
         experiments = [load_experiment(s) for s in args.scenarios]
+        if args.profile:
+            experiments = [
+                dataclasses.replace(e, plant=dataclasses.replace(e.plant, profile=args.profile))
+                for e in experiments
+            ]
     except ConfigError as e:
         print(f"hpfc: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
@@ -1190,10 +1241,23 @@ def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
     jobs = args.jobs or default_jobs()
     if not args.verbose:  # 17 bring-ups of the same emulated arm: their lines would bury the progress
         logging.getLogger("drivers.bring_up").setLevel(logging.WARNING)
-    print(f"{len(runs)} run(s), {min(jobs, len(runs))} at a time", file=sys.stderr, flush=True)
-    results = run_many(
-        runs, robot, cfg, bus, args.short, args.out, jobs, progress_mode="off" if args.no_progress else None
-    )
+    where = f"on the Dask cluster at {args.cluster}" if args.cluster else f"{min(jobs, len(runs))} at a time"
+    print(f"{len(runs)} run(s), {where}", file=sys.stderr, flush=True)
+    try:
+        results = run_many(
+            runs,
+            robot,
+            cfg,
+            bus,
+            args.short,
+            args.out.resolve(),
+            jobs,
+            progress_mode="off" if args.no_progress else None,
+            cluster=args.cluster,
+        )
+    except EngineError as e:
+        print(f"hpfc reproduce: {e}", file=sys.stderr)
+        return EXIT_CLUSTER
     table = format_table(results)
     for exp in experiments:
         pushed = [r for r in results if r.experiment == exp.name and r.run.pushes]
@@ -1239,7 +1303,10 @@ def _sim(args: argparse.Namespace, robot) -> int:
         channel=args.channel,
         record=args.record,
         plant=plant_options(
-            args.profile, mount_x=args.mount_x, mount_from=args.mount_from, pushes=scenario.plant_pushes()
+            args.profile,
+            **({} if args.mount_x is None else {"mount_x": args.mount_x}),
+            mount_from=args.mount_from,
+            pushes=scenario.plant_pushes(),
         ),
         faults=scenario.fault_plan(),
     )

@@ -12,3 +12,10 @@ EXIT_LOOP_GONE = 8
 #: ``hpfc daemon``: the bus has a master already (another daemon holds its lock, or a
 #: SYNC, RPDO, NMT or SDO request of another master was heard); no frame was sent
 EXIT_BUS_TAKEN = 9
+#: ``hpfc calibrate``, ``hpfc reproduce --cluster`` and the sweeps: the distributed engine
+#: named by ``--cluster`` cannot be reached (or lost its workers)
+EXIT_CLUSTER = 10
+#: ``hpfc identify``: the identification started and was aborted (a stop, a fault, a position
+#: that did not settle, an excitation that did not run to its end); the arm was left at zero
+#: torque (stop, fault) or holding q0_ref
+EXIT_ABORTED = 11

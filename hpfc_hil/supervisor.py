@@ -39,6 +39,24 @@ references settle in joint space (|q − q_ref| < ``settle_tolerance`` rad), wor
 references in the workspace (|x − x_ref|, |y − y_ref| < ``settle_tolerance`` m, |φ − φ_ref|
 < ``settle_tolerance`` rad), and in both the joints slower than ``settle_velocity``.
 
+The excitation of commissioning (``excite``, what ``hpfc identify`` sends; docs/identify.md):
+
+* ``excite`` (joint, amplitude [rad], f_start, f_stop [Hz], duration [s]) is accepted only
+  in ``position`` mode holding q0_ref, settled, with no excitation running, no stop latched,
+  no fault, and the torque limits set (three finite values > 0); the amplitude, band and
+  duration within :data:`EXCITE_MAX_AMPLITUDE`, :data:`EXCITE_MAX_FREQUENCY` and
+  :data:`EXCITE_DURATION`; and the swept joint range inside the joint limits, with the tip
+  inside the workspace box all along it.
+* From its boundary on, each cycle's joint reference is q0_ref with the excited joint offset
+  by :meth:`Excitation.offset` of the cycles since then (a faded linear chirp); the other
+  joints are held at q0_ref by the controller. The mode stays ``position``; every check of
+  :meth:`end_cycle` (workspace, torque saturation and rate limit, TPDOs, …) applies as
+  always, and one more while it runs: a joint faster than :data:`EXCITE_MAX_SPEED` is a
+  fault (kind ``speed``).
+* It ends after ``duration`` (the reference back at q0_ref, held; ``excitations`` counts
+  it), or at once on a stop, a fault, or any other request applied (a new reference).
+  ``force_on`` is refused while it runs.
+
 Modes: ``idle`` (torque off) → ``position`` (joint move to q0_ref) → ``force`` (only from
 a settled position) ⇄ ``hold`` (workspace hold of the current reference); any → ``fault``
 (on a detected fault) → ``idle`` by an explicit ``fault_reset`` once the cause is gone;
@@ -76,15 +94,66 @@ log = logging.getLogger(__name__)
 #: request kinds that set a reference, and the kinds a newer one replaces in the queue
 REFERENCES = frozenset({"position", "joint", "workspace"})
 #: request kinds that can move the arm: refused while a stop is latched
-MOTION = REFERENCES | {"force_on", "force_off"}
+MOTION = REFERENCES | {"force_on", "force_off", "excite"}
 #: every request kind the supervisor takes
-KINDS = ("position", "joint", "workspace", "force_on", "force_off", "stop", "resume", "fault_reset")
+KINDS = (
+    "position",
+    "joint",
+    "workspace",
+    "force_on",
+    "force_off",
+    "stop",
+    "resume",
+    "fault_reset",
+    "excite",
+)
 _FAMILY: dict[str, set[str]] = {
     "position": {"position", "joint"},
     "joint": {"position", "joint"},
     "workspace": {"workspace"},
     "force_on": {"force_on"},
 }
+
+
+#: the safe range of an ``excite`` request (docs/identify.md): the largest joint-reference
+#: amplitude [rad], the highest chirp frequency [Hz], the shortest and longest duration [s]
+EXCITE_MAX_AMPLITUDE = 0.3
+EXCITE_MAX_FREQUENCY = 3.0
+EXCITE_DURATION = (1.0, 120.0)
+#: while an excitation runs, a joint rate |q̂̇_i| above this is a fault (kind ``speed``) [rad/s]
+EXCITE_MAX_SPEED = 3.0
+#: the raised-cosine fade in and out of an excitation [s] (at most a quarter of its duration)
+EXCITE_FADE = 0.5
+#: points of the swept range checked against the joint and workspace limits
+_SWEEP_POINTS = 21
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """The joint-reference excitation of one joint: a linear chirp, faded in and out,
+
+        r(t) = A w(t) sin(2π (f₀ t + (f₁ - f₀) t² / (2 T))),   t = k T_s,  0 ≤ t < T,
+        w(t) = ½ (1 - cos(π min(t, T - t) / t_f))  for min(t, T - t) < t_f, else 1,
+
+    with t_f = min(:data:`EXCITE_FADE`, T / 4): |r| ≤ A, r and ṙ start and end at 0."""
+
+    joint: int  #: 1, 2 or 3
+    amplitude: float  #: A [rad]
+    f_start: float  #: f₀ [Hz]
+    f_stop: float  #: f₁ [Hz]
+    cycles: int  #: T / T_s
+    Ts: float  #: [s]
+
+    def offset(self, k: int) -> float:
+        """r at cycle k of the excitation (0 outside 0 ≤ k < cycles) [rad]."""
+        if not 0 <= k < self.cycles:
+            return 0.0
+        T, t = self.cycles * self.Ts, k * self.Ts
+        fade = min(EXCITE_FADE, T / 4)
+        edge = min(t, T - t)
+        w = 0.5 * (1.0 - math.cos(math.pi * edge / fade)) if edge < fade else 1.0
+        phase = 2.0 * math.pi * (self.f_start * t + (self.f_stop - self.f_start) * t * t / (2.0 * T))
+        return self.amplitude * w * math.sin(phase)
 
 
 class Mode(StrEnum):
@@ -155,7 +224,12 @@ def _where(X: Vec3) -> str:
 
 
 #: the names of a request's values, for messages
-_VALUE_NAMES = {"joint": ("q1", "q2", "q3"), "workspace": ("x", "y", "phi"), "force_on": ("fx",)}
+_VALUE_NAMES = {
+    "joint": ("q1", "q2", "q3"),
+    "workspace": ("x", "y", "phi"),
+    "force_on": ("fx",),
+    "excite": ("joint", "amplitude", "f_start", "f_stop", "duration"),
+}
 
 
 def _named_values(kind: str, v: tuple[float, ...]) -> str:
@@ -199,6 +273,10 @@ class Supervisor:
         #: the least, per coordinate (None: not recovering)
         self._recovery: list[float] | None = None
         self.cycle = 0
+        #: the excitation running (None: none); see :class:`Excitation`
+        self.excitation: Excitation | None = None
+        self._excite_k = 0  #: cycles of it applied so far
+        self.excitations = 0  #: excitations that ran to their end
 
     # --- requests -------------------------------------------------------------------------
     def submit(self, req: Request) -> Verdict:
@@ -217,6 +295,8 @@ class Supervisor:
                 self._queue.clear()  # goes now, so that this request (after it) is not lost
                 self._flush = False
             err = self._validate(req)
+            if not err and req.kind == "excite" and any(r.kind == "excite" for r in self._queue):
+                err = "excite: another excitation is queued; one at a time"
             if not err and req.kind == "force_on" and any(r.kind in REFERENCES for r in self._queue):
                 err = (
                     "force_on: a new reference is still queued; force control starts from a settled position"
@@ -244,6 +324,26 @@ class Supervisor:
     @property
     def queued(self) -> int:
         return len(self._queue)
+
+    @property
+    def settled(self) -> bool:
+        """The arm has stayed at its reference (``settle_tolerance``) and slow
+        (``settle_velocity``) for ``settle_cycles`` cycles: the gate of ``force_on`` and
+        ``excite``."""
+        return self._watch.settled >= self.limits.settle_cycles
+
+    @property
+    def exciting(self) -> bool:
+        return self.excitation is not None
+
+    def torque_limits_error(self) -> str:
+        """Why the torque limits the gate of :meth:`end_cycle` saturates at cannot be
+        trusted ("": three finite values > 0 N m)."""
+        tl = tuple(self.robot.torque_limits)
+        if len(tl) != 3 or not all(math.isfinite(x) and x > 0 for x in tl):
+            got = ", ".join(f"{x:g}" for x in tl) or "none"
+            return f"torque limits unset (robot torque_limits = [{got}]); accepted: three values > 0 N m"
+        return ""
 
     def _validate(self, req: Request) -> str:
         v = req.values
@@ -292,7 +392,11 @@ class Supervisor:
             if mode not in (Mode.POSITION, Mode.HOLD, Mode.FORCE):
                 return f"workspace: not in {mode.value} mode"
             return ""
+        if req.kind == "excite":
+            return self._excite_error(v)
         if req.kind == "force_on":
+            if self.excitation is not None:
+                return "force_on: an excitation is running; wait for it to end"
             if len(v) != 1 or not 0.0 < v[0] <= self.limits.max_force_reference:
                 hi = self.limits.max_force_reference
                 got = ", ".join(f"{x:g}" for x in v) or "nothing"
@@ -307,6 +411,65 @@ class Supervisor:
         if req.kind == "force_off":
             return "" if mode == Mode.FORCE else f"force_off: mode is {mode.value}, not force"
         return f"unknown request {req.kind!r}; accepted: {', '.join(KINDS)}"
+
+    def _excite_error(self, v: tuple[float, ...]) -> str:
+        """The checks of an ``excite`` request (module text), "" if it may run."""
+        err = self.excite_range_error(v)
+        if err:
+            return err
+        if self.excitation is not None:
+            return f"excite: an excitation of joint {self.excitation.joint} is running; wait for it to end"
+        mode, q0 = self.mode, self.q0_ref
+        if mode != Mode.POSITION or tuple(self.refs.q) != tuple(q0) or self.refs.mode != RefMode.JOINT:
+            held = "holding another reference" if mode == Mode.POSITION else f"mode is {mode.value}"
+            return f"excite: {held}; an excitation starts from q0_ref held (send position first)"
+        if not self.settled:
+            return "excite: the position has not settled yet; wait and try again"
+        return ""
+
+    def excite_range_error(self, v: tuple[float, ...]) -> str:
+        """The checks of an ``excite`` request that do not depend on the mode: the values in
+        the safe range, the torque limits set, the swept range inside the joint limits and
+        the workspace box ("": all pass). ``hpfc identify`` asks before anything moves."""
+        if any(not math.isfinite(x) for x in v):
+            return f"excite: {_named_values('excite', v)} is not finite; accepted: finite numbers"
+        if len(v) != 5:
+            return (
+                f"excite: {len(v)} values; accepted: joint (1-3), amplitude [rad], f_start, f_stop [Hz], "
+                "duration [s]"
+            )
+        joint, amp, f0, f1, duration = v
+        if joint not in (1, 2, 3):
+            return f"excite: joint = {joint:g}; accepted: 1, 2 or 3"
+        if not 0.0 < amp <= EXCITE_MAX_AMPLITUDE:
+            return f"excite: amplitude = {amp:g} rad; accepted: (0, {EXCITE_MAX_AMPLITUDE:g}] rad"
+        if not 0.0 < f0 < f1 <= EXCITE_MAX_FREQUENCY:
+            return (
+                f"excite: band = [{f0:g}, {f1:g}] Hz; accepted: 0 < f_start < f_stop <= "
+                f"{EXCITE_MAX_FREQUENCY:g} Hz"
+            )
+        lo, hi = EXCITE_DURATION
+        if not lo <= duration <= hi:
+            return f"excite: duration = {duration:g} s; accepted: [{lo:g}, {hi:g}] s"
+        err = self.torque_limits_error()
+        if err:
+            return f"excite: {err}"
+        j = int(joint) - 1
+        jl = self.robot.joint_limits
+        q0 = self.q0_ref
+        if not (jl.lower[j] <= q0[j] - amp and q0[j] + amp <= jl.upper[j]):
+            return (
+                f"excite: q{j + 1} would sweep [{q0[j] - amp:g}, {q0[j] + amp:g}] rad; accepted: inside "
+                f"[{jl.lower[j]:g}, {jl.upper[j]:g}] rad"
+            )
+        for n in range(_SWEEP_POINTS):
+            q = list(q0)
+            q[j] += amp * (2.0 * n / (_SWEEP_POINTS - 1) - 1.0)
+            outside = self._outside_limits(self.arm.fk((q[0], q[1], q[2])))
+            if outside:
+                at = f"q{j + 1} = {q[j]:g} rad"
+                return f"excite: the tip would leave the workspace limits at {at} ({outside})"
+        return ""
 
     def _outside_limits(self, X: Vec3) -> str:
         """Which coordinate of X leaves the workspace box and the box's range, or ""."""
@@ -379,10 +542,34 @@ class Supervisor:
                         self._apply(req)
             finally:
                 self._lock.release()
+        ex = self.excitation
+        if ex is not None:
+            k = self._excite_k
+            if k >= ex.cycles:  # done: q0_ref held again, to settle anew
+                self.excitation = None
+                self.excitations += 1
+                self.refs = References(RefMode.JOINT, q=self.q0_ref)
+                self._watch.settled = 0
+            else:
+                q = list(self.q0_ref)
+                q[ex.joint - 1] += ex.offset(k)
+                self.refs = References(RefMode.JOINT, q=(q[0], q[1], q[2]))
+                self._excite_k = k + 1
         return self.refs
 
     def _apply(self, req: Request) -> None:
         v = req.values
+        if req.kind == "excite":  # validated: holding q0_ref, settled, in the safe range
+            self.excitation = Excitation(
+                int(v[0]), v[1], v[2], v[3], round(v[4] / self.robot.sample_time), self.robot.sample_time
+            )
+            self._excite_k = 0
+            self._watch.settled = 0
+            return
+        if self.excitation is not None:  # any other request ends it at once
+            ex = self.excitation
+            log.info("excitation of joint %d ended at cycle %d by %s", ex.joint, self.cycle, req.kind)
+            self.excitation = None
         if req.kind == "position":
             self.mode, self.refs = Mode.POSITION, References(RefMode.JOINT, q=self.q0_ref)
             self._watch.settled = 0
@@ -415,6 +602,7 @@ class Supervisor:
                 self._recovery = list(self._excess)
 
     def _fault(self, reason: str, kinds: frozenset[str]) -> None:
+        self.excitation = None  # a fault ends an excitation at once
         if self.mode != Mode.FAULT:
             self.mode, self.fault_reason, self.fault_kinds = Mode.FAULT, reason, kinds
             self._flush = True  # emptied at the next boundary (the loop never waits for the lock)
@@ -480,6 +668,16 @@ class Supervisor:
                         cause("workspace", f"tip at {_where(X)} {why}")
                         break
                     rec[i] = min(rec[i], e)
+        ex = self.excitation
+        if ex is not None:
+            for i, rate in enumerate(inp.dq):
+                if abs(rate) > EXCITE_MAX_SPEED:
+                    cause(
+                        "speed",
+                        f"joint {i + 1} at {rate:.2f} rad/s while exciting joint {ex.joint} "
+                        f"(limit {EXCITE_MAX_SPEED:g} rad/s)",
+                    )
+                    break
         w.overruns = w.overruns + 1 if inp.overrun else 0
         w.on_time = 0 if inp.overrun or inp.missed else w.on_time + 1
         if w.overruns >= lim.overrun_limit or inp.missed >= lim.missed_limit:
@@ -501,7 +699,9 @@ class Supervisor:
                 self._brake_cycles = 0  # a quick stop in progress ends once the state is not trusted
             self._fault("; ".join(causes), frozenset(kinds))
         # settled gates force_on in position and hold only, and entering either restarts it
-        if self.mode == Mode.POSITION:  # position mode always follows a joint reference
+        if self.excitation is not None:
+            near = False  # a moving reference: settled only once it is held again
+        elif self.mode == Mode.POSITION:  # position mode always follows a joint reference
             near = all(abs(inp.q[i] - self.refs.q[i]) < lim.settle_tolerance for i in range(3))
         elif self.mode == Mode.HOLD:
             ref = self.refs.X

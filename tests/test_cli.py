@@ -382,7 +382,7 @@ def test_help_lists_every_exit_code(capsys):
     assert ei.value.code == 0
     out = capsys.readouterr().out
     # 8 is the service process's own (the loop's process is gone: nobody runs it by hand)
-    assert [c for c, _ in EXIT_CODES] == [0, 1, 2, 3, 4, 5, 6, 7, 9]
+    assert [c for c, _ in EXIT_CODES] == [0, 1, 2, 3, 4, 5, 6, 7, 9, 10, 11]
     for code, text in EXIT_CODES:
         assert f"  {code}  {text.split()[0]}" in out
     assert "not UTF-8" in out and "fail-safe shutdown" in out

@@ -131,7 +131,7 @@ def test_counts_print_as_whole_numbers():
 def test_only_lists_the_run_labels(capsys):
     assert main(["reproduce", "iv_b", "--only", "foo"]) == cli.EXIT_USAGE
     err = capsys.readouterr().err
-    assert "--only foo" in err and "accepted: drac-2N, drac-5N, hpfc-2N" in err
+    assert "--only foo" in err and "accepted: adaptive-2N, adaptive-5N, drac-2N, drac-5N, hpfc-2N" in err
 
 
 def test_a_non_finite_value_is_named(robot):

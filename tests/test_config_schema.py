@@ -44,7 +44,16 @@ def _data(rel: str) -> Any:
 
 
 def test_the_scenario_schemas_are_there_with_the_emulator_installed():
-    assert set(KINDS) == {"robot", "controller", "bus", "service", "experiment", "emulator_scenario"}
+    assert set(KINDS) == {
+        "robot",
+        "controller",
+        "bus",
+        "service",
+        "plant_profile",
+        "experiment",
+        "emulator_scenario",
+        "calibration",
+    }
 
 
 def test_the_shipped_schemas_are_what_the_generator_makes_now():
@@ -214,6 +223,14 @@ BAD = [
     ),
     ("emulator_scenario", "scenarios/faults_example.yaml", ("faults", "jitter"), 1, "unknown key"),
     ("emulator_scenario", "scenarios/faults_example.yaml", ("pushes", 0, "link"), DELETE, "missing key"),
+    ("plant_profile", "profiles/steel-mount.yaml", ("joints",), "elastic", "wrong choice"),
+    ("plant_profile", "profiles/paper-fit.yaml", ("coulomb",), [0.1, 0.2], "vector length"),
+    ("plant_profile", "profiles/soft.yaml", ("contact_stiffness",), -1.0, "out of range"),
+    ("plant_profile", "profiles/soft.yaml", ("gear",), 1.0, "unknown key"),
+    ("calibration", "calibration/paper_iv_b.yaml", ("optimiser", "sampler"), "nelder-mead", "wrong choice"),
+    ("calibration", "calibration/paper_iv_b.yaml", ("reference", "metrics", 0, "metric"), "peak", "wrong choice"),
+    ("calibration", "calibration/paper_iv_b.yaml", ("scenario",), DELETE, "missing key"),
+    ("calibration", "calibration/paper_iv_b.yaml", ("optimiser", "trials"), 0, "out of range"),
 ]
 
 

@@ -27,7 +27,10 @@ def test_the_core_leaves_the_emulator_the_figures_and_the_dashboard_to_extras():
     for extra, pkg in (("emulator", "pybullet"), ("plots", "matplotlib"), ("dashboard", "rerun-sdk")):
         assert pkg not in core
         assert any(d.startswith(pkg) for d in extras[extra])
-    assert extras["all"] == ["hpfc-hil[emulator,plots,dashboard]"]
+    for extra, pkg in (("calibrate", "optuna"), ("cluster", "distributed")):
+        assert pkg not in core
+        assert any(d.startswith(pkg) for d in extras[extra])
+    assert extras["all"] == ["hpfc-hil[emulator,plots,dashboard,calibrate,cluster]"]
     assert "hpfc-hil[all]" in extras["dev"]  # `make install` / CI install everything
 
 
@@ -60,6 +63,10 @@ def test_the_daemon_and_the_clients_import_nothing_of_the_extras():
         (["daemon", "--sim"], ("emulator",)),
         (["daemon"], ()),
         (["reproduce"], ("emulator", "plots")),
+        (["reproduce", "--cluster", "tcp://127.0.0.1:8786"], ("emulator", "plots", "cluster")),
+        (["calibrate", "paper_iv_b"], ("emulator", "plots", "calibrate")),
+        (["identify", "--sim"], ("emulator",)),
+        (["identify"], ()),
         (["dashboard"], ("dashboard",)),
         (["status"], ()),
     ],

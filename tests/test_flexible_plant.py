@@ -18,7 +18,7 @@ from hpfc_hil.control import RefMode, make_controller
 from hpfc_hil.demo import q0_reference, standard_phases
 from hpfc_hil.experiments.scenario import PlantCfg
 from sim_bus.flexible_joints import gear_damping, modal_frequencies, substeps_for
-from sim_bus.plant_profiles import PROFILES, plant_options
+from sim_bus.plant_profiles import plant_options, profile_names
 from sim_bus.pybullet_arm import PybulletArmPlant, PybulletOptions
 
 
@@ -202,10 +202,10 @@ def test_the_load_cell_reads_in_steps_of_its_resolution(robot, q0):
 
 
 def test_the_profiles_say_what_they_are(robot, q0):
-    """paper-hardware: flexible, stiff and barely damped, the catalogue K1 stiffnesses,
+    """steel-mount: flexible, stiff and barely damped, the catalogue K1 stiffnesses,
     0.3 × J_n; soft: the first wave's plant. An override wins over the profile; a name
     that is not a profile is refused, naming the ones there are."""
-    hw = plant_options("paper-hardware", reference_pose=q0)
+    hw = plant_options("steel-mount", reference_pose=q0)
     assert hw.joints == "flexible" and hw.gear_stiffness == (1.0e4, 1.0e4, 0.47e4)
     assert hw.contact_stiffness == pytest.approx(1 / (1e-6 + 1e-8)) and hw.contact_damping <= 5.0
     assert hw.inertia_scale == 0.3 and hw.force_resolution == 0.02
@@ -217,7 +217,7 @@ def test_the_profiles_say_what_they_are(robot, q0):
         1.0,
     )
     assert plant_options("soft", contact_damping=5.0).contact_damping == 5.0
-    with pytest.raises(ValueError, match="accepted: paper-hardware, soft"):
+    with pytest.raises(ValueError, match="accepted: one of paper-fit, soft, steel-mount"):
         plant_options("steel")
     plant = PybulletArmPlant(robot, hw)
     try:
@@ -225,7 +225,7 @@ def test_the_profiles_say_what_they_are(robot, q0):
         assert plant.substeps / (plant.frequencies[-1] * robot.sample_time) >= 12
     finally:
         plant.close()
-    assert set(PROFILES) == {"paper-hardware", "soft"}
+    assert set(profile_names()) == {"paper-fit", "soft", "steel-mount"}
     cfg = PlantCfg(profile="soft", contact_stiffness=5e4, joints="flexible")
     o = cfg.options(reference_pose=q0)
     assert (o.joints, o.contact_stiffness, o.contact_damping) == ("flexible", 5e4, 50.0)
@@ -288,10 +288,20 @@ def test_the_adaptive_force_loop_settles_on_a_stiff_undamped_contact_through_the
     assert int(np.sum(on[:-1] & ~on[1:])) >= 2  # the constant gain bounces
 
 
-def test_the_cli_offers_exactly_the_emulators_profiles():
-    from hpfc_hil.cli import PLANT_PROFILES  # noqa: PLC0415
+def test_the_cli_takes_a_profile_by_name_or_path_and_names_the_ones_there(tmp_path, capsys):
+    from hpfc_hil.cli import build_parser  # noqa: PLC0415
 
-    assert set(PLANT_PROFILES) == set(PROFILES)
+    parser = build_parser()
+    assert parser.parse_args(["sim", "--profile", "steel-mount"]).profile == "steel-mount"
+    mine = tmp_path / "mine.yaml"
+    mine.write_text("joints: rigid\ncontact_stiffness: 3.0e3\n")
+    assert parser.parse_args(["sim", "--profile", str(mine)]).profile == str(mine)
+    assert plant_options(str(mine)).contact_stiffness == 3e3
+    with pytest.raises(SystemExit) as e:
+        parser.parse_args(["sim", "--profile", "paper-hardware"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "'paper-hardware' is not a profile" in err and "paper-fit, soft, steel-mount" in err
 
 
 def test_a_run_can_choose_the_proposed_methods_force_law(robot, ctrl_cfg):

@@ -65,7 +65,7 @@ def _hold(robot, ctrl_cfg, inertia: float, friction: bool) -> tuple[float, float
     q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
     extra = {} if friction else {"coulomb": (0.0, 0.0, 0.0), "viscous": (0.0, 0.0, 0.0)}
     opts = plant_options(
-        "paper-hardware", reference_pose=q0, mount_x=None, inertia_scale=inertia, joints="rigid", **extra
+        "steel-mount", reference_pose=q0, mount_x=None, inertia_scale=inertia, joints="rigid", **extra
     )
     counts = [d.counts_per_rad for d in load_bus().drives]
     plant = PybulletArmPlant(robot, opts)

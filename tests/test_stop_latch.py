@@ -57,6 +57,7 @@ MOTION_REQUESTS = (
     Request("workspace", (0.4, 0.0, 0.0)),
     Request("force_on", (2.0,)),
     Request("force_off"),
+    Request("excite", (1, 0.1, 0.2, 1.0, 5.0)),  # hpfc identify's excitation
 )
 
 
@@ -187,7 +188,10 @@ def daemon(tmp_path, procs):
 
     runtime = tmp_path / "run"
     env = {**os.environ, "HPFC_RUNTIME_DIR": str(runtime)}
-    d = procs.hpfc("daemon", "--sim", cwd=tmp_path, env=env)
+    # soft: a stop in mid-move leaves the arm (J_n, the soft profile's friction) at rest
+    # inside the workspace; on the lighter, freer paper-fit arm it coasts out of it and the
+    # supervisor adds a workspace fault to the stop, which is right but not this test's point
+    d = procs.hpfc("daemon", "--sim", "--sim-profile", "soft", cwd=tmp_path, env=env)
     endpoint = f"unixsock-stream/{runtime / 'zenoh.sock'}"
     sessions: list = []
 

@@ -566,7 +566,7 @@ def test_an_unknown_request_lists_the_accepted_ones(robot, ctrl_cfg):
     assert s.submit(Request("dance", (1.0,))) == Verdict(
         False,
         "unknown request 'dance'; accepted: position, joint, workspace, force_on, force_off, "
-        "stop, resume, fault_reset",
+        "stop, resume, fault_reset, excite",
     )
 
 

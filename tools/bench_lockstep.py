@@ -9,14 +9,16 @@ transport, emulated devices). A sniffer on the same channel records every frame 
 cyclic phase; the bus load per 1 ms cycle is computed from them with the real bit
 stuffing, and with the worst case.
 
-Both emulator profiles run in one invocation, side by side: ``soft`` (rigid joints, one
-physics step per cycle) and ``paper-hardware`` (flexible joints, the physics substeps
-the highest resonance needs); the proposed controller with the shipped config. Each over
-both transports, side by side: python-can's ``virtual`` bus and the direct pair
-(``drivers.direct_bus``, what ``hpfc reproduce``, ``hpfc demo --bus`` and
-``sim_bus.in_process`` use).
+Every plant profile found (:func:`sim_bus.plant_profiles.profile_names`: the shipped
+ones and any on ``$HPFC_PROFILE_PATH``) runs in one invocation, side by side, each with
+the physics substeps its highest resonance needs; the proposed controller with the
+shipped config. Each over both transports, side by side: python-can's ``virtual`` bus
+and the direct pair (``drivers.direct_bus``, what ``hpfc reproduce``, ``hpfc demo --bus``
+and ``sim_bus.in_process`` use). The real-time factor is given on the wall clock and on
+this thread's CPU time (the latter barely moves when other processes share the CPUs);
+the table at the end has every run's.
 
-    python tools/bench_lockstep.py [--seconds 8] [--profiles soft paper-hardware]
+    python tools/bench_lockstep.py [--seconds 8] [--profiles NAME ...]
         [--transports virtual direct]
 """
 
@@ -40,7 +42,7 @@ from hpfc_hil.demo import q0_reference, standard_phases
 from hpfc_hil.progress import Progress
 from sim_bus.emulator import ArmEmulator
 from sim_bus.in_process import bring_up_in_process
-from sim_bus.plant_profiles import PROFILES, plant_options
+from sim_bus.plant_profiles import plant_options, profile_names
 from sim_bus.pybullet_arm import PybulletArmPlant
 
 
@@ -83,10 +85,12 @@ def run(seconds: float, sniffer: bool, profile: str = "soft", transport: str = "
     phys_t = Timed(plant.step)
     plant.step = phys_t  # type: ignore[method-assign]
     io = ArmIO(mbus, cfg)
+    cpu0 = time.thread_time_ns()
     t0 = time.perf_counter_ns()
     phases = standard_phases(q0, 2.0, half, half)
     out = run_over_bus(ctrl, io, phases, plant.arm, robot.sample_time, q0, pump=emu.service)
     total = time.perf_counter_ns() - t0
+    cpu = time.thread_time_ns() - cpu0
     frames = []
     if sniffer:
         while (msg := buses[2].recv(0)) is not None:
@@ -94,7 +98,8 @@ def run(seconds: float, sniffer: bool, profile: str = "soft", transport: str = "
     plant.close()
     for b in buses:
         b.shutdown()
-    return cfg, len(out.trace.t) * robot.sample_time, total, ctrl_t.ns, phys_t.ns, frames, plant.substeps
+    sim_s = len(out.trace.t) * robot.sample_time
+    return cfg, sim_s, total, cpu, ctrl_t.ns, phys_t.ns, frames, plant.substeps
 
 
 def main() -> None:
@@ -102,7 +107,10 @@ def main() -> None:
     ap.add_argument(
         "--seconds", type=float, default=8.0, help="simulated seconds (half joint move, half force)"
     )
-    ap.add_argument("--profiles", nargs="+", choices=sorted(PROFILES), default=["soft", "paper-hardware"])
+    names = profile_names()
+    ap.add_argument(
+        "--profiles", nargs="+", choices=names, default=names, help="plant profiles (default: every one)"
+    )
     ap.add_argument("--transports", nargs="+", choices=("virtual", "direct"), default=["virtual", "direct"])
     args = ap.parse_args()
     with Progress(2 + len(args.profiles) * len(args.transports), "bench_lockstep", "runs") as pr:
@@ -113,19 +121,24 @@ def bench(args, pr: Progress) -> None:
     """The runs, their figures printed as they come; ``pr`` moved on a run each."""
     print = pr.write  # the figures on stdout without tearing a progress bar
     factors = {}
+    cpu_factors = {}
+    steps = {}
     run(1.0, sniffer=False, profile=args.profiles[0], transport=args.transports[0])  # warm-up, not timed
     pr.advance(1, "warm-up")
     for profile in args.profiles:
         for transport in args.transports:
-            cfg, sim_s, total, ctrl_ns, phys_ns, _, substeps = run(
+            cfg, sim_s, total, cpu, ctrl_ns, phys_ns, _, substeps = run(
                 args.seconds, sniffer=False, profile=profile, transport=transport
             )
             pr.advance(1, f"{profile} over {transport}")
             n = round(sim_s / 1e-3)
             f = factors[profile, transport] = sim_s / (total / 1e9)
+            fc = cpu_factors[profile, transport] = sim_s / (cpu / 1e9)
+            steps[profile] = substeps
             print(f"profile {profile}, transport {transport}: {substeps} physics step(s) per cycle")
             print(f"  lockstep, {n} cycles ({sim_s:g} s simulated) in {total / 1e9:.3f} s wall")
-            print(f"  real-time factor        {f:6.2f} x   (targets: >= 5 x, >= 10 x on the direct pair)")
+            print(f"  real-time factor        {f:6.2f} x   (target: >= 10 x)")
+            print(f"  on this thread's CPU    {fc:6.2f} x   ({cpu / 1e9:.3f} s)")
             print(f"  per cycle               {total / n / 1e3:7.1f} µs")
             split = (
                 ("controller update()", ctrl_ns),
@@ -145,8 +158,16 @@ def bench(args, pr: Progress) -> None:
                 ratio = factors[profile, t] / factors[first, t]
                 print(f"real-time factor {profile} / {first}, {t}: {ratio:.2f}")
 
+    print("real-time factor per profile (wall clock / this thread's CPU time):")
+    print(f"  {'profile':24s} {'steps':>5s}  " + "  ".join(f"{t:>16s}" for t in args.transports))
+    for profile in args.profiles:
+        cells = "  ".join(
+            f"{factors[profile, t]:6.2f} / {cpu_factors[profile, t]:6.2f} x" for t in args.transports
+        )
+        print(f"  {profile:24s} {steps[profile]:5d}  {cells}")
+
     # second run with a sniffer on the channel (it costs transport time, so not timed)
-    cfg, *_, frames, _ = run(args.seconds, sniffer=True)
+    cfg, *_, frames, _ = run(args.seconds, sniffer=True, profile=args.profiles[0])
     pr.advance(1, "with the sniffer")
     per_cycle: dict[int, list[can.Message]] = defaultdict(list)
     cycle = 0

@@ -3,103 +3,78 @@
 
 Per case (joints rigid or flexible, contact stiffness, contact damping, F_x^ref) and per
 controller (proposed with the adaptive K_f, proposed with K_f = 10 F_x^ref, HPFC, DRAC):
-the arm starts at rest at q0_ref (X0_ref = [0.45, 0, 0]), the mount's face at x = 0.50 m
-(as in IV-B: 4.5 cm to go, then the tip radius), and force control runs. Printed: the
-peak contact force, the contact losses after the first touch (the force falling below
-5 % of F_x^ref), the time from force on until the low-passed force stays within ±5 % of
-F_x^ref, and the mean and σ of the low-passed force over the last second. A run lasts ``--seconds`` after the
-touch it can make at the earliest: 4.5 cm / v_a for the adaptive law (which caps the
-approach at v_a), at once for the others (they arrive within 0.5 s).
+the arm starts at rest at q0_ref (X0_ref = [0.45, 0, 0]), the mount's face at
+``--mount-x`` (default: the profile's; at 0.50 m, as in IV-B, 4.5 cm to go once the tip
+radius is taken off), and force control runs. Printed: the peak contact force, the
+contact losses after the first touch (the force falling below 5 % of F_x^ref), the time
+from force on until the low-passed force stays within ±5 % of F_x^ref, and the mean and
+σ of the low-passed force over the last second. A run lasts ``--seconds`` after the touch
+it can make at the earliest: the distance to the face / v_a for the adaptive law (which
+caps the approach at v_a), at once for the others (they arrive within 0.5 s).
 
 The loop here is the plant without the bus: what the bus adds is one cycle of torque
 delay (the drive latches the RPDO at the next SYNC) and the encoder's quantisation, and
-both are applied; the plant is the emulator's (``sim_bus.pybullet_arm``) with the
-profile's values (``--profile``, default paper-hardware) except what a case sets.
+both are applied (``hpfc_hil.experiments.contact_sweep``); the plant is the emulator's
+(``sim_bus.pybullet_arm``) with the profile's values (``--profile``, default paper-fit:
+the emulator fitted to the paper's Table IV-B) except what a case sets. The runs go to
+``--jobs`` local processes or the Dask scheduler at ``--cluster``; each is seeded and
+builds its own plant, so the table is the same wherever they run.
 
-    python tools/contact_stiffness_sweep.py [--profile paper-hardware] [--inertia 0.3]
-        [--rigid 1e3 1e4 1e5] [--flexible 1e3 1e5 1e6] [--damping 0 5] [--fx 2 5]
+    python tools/contact_stiffness_sweep.py [--profile paper-fit] [--mount-x 0.50]
+        [--inertia 0.3] [--rigid 1e3 1e4 1e5] [--flexible 1e3 1e5 1e6] [--damping 0 5]
+        [--fx 2 5] [--jobs N | --cluster tcp://HOST:8786]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
+import sys
 import time
 
-import numpy as np
-
 from drivers.bus_config import load_bus
+from hpfc_base.schema import ConfigError
 from hpfc_hil.config import load_controller, load_robot
-from hpfc_hil.control import Measurement, References, RefMode, make_controller
-from hpfc_hil.demo import X0_REF, q0_reference
+from hpfc_hil.demo import q0_reference
+from hpfc_hil.exit_codes import EXIT_CLUSTER, EXIT_OK
+from hpfc_hil.experiments.contact_sweep import CONTROLLERS, Outcome, approach_distance, run_case, table_row
+from hpfc_hil.experiments.engine import Engine, EngineError, EngineSpec, default_jobs
 from hpfc_hil.progress import Progress
-from sim_bus.plant_profiles import DEFAULT_PROFILE, PROFILES, plant_options
-from sim_bus.pybullet_arm import PybulletArmPlant
+from sim_bus.plant_profiles import DEFAULT_PROFILE, check_profile, load_profile, plant_options
 
-CONTROLLERS = (
-    ("proposed adaptive K_f", "proposed", "adaptive"),
-    ("proposed K_f = 10 F^ref", "proposed", "constant"),
-    ("hpfc", "hpfc", None),
-    ("drac", "drac", None),
-)
+TOOL = "contact_stiffness_sweep"
 
 
-@dataclasses.dataclass(frozen=True)
-class Outcome:
-    peak: float  #: [N]
-    losses: int  #: contact losses after the first touch
-    settle: float  #: [s] from force on; nan: never within ±5 % to the end
-    mean: float  #: low-passed force, last second [N]
-    sigma: float  #: [N]
-    touch: float  #: first touch [s] from force on; nan: none
-
-
-def run_case(robot, cfg, name, law, opts, fx, seconds) -> Outcome:
-    if law is not None:
-        cfg = cfg.with_force(law=law)
-    q0 = opts.reference_pose
-    plant = PybulletArmPlant(robot, opts)
-    counts = [d.counts_per_rad for d in load_bus().drives]
+def _profile(text: str) -> str:
+    """argparse type: a profile name or a path to its YAML file."""
     try:
-        plant.reset(q0)
-        ctrl = make_controller(name, robot, cfg, "5N" if fx > 3 else "2N")
-        ctrl.reset(q0)
-        refs = References(RefMode.FORCE, X=X0_REF, fx=fx)
-        n = round(seconds / robot.sample_time)
-        force, filt = np.empty(n), np.empty(n)
-        tau = (0.0, 0.0, 0.0)
-        for k in range(n):
-            q = tuple(round(v * c) / c for v, c in zip(plant.joint_angles(), counts, strict=True))
-            cmd = ctrl.update(Measurement(q, plant.load_cell()), refs)  # type: ignore[arg-type]
-            plant.step(tau)  # the torque latched at this SYNC is last cycle's
-            tau = cmd.tau
-            force[k] = plant.contact_force
-            filt[k] = cmd.internals.force_filtered
-    finally:
-        plant.close()
-    Ts = robot.sample_time
-    on = force > 0.05 * fx
-    first = int(np.argmax(on)) if on.any() else -1
-    losses = int(np.sum(on[first:-1] & ~on[first + 1 :])) if first >= 0 else 0
-    outside = np.flatnonzero(np.abs(filt - fx) > 0.05 * fx)
-    settle = (
-        math.nan if outside.size and outside[-1] >= n - 1 else (outside[-1] + 1) * Ts if outside.size else 0.0
-    )
-    last = filt[-round(1.0 / Ts) :]
-    return Outcome(
-        float(force.max()),
-        losses,
-        settle,
-        float(last.mean()),
-        float(last.std()),
-        first * Ts if first >= 0 else math.nan,
-    )
+        return check_profile(text)
+    except ConfigError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def main() -> None:
+def _jobs(text: str) -> int:
+    """argparse type: a whole number >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"--jobs = {text!r}; accepted: a whole number >= 1")
+    return v
+
+
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--profile", choices=sorted(PROFILES), default=DEFAULT_PROFILE)
+    ap.add_argument(
+        "--profile",
+        type=_profile,
+        default=DEFAULT_PROFILE,
+        help=f"emulator profile: a name in config/profiles or a .yaml path (default {DEFAULT_PROFILE})",
+    )
+    ap.add_argument(
+        "--mount-x", type=float, default=None, help="the mount's face [m] (default: the profile's)"
+    )
     ap.add_argument("--inertia", type=float, default=None, help="arm inertia / J_n (default: the profile's)")
     ap.add_argument("--rigid", type=float, nargs="*", default=[1e3, 1e4, 1e5], help="stiffness, rigid joints")
     ap.add_argument("--flexible", type=float, nargs="*", default=[1e3, 1e5, 1e6], help="stiffness, flexible")
@@ -116,9 +91,24 @@ def main() -> None:
         default=None,
         help="approach speeds v_a [m/s] for the adaptive law, one row each (default: controller.yaml's)",
     )
-    args = ap.parse_args()
-    robot, cfg = load_robot(), load_controller()
-    controllers = list(CONTROLLERS)
+    ap.add_argument(
+        "--jobs",
+        type=_jobs,
+        default=None,
+        help="runs at once, each in a process of its own (default: the CPUs this process may use)",
+    )
+    ap.add_argument(
+        "--cluster", default=None, help="a Dask scheduler's address (tcp://HOST:8786): the runs go there"
+    )
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = parser()
+    args = ap.parse_args(argv)
+    robot, cfg, bus = load_robot(), load_controller(), load_bus()
+    counts = tuple(d.counts_per_rad for d in bus.drives)
+    controllers: list[tuple[str, str, object]] = list(CONTROLLERS)
     if args.approach:
         controllers = [c for c in controllers if c[2] != "adaptive"]
         for v in args.approach:
@@ -126,10 +116,23 @@ def main() -> None:
             controllers.insert(0, (label, "proposed", ("adaptive", v)))
             args.controllers.append(label)
     q0 = q0_reference(robot, cfg.ik.elbow)
+    mount_x = load_profile(args.profile).mount_x if args.mount_x is None else args.mount_x
     extra = {} if args.inertia is None else {"inertia_scale": args.inertia}
-    base = plant_options(args.profile, reference_pose=q0, mount_x=0.50, **extra)
+    base = plant_options(args.profile, reference_pose=q0, mount_x=mount_x, **extra)
+    if approach_distance(base) <= 0:
+        ap.error(
+            f"--mount-x {mount_x:g}: the tip at X0_ref (x = 0.45 m, radius {base.tip_radius:g} m) is "
+            "through the face; accepted: a face in front of it"
+        )
+    rows = plan(args, robot, cfg, base, counts, controllers)
+
+    try:
+        engine = Engine(EngineSpec(args.jobs or default_jobs(), args.cluster))
+    except EngineError as e:
+        print(f"{TOOL}: {e}", file=sys.stderr)
+        return EXIT_CLUSTER
     print(
-        f"profile {args.profile}, inertia {base.inertia_scale:g} x J_n, mount face at x = 0.50 m, "
+        f"profile {args.profile}, inertia {base.inertia_scale:g} x J_n, mount face at x = {mount_x:g} m, "
         f"force control until {args.seconds:g} s after the earliest touch; "
         "losses: force below 5 % of F^ref after the first touch"
     )
@@ -138,17 +141,23 @@ def main() -> None:
         "| ±5 % after [s] | mean [N] | σ [N] |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    cases = [("rigid", k) for k in args.rigid] + [("flexible", k) for k in args.flexible]
-    chosen = [c for c in controllers if c[0] in args.controllers]
-    total = len(cases) * len(args.damping) * len(args.fx) * len(chosen)
     t0 = time.perf_counter()
-    with Progress(max(total, 1), "contact_stiffness_sweep", "runs") as pr:
-        sweep(args, robot, cfg, base, cases, controllers, pr)
-    print(f"({time.perf_counter() - t0:.0f} s)")
+    try:
+        with engine, Progress(len(rows), TOOL, "runs") as pr:
+            sweep(engine, rows, pr)
+    except EngineError as e:
+        print(f"{TOOL}: {e}", file=sys.stderr)
+        return EXIT_CLUSTER
+    print(f"({time.perf_counter() - t0:.0f} s on {engine.spec.describe()})")
+    return EXIT_OK
 
 
-def sweep(args, robot, cfg, base, cases, controllers, pr: Progress) -> None:
-    """A table row a case and controller, printed as it comes; ``pr`` moved on each."""
+def plan(args: argparse.Namespace, robot, cfg, base, counts: tuple[float, ...], controllers: list) -> list:
+    """The table's rows in order, each (its first five cells, :func:`run_case`'s
+    arguments): per case (joints, stiffness, damping, F_x^ref) each chosen controller."""
+    gap = approach_distance(base)
+    rows: list[tuple[tuple, tuple]] = []
+    cases = [("rigid", k) for k in args.rigid] + [("flexible", k) for k in args.flexible]
     for joints, k in cases:
         for c in args.damping:
             for fx in args.fx:
@@ -161,14 +170,29 @@ def sweep(args, robot, cfg, base, cases, controllers, pr: Progress) -> None:
                         law, v = spec
                         run_cfg = cfg.with_force(approach_speed=v)
                     if law == "adaptive":
-                        seconds += 0.045 / run_cfg.force.approach_speed
-                    o = run_case(robot, run_cfg, name, law, opts, fx, seconds)
-                    pr.write(
-                        f"| {joints} | {k:.0e} | {c:g} | {fx:g} | {label} | {o.touch:.2f} | {o.peak:.1f} "
-                        f"| {o.losses} | {o.settle:.2f} | {o.mean:.2f} | {o.sigma:.3f} |"
-                    )
-                    pr.advance(1, f"{joints} {k:.0e} {label}")
+                        seconds += gap / run_cfg.force.approach_speed
+                    task = (robot, run_cfg, name, law, opts, fx, seconds, counts)
+                    rows.append(((joints, k, c, fx, label), task))
+    return rows
+
+
+def sweep(engine: Engine, rows: list[tuple[tuple, tuple]], pr: Progress) -> list[Outcome]:
+    """:func:`run_case` of each row on ``engine``; each row printed once it and every row
+    before it are in, ``pr`` moved on as each run finishes."""
+    ready: dict[int, Outcome] = {}
+    printed = 0
+
+    def done(i: int, o: Outcome) -> None:
+        nonlocal printed
+        joints, k, _, _, label = rows[i][0]
+        pr.advance(1, f"{joints} {k:.0e} {label}")
+        ready[i] = o
+        while printed in ready:
+            pr.write(table_row(*rows[printed][0], ready.pop(printed)))
+            printed += 1
+
+    return engine.map(run_case, [task for _, task in rows], done)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -7,7 +7,7 @@
 name: iv_c
 description: Push and pull on each link while holding X0_ref (paper Figs. 10-12)
 second_phase: workspace
-# plant: paper-hardware (the default; no mount in IV-C)
+# plant: the default profile (paper-fit; no mount in IV-C). IV-C is not in the fit: a prediction
 timing: {duration: 25.0, force_from: 10.0, window: [20.0, 25.0]}
 short: {duration: 12.0, force_from: 3.0, window: [10.0, 12.0]}
 runs:

@@ -61,7 +61,18 @@ def config_files() -> tuple[ConfigFile, ...]:
         ConfigFile("bus", BusConfig, ("bus.yaml",), "bus.yaml: CAN bus, node ids, PDO layout, scaling"),
         ConfigFile("service", ServiceConfig, ("service.yaml",), "service.yaml: what hpfc daemon reads"),
     ]
+    from sim_bus.plant_profiles import PlantProfile  # noqa: PLC0415 - no PyBullet at import
+
+    out.append(
+        ConfigFile(
+            "plant_profile",
+            PlantProfile,
+            ("profiles/*.yaml",),
+            "an emulator profile (sim_bus/plant_profiles.py): the plant's physics",
+        )
+    )
     try:
+        from hpfc_hil.calibration.spec import CalibrationSpec  # noqa: PLC0415
         from hpfc_hil.experiments.scenario import ExperimentCfg  # noqa: PLC0415
         from sim_bus.scenario import EmulatorScenario  # noqa: PLC0415
     except ImportError as e:
@@ -79,6 +90,12 @@ def config_files() -> tuple[ConfigFile, ...]:
                 EmulatorScenario,
                 ("scenarios/faults_example.yaml",),
                 "an emulator scenario (hpfc sim --scenario): faults and pushes",
+            ),
+            ConfigFile(
+                "calibration",
+                CalibrationSpec,
+                ("calibration/*.yaml",),
+                "a calibration spec (hpfc calibrate): parameters, bounds, reference, optimiser",
             ),
         ]
     return tuple(out)

@@ -12,11 +12,8 @@ Each run writes ``<label>.csv`` (full rate) and returns its :class:`RunMetrics`.
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import logging
-import multiprocessing
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,9 +26,10 @@ from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.config import ControllerConfig, RobotConfig
 from hpfc_hil.control import References, RefMode, make_controller
 from hpfc_hil.demo import X0_REF, q0_reference
+from hpfc_hil.experiments.engine import Engine, EngineSpec
 from hpfc_hil.experiments.metrics import PushMetrics, RunMetrics, compute, push_metrics
 from hpfc_hil.experiments.scenario import ExperimentCfg, RunCfg, TimingCfg
-from hpfc_hil.progress import Progress, resolve_mode
+from hpfc_hil.progress import Progress
 from hpfc_hil.trace import Phase, Trace
 from sim_bus.in_process import in_process_arm
 from sim_bus.pybullet_arm import PybulletArmPlant
@@ -128,8 +126,8 @@ def run_one(
     plant = PybulletArmPlant(
         robot_r,
         p.options(
+            mount=exp.second_phase == "force",
             reference_pose=q0,
-            mount_x=p.mount_x if exp.second_phase == "force" else None,
             mount_from=timing.force_from,
             pushes=pushes,
         ),
@@ -165,25 +163,6 @@ def run_one(
     return RunResult(exp.name, run, metrics, tuple(robot_r.torque_limits), csv, wall, tr)  # type: ignore[arg-type]
 
 
-def default_jobs() -> int:
-    """The CPUs this process may run on (its affinity), at least 1."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
-
-
-#: what the worker processes of :func:`run_many` run: set before they are forked, so that
-#: they inherit it (the configs hold read-only mappings, which do not pickle)
-_WORK: dict[str, tuple] = {}
-
-
-def _run_index(i: int) -> RunResult:
-    runs, robot, ctrl_cfg, bus, short, out_dir = _WORK["runs"]
-    exp, run = runs[i]
-    return run_one(exp, run, robot, ctrl_cfg, bus, short=short, out_dir=out_dir)
-
-
 def run_many(
     runs: list[tuple[ExperimentCfg, RunCfg]],
     robot: RobotConfig,
@@ -194,59 +173,38 @@ def run_many(
     jobs: int = 1,
     progress: Callable[[int, ExperimentCfg, RunCfg, RunResult], None] | None = None,
     progress_mode: str | None = None,
+    cluster: str | None = None,
 ) -> list[RunResult]:
-    """:func:`run_one` for each run, in ``jobs`` worker processes (1, or a platform
-    without ``fork``: in this one); the results in the order of ``runs``. Each run is its
-    own plant, bus and controller and is seeded, so where it runs changes nothing but the
-    wall time. ``progress`` is called in this process as each run finishes (its position
-    in ``runs`` from 1). The workers are forked: call it where this process has no
-    PyBullet client open and runs no other thread (``hpfc reproduce`` does; a thread
-    holding a lock at the fork would leave a worker stuck).
+    """:func:`run_one` for each run on an :class:`~hpfc_hil.experiments.engine.Engine`:
+    ``jobs`` local worker processes (1: in this one), or the Dask scheduler at
+    ``cluster``; the results in the order of ``runs``. Each run is its own plant, bus and
+    controller and is seeded, so where it runs changes nothing but the wall time (a
+    cluster's workers write the CSV files into ``out_dir`` on their machine: give a
+    shared directory). ``progress`` is called in this process as each run finishes (its
+    position in ``runs`` from 1).
 
     The runs done of the total, with the label of the one just finished, are shown on
     stderr as they finish (:class:`hpfc_hil.progress.Progress`; ``progress_mode``:
-    ``"off"`` for none, None for ``$HPFC_PROGRESS`` or the default)."""
-    forked = jobs > 1 and len(runs) > 1 and "fork" in multiprocessing.get_all_start_methods()
-    if forked and resolve_mode(progress_mode) == "bar":
-        # forked workers would inherit the bar and its logging redirect, and redraw stale
-        # copies of it with their log lines: plain lines when runs go to workers
-        progress_mode = "lines"
-    with Progress(len(runs), "hpfc reproduce", "runs", mode=progress_mode, delay=0.0) as shown:
+    ``"off"`` for none, None for ``$HPFC_PROGRESS`` or the default). EngineError: the
+    cluster cannot be reached."""
+    tasks = [(exp, run, robot, ctrl_cfg, bus, short, out_dir) for exp, run in runs]
+    with (
+        Engine(EngineSpec(jobs, cluster)) as engine,
+        Progress(len(runs), "hpfc reproduce", "runs", mode=progress_mode, delay=0.0) as shown,
+    ):
 
-        def finished(i: int, exp: ExperimentCfg, run: RunCfg, r: RunResult) -> None:
+        def finished(i: int, r: RunResult) -> None:
+            exp, run = runs[i]
             shown.advance(1, f"{exp.name} {run.label} in {r.wall_s:.1f} s")
             if progress is not None:
-                progress(i, exp, run, r)
+                progress(i + 1, exp, run, r)
 
-        if not forked:
-            out = []
-            for i, (exp, run) in enumerate(runs, 1):
-                r = run_one(exp, run, robot, ctrl_cfg, bus, short=short, out_dir=out_dir)
-                finished(i, exp, run, r)
-                out.append(r)
-            return out
-        return _run_forked(runs, robot, ctrl_cfg, bus, short, out_dir, jobs, finished)
+        return engine.map(run_one_task, tasks, finished)
 
 
-def _run_forked(runs, robot, ctrl_cfg, bus, short, out_dir, jobs, finished) -> list[RunResult]:
-    """:func:`run_many`'s runs in forked worker processes."""
-    _WORK["runs"] = (runs, robot, ctrl_cfg, bus, short, out_dir)
-    results: list[RunResult | None] = [None] * len(runs)
-    try:
-        ctx = multiprocessing.get_context("fork")
-        with concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, len(runs)), mp_context=ctx) as pool:
-            futures = {pool.submit(_run_index, i): i for i in range(len(runs))}
-            try:
-                for fut in concurrent.futures.as_completed(futures):
-                    i = futures[fut]
-                    results[i] = r = fut.result()
-                    finished(i + 1, *runs[i], r)
-            except BaseException:  # a run failed or Ctrl-C: do not run the rest first
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
-    finally:
-        _WORK.clear()
-    return [r for r in results if r is not None]
+def run_one_task(exp, run, robot, ctrl_cfg, bus, short, out_dir) -> RunResult:
+    """:func:`run_one` as an engine's task (positional arguments)."""
+    return run_one(exp, run, robot, ctrl_cfg, bus, short=short, out_dir=out_dir)
 
 
 def format_table(results: list[RunResult]) -> str:

@@ -6,7 +6,7 @@ name: iv_b
 description: ...
 timing: {duration: 100.0, force_from: 30.0, window: [50.0, 100.0]}
 short:  {duration: 8.0, force_from: 4.0, window: [6.0, 8.0]}   # the test-suite variant
-plant:  {profile: soft, mount_x: 0.50}   # sim_bus/plant_profiles.py; any number overrides it
+plant:  {profile: soft, mount_x: 0.50}   # sim_bus/plant_profiles.py; any value overrides it
 runs:
   - {label: proposed-2N, controller: proposed, fx: 2.0, gain_set: 2N}
   - {label: proposed-5N, controller: proposed, fx: 5.0, gain_set: 5N,
@@ -36,7 +36,7 @@ from hpfc_base.schema import (
 )
 from hpfc_hil.config import default_config_dir
 from hpfc_hil.config.controller import PfcConfig
-from sim_bus.plant_profiles import DEFAULT_PROFILE, PROFILES, describe, plant_options
+from sim_bus.plant_profiles import DEFAULT_PROFILE, describe, load_profile, plant_options
 from sim_bus.pybullet_arm import PybulletOptions
 from sim_bus.scenario import PushCfg
 
@@ -67,24 +67,32 @@ FROM_PROFILE = math.nan
 
 @dataclass(frozen=True)
 class PlantCfg:
-    """The emulated plant: a named profile (:mod:`sim_bus.plant_profiles`) and what this
-    scenario changes in it; a number not given is the profile's."""
+    """The emulated plant: a profile (:mod:`sim_bus.plant_profiles`: a name or a path) and
+    what this scenario changes in it; a value not given is the profile's."""
 
-    profile: str = choice(*PROFILES, default=DEFAULT_PROFILE, doc="emulator profile")
-    mount_x: float = number(gt=0.3, lt=0.6, default=0.50, doc="face of the steel mount [m]")
+    profile: str = text(default=DEFAULT_PROFILE, doc="emulator profile: a name or a .yaml path")
+    mount_x: float = number(gt=0.3, lt=0.6, default=FROM_PROFILE, doc="face of the mount [m]")
     joints: str = choice("profile", "rigid", "flexible", default="profile", doc="harmonic drives")
     contact_stiffness: float = number(gt=0.0, le=1e9, default=FROM_PROFILE, doc="[N/m]")
     contact_damping: float = number(ge=0.0, le=1e5, default=FROM_PROFILE, doc="[N s/m]")
     inertia_scale: float = number(gt=0.01, le=10.0, default=FROM_PROFILE, doc="arm inertia / J_n at q0_ref")
     force_noise: float = number(ge=0.0, le=10.0, default=FROM_PROFILE, doc="load-cell noise [N]")
     force_resolution: float = number(ge=0.0, le=10.0, default=FROM_PROFILE, doc="load-cell resolution [N]")
+    viscous: tuple[float, ...] = vector(None, min_length=0, ge=0.0, le=100.0, default=(), doc="[N m s/rad]")
+    coulomb: tuple[float, ...] = vector(None, min_length=0, ge=0.0, le=100.0, default=(), doc="[N m]")
 
-    def options(self, **fields: Any) -> PybulletOptions:
-        """The plant options: the profile, then this scenario's values, then ``fields``
-        (pose, mount time, pushes: what the run decides)."""
+    def __post_init__(self) -> None:
+        load_profile(self.profile)  # ConfigError naming the profiles there
+        for name in ("viscous", "coulomb"):
+            if getattr(self, name) and len(getattr(self, name)) != 3:
+                raise ConfigError(name, list(getattr(self, name)), "3 values or none", "has the wrong length")
+
+    def overrides(self) -> dict[str, Any]:
+        """The physics this scenario sets over its profile."""
         mine: dict[str, Any] = {
             k: getattr(self, k)
             for k in (
+                "mount_x",
                 "contact_stiffness",
                 "contact_damping",
                 "inertia_scale",
@@ -93,14 +101,23 @@ class PlantCfg:
             )
             if not math.isnan(getattr(self, k))
         }
+        mine.update({k: getattr(self, k) for k in ("viscous", "coulomb") if getattr(self, k)})
         if self.joints != "profile":
             mine["joints"] = self.joints
-        return plant_options(self.profile, **mine, **fields)
+        return mine
+
+    def options(self, mount: bool = True, **fields: Any) -> PybulletOptions:
+        """The plant options: the profile, then this scenario's values, then ``fields``
+        (pose, mount time, pushes: what the run decides); ``mount``: False for no mount."""
+        mine = self.overrides()
+        if not mount:
+            mine["mount_x"] = None
+        return plant_options(self.profile, **{**mine, **fields})
 
     def describe(self, mount: bool = True) -> str:
         """One line naming the contact model (``mount``: False for a scenario without
         one), for titles and tables."""
-        return describe(self.options(mount_x=self.mount_x if mount else None), self.profile)
+        return describe(self.options(mount=mount), self.profile)
 
 
 @dataclass(frozen=True)

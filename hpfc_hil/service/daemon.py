@@ -137,7 +137,7 @@ class DaemonOptions:
     #: anyway until the arm is out of its way (the stretched start pose lies through it)
     sim_mount_from: float = 0.0
     #: --sim: the emulator's physics (sim_bus/plant_profiles.py)
-    sim_profile: str = "soft"
+    sim_profile: str = "paper-fit"
     #: where a relative ``zenoh_config`` is looked up: the service file's directory
     #: (default: the config dir)
     config_dir: Path | None = None
