@@ -30,10 +30,9 @@ from hpfc_hil.config import ConfigError, default_config_dir, load_controller, lo
 from hpfc_hil.config.controller import PfcConfig
 from hpfc_hil.control import CONTROLLER_NAMES
 from hpfc_hil.demo import demo, demo_over_bus
-from hpfc_hil.identify_cli import add_identify_parser, run_identify
 from hpfc_hil.exit_codes import (
-    EXIT_BUS,
     EXIT_ABORTED,
+    EXIT_BUS,
     EXIT_BUS_TAKEN,
     EXIT_CLUSTER,
     EXIT_CONFIG,
@@ -44,6 +43,7 @@ from hpfc_hil.exit_codes import (
     EXIT_USAGE,
     EXIT_ZENOH,
 )
+from hpfc_hil.identify_cli import add_identify_parser, run_identify
 from sim_bus.plant_profiles import DEFAULT_PROFILE
 
 
@@ -93,7 +93,7 @@ EXIT_CODES = (
         "master's frames were heard); no frame was sent",
     ),
     (EXIT_CLUSTER, "calibrate, reproduce --cluster: the Dask scheduler cannot be reached or has no workers"),
-    (EXIT_ABORTED, "identify: the excitation was cut short once started (a stop, a fault, the arm left its range)"),
+    (EXIT_ABORTED, "identify: the excitation was cut short once started (a stop, a fault, out of range)"),
 )
 
 NO_PROGRESS_HELP = (
@@ -1196,6 +1196,7 @@ def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
     from hpfc_hil.experiments.engine import EngineError, default_jobs  # noqa: PLC0415
     from hpfc_hil.experiments.figures import write_figures  # noqa: PLC0415 - matplotlib loads only here
     from hpfc_hil.experiments.reproduce import (  # noqa: PLC0415
+        format_markdown,
         format_push_table,
         format_table,
         run_many,
@@ -1265,6 +1266,7 @@ def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
             table += "\n\n" + format_push_table(pushed, exp.short if args.short else exp.timing)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "table.txt").write_text(table + "\n")
+    (args.out / "results.md").write_text(format_markdown(results) + "\n")
     figures = [
         p
         for exp in experiments
@@ -1279,7 +1281,8 @@ def _reproduce(args: argparse.Namespace, robot, cfg) -> int:
     (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     print(table)
     print(
-        f"wrote {len(results)} CSV files, {len(figures)} figures, metrics.json and table.txt to {args.out}/",
+        f"wrote {len(results)} CSV files, {len(figures)} figures, metrics.json, table.txt and results.md "
+        f"to {args.out}/",
         file=sys.stderr,
     )
     return EXIT_OK

@@ -41,7 +41,10 @@ def truth_figures(cfgs) -> dict[str, dict[str, float]]:
     exp = load_experiment("iv_b")
     prof = with_values(load_profile("soft"), TRUTH)
     runs = {r.label: r for r in exp.runs}
-    return {label: dict(run_task(runs[label], prof, cfgs, SECONDS, (1.0, 1.5), "direct").metrics) for label in RUNS}
+    return {
+        label: dict(run_task(runs[label], prof, cfgs, SECONDS, (1.0, 1.5), "direct").metrics)
+        for label in RUNS
+    }
 
 
 def _spec(tmp_path: Path, truth_figures, trials: int = 36, **changes) -> Path:
@@ -100,7 +103,9 @@ def test_a_fit_gets_known_parameters_back(tmp_path, truth_figures, capsys):
     assert fit["trials"] == 36 and fit["cost"] < 1.0
     assert all(0 < s < float("inf") for s in fit["sigma"].values())
     # one σ of the stiffness covers the truth within a few σ: the σ means something
-    assert abs(prof.contact_stiffness - TRUTH["contact_stiffness"]) < 5 * fit["sigma"]["contact_stiffness"] + 50
+    assert (
+        abs(prof.contact_stiffness - TRUTH["contact_stiffness"]) < 5 * fit["sigma"]["contact_stiffness"] + 50
+    )
     assert set(prof.uncertainty) == {"contact_stiffness", "mount_x"}
     assert (tmp_path / "out" / "fit.png").stat().st_size > 10_000
     assert "| **cost** |" in (tmp_path / "out" / "residuals.md").read_text()
@@ -159,7 +164,14 @@ def _free_port() -> int:
         ({"parameters": {"stiffness": {"low": 1.0, "high": 2.0}}}, "stiffness"),
         ({"parameters": {"mount_x": {"low": 0.55, "high": 0.52}}}, "parameters.mount_x.high"),
         ({"parameters": {"coulomb.4": {"low": 0.1, "high": 0.2}}}, "coulomb.4"),
-        ({"reference": {"metrics": [{"run": "nobody", "metric": "max_force_N", "target": 1, "relative": 0.1}]}}, "nobody"),
+        (
+            {
+                "reference": {
+                    "metrics": [{"run": "nobody", "metric": "max_force_N", "target": 1, "relative": 0.1}]
+                }
+            },
+            "nobody",
+        ),
         ({"reference": {"metrics": [{"run": "drac-2N", "metric": "max_force_N", "target": 1}]}}, "tolerance"),
     ],
 )

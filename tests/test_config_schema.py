@@ -228,7 +228,13 @@ BAD = [
     ("plant_profile", "profiles/soft.yaml", ("contact_stiffness",), -1.0, "out of range"),
     ("plant_profile", "profiles/soft.yaml", ("gear",), 1.0, "unknown key"),
     ("calibration", "calibration/paper_iv_b.yaml", ("optimiser", "sampler"), "nelder-mead", "wrong choice"),
-    ("calibration", "calibration/paper_iv_b.yaml", ("reference", "metrics", 0, "metric"), "peak", "wrong choice"),
+    (
+        "calibration",
+        "calibration/paper_iv_b.yaml",
+        ("reference", "metrics", 0, "metric"),
+        "peak",
+        "wrong choice",
+    ),
     ("calibration", "calibration/paper_iv_b.yaml", ("scenario",), DELETE, "missing key"),
     ("calibration", "calibration/paper_iv_b.yaml", ("optimiser", "trials"), 0, "out of range"),
 ]

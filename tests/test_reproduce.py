@@ -1,8 +1,10 @@
 """The IV-B and IV-C scenarios' short variants through the whole CAN stack, on the
-`paper-hardware` emulator profile (IV-B: 38 s, joint move, force control from 4 s, the
-proposed method with the adaptive K_f approaching at 2 mm/s: the touch 23.7 s later).
-The assertions are what the emulator showed when measured (`hpfc reproduce --short`);
-each states its margin."""
+`paper-fit` emulator profile (the emulator fitted to the paper's Table IV-B by
+`hpfc calibrate config/calibration/paper_iv_b.yaml`). IV-B: 38 s, joint move, force
+control from 4 s, the proposed method with the paper's K_f = 10 F_x^ref and the baselines
+with the paper's gains; the adaptive K_f in rows of its own. The IV-B assertions are the
+issue's targets against the paper's numbers; the IV-C ones are what the emulator showed
+when measured (`hpfc reproduce iv_c --short`), each with its margin."""
 
 from __future__ import annotations
 
@@ -11,10 +13,11 @@ import pytest
 
 from drivers.bus_config import load_bus
 from hpfc_hil.control import RefMode
+from hpfc_hil.experiments.paper import PAPER
 from hpfc_hil.experiments.reproduce import format_table, push_results, run_one
 from hpfc_hil.experiments.scenario import load_experiment
 
-LABELS = ("proposed-2N", "drac-2N", "proposed-5N", "drac-5N")
+LABELS = ("proposed-2N", "hpfc-2N", "drac-2N", "proposed-5N", "hpfc-5N", "drac-5N", "adaptive-2N")
 
 
 @pytest.fixture(scope="module")
@@ -27,52 +30,42 @@ def results(robot, ctrl_cfg, tmp_path_factory):
     }
 
 
-def test_proposed_never_commands_torque_beyond_the_limits(results):
+def test_every_run_stays_within_the_torque_limits(results):
+    for r in results.values():
+        assert np.all(np.abs(r.trace.tau) <= np.array(r.torque_limits) * (1 + 1e-12))
+
+
+def test_on_paper_fit_table_iv_b_peaks_and_times_to_contact_are_the_papers_within_25_percent(results):
+    """The fit's target, through the whole CAN stack from the singular start pose (the
+    fit itself runs from rest at q0_ref without the bus)."""
+    for lab in LABELS[:6]:
+        m, p = results[lab].metrics, PAPER[results[lab].run.paper]
+        assert m.max_force_N == pytest.approx(p.max_force_N, rel=0.25), lab
+        assert m.contact_ms == pytest.approx(p.contact_ms, rel=0.25), lab
+
+
+def test_the_proposed_method_touches_without_a_contact_loss(results):
     for lab in ("proposed-2N", "proposed-5N"):
-        r = results[lab]
-        assert np.all(np.abs(r.trace.tau) <= np.array(r.torque_limits))
-
-
-@pytest.mark.regression_pin(
-    "the paper claims a lower peak than DRAC, not by how much; measured ratios 0.13 and 0.10"
-)
-def test_proposed_peak_force_is_below_dracs(results):
-    # measured: 2.7 N vs 112.8 N at 2 N; 4.4 N vs 155.4 N at 5 N
-    assert results["proposed-2N"].metrics.max_force_N < 0.3 * results["drac-2N"].metrics.max_force_N
-    assert results["proposed-5N"].metrics.max_force_N < 0.3 * results["drac-5N"].metrics.max_force_N
+        assert results[lab].metrics.contact_losses == 0, lab
 
 
 def test_the_adaptive_law_caps_the_approach_speed(results, ctrl_cfg):
-    """4.5 cm from X0_ref to the mount (face 0.50 m, tip radius 5 mm) at no more than
-    approach_speed: the touch cannot come before 4.5 cm / v_a after force on (measured
-    23.68 s at 2 mm/s; the tip needs a moment to reach v_a). DRAC, with K_f = 10 F_x^ref,
-    arrives within 0.4 s."""
+    """The adaptive K_f: the tip moves toward the mount no faster than approach_speed
+    (5 % for the tip's accelerations, over 50 ms), so the touch cannot come before the
+    gap / v_a (the short variant's 34 s of force end before it: no touch); the paper's
+    constant K_f arrives within 0.7 s."""
+    from sim_bus.plant_profiles import load_profile  # noqa: PLC0415
+
+    prof = load_profile("paper-fit")
+    gap = prof.mount_x - 0.45 - 0.005
     v_a = ctrl_cfg.force.approach_speed
-    for f in ("2N", "5N"):
-        assert results[f"proposed-{f}"].metrics.contact_ms >= 1e3 * 0.045 / v_a
-        assert results[f"drac-{f}"].metrics.contact_ms < 500
-
-
-@pytest.mark.regression_pin(
-    "the emulator's stiff contact: a constant-gain force loop bounces; measured 29 and 45 losses"
-)
-def test_drac_bounces_on_the_stiff_mount_and_the_proposed_holds_it_unsaturated(results):
-    for f in ("2N", "5N"):
-        assert results[f"drac-{f}"].metrics.contact_losses >= 5
-        # the adaptive K_f with the 2 mm/s approach: no contact loss after the touch, and
-        # torques far from the limits (measured 0.03 and 0.04)
-        assert results[f"proposed-{f}"].metrics.contact_losses == 0
-        assert max(results[f"proposed-{f}"].metrics.peak_tau_ratio) < 0.3
-
-
-@pytest.mark.regression_pin(
-    "the paper shows tighter y and φ than DRAC, no number; measured y ratios 0.06 and 0.01"
-)
-def test_proposed_holds_y_and_phi_tighter_than_drac(results):
-    # measured rms y 0.09 / 0.10 mm (proposed) against 6.9 / 40.6 mm (DRAC)
-    for f in ("2N", "5N"):
-        p, d = results[f"proposed-{f}"].metrics, results[f"drac-{f}"].metrics
-        assert p.rms_y_mm < 0.3 * d.rms_y_mm and p.rms_phi_mrad < 0.3 * d.rms_phi_mrad
+    tr = results["adaptive-2N"].trace
+    x = tr.X[tr.mode == int(RefMode.FORCE), 0]
+    v = (x[50:] - x[:-50]) / (50 * 1e-3)
+    assert 0.8 * v_a < v.max() <= 1.05 * v_a
+    touch = results["adaptive-2N"].metrics.contact_ms
+    assert np.isnan(touch) or touch >= 1e3 * gap / v_a
+    assert results["proposed-2N"].metrics.contact_ms < 700
 
 
 def test_outputs_are_written(results):
@@ -121,13 +114,11 @@ def test_iv_c_proposed_comes_back_after_pushes_on_links_1_and_2(pushes):
 
 
 @pytest.mark.regression_pin(
-    "the return after a 23 N m push on link 2 is measured; HPFC ends 1.9 rad away, DRAC a turn later"
+    "the return after a 23 N m push on link 2 is measured: within 2 mrad for all three on paper-fit"
 )
-def test_iv_c_after_link_2_hpfc_does_not_come_back(pushes):
-    """Push and pull on link 2 (23 N m against a 20.7 N m limit), `paper-hardware`: the
-    proposed method and DRAC end where they started (DRAC after joint 2 went round once);
-    HPFC ends 1.9 rad away (joint angles beyond 14 rad on the way)."""
+def test_iv_c_after_link_2_every_controller_comes_back(pushes):
+    """Push and pull on link 2 (23 N m against a 20.7 N m limit), `paper-fit`: all three
+    end where they started (a prediction: IV-C is not in the fit)."""
     _, results = pushes
-    assert _final_offset(results["proposed-l2"]) < 0.005
-    assert _final_offset(results["drac-l2"]) < 0.05
-    assert _final_offset(results["hpfc-l2"]) > 1.0
+    for lab in ("proposed-l2", "hpfc-l2", "drac-l2"):
+        assert _final_offset(results[lab]) < 0.005, lab

@@ -1,13 +1,40 @@
 # yaml-language-server: $schema=../schema/plant_profile.schema.json
-# PLACEHOLDER until `hpfc calibrate config/calibration/paper_iv_b.yaml` writes it
-description: fitted to the paper's Table IV-B (placeholder)
+# Written by `hpfc calibrate config/calibration/paper_iv_b.yaml`: do not edit by hand, fit again.
+# Spec: paper_iv_b.yaml (scenario iv_b, base profile soft);
+# 400 trials, best cost 121.8; fitted: contact_stiffness, contact_damping, mount_x, inertia_scale, coulomb.1, coulomb.2, coulomb.3, viscous.1, viscous.2, viscous.3.
+# uncertainty: one σ of each fitted value (Gauss-Newton at the best point; docs/calibration.md)
+description: 'Fitted to the paper''s Table IV-B: rigid joints, a compliant damped
+  contact, the mount''s face and the arm''s inertia and friction per joint from the
+  fit (docs/calibration.md)'
 joints: rigid
-inertia_scale: 0.379
-viscous: [0.059, 0.076, 0.057]
-coulomb: [0.23, 2.40, 0.072]
-contact_stiffness: 2058.0
-contact_damping: 37.4
-mount_x: 0.5368
+inertia_scale: 0.361384
+viscous:
+- 0.0923232
+- 0.0200723
+- 0.0450283
+coulomb:
+- 0.270154
+- 2.70319
+- 0.105885
+gear_stiffness:
+- 14000.0
+- 11000.0
+- 6000.0
+gear_damping_ratio: 0.05
+contact_stiffness: 2463.13
+contact_damping: 52.4753
+mount_x: 0.533107
 force_noise: 0.01
 force_resolution: 0.0
 steps_per_period: 0
+uncertainty:
+  contact_stiffness: 1110.0
+  contact_damping: 14.5
+  mount_x: 0.00304
+  inertia_scale: 0.109
+  coulomb.1: 20.6
+  coulomb.2: 1.26
+  coulomb.3: 9.98
+  viscous.1: 3.76
+  viscous.2: 1.7
+  viscous.3: 6.42

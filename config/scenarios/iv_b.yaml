@@ -1,10 +1,10 @@
 # yaml-language-server: $schema=../schema/experiment.schema.json
-# IV-B: hybrid position/force control against the steel mount, 2 N and 5 N, for the
+# IV-B: hybrid position/force control against the mount, 2 N and 5 N, for the
 # proposed method and both baselines with the paper's gains (Section IV-A).
 # X(0) = [0.6, 0, 0] (stretched, singular) -> joint move to q0_ref (X0_ref = [0.45, 0, 0])
 # -> force control F_x^ref with y = 0, phi = 0 held from 30 s to 100 s.
 name: iv_b
-description: Hybrid position/force control against the steel mount (paper Figs. 8, 9)
+description: Hybrid position/force control against the mount (paper Figs. 8, 9)
 timing: {duration: 100.0, force_from: 30.0, window: [50.0, 100.0]}
 short: {duration: 38.0, force_from: 4.0, window: [36.0, 38.0]}   # adaptive K_f: touch at ~27.7 s
 # The emulator fitted to this table by `hpfc calibrate config/calibration/paper_iv_b.yaml`

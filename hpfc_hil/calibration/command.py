@@ -79,7 +79,7 @@ def _fail(code: int, text: str) -> int:
 def run(args: argparse.Namespace, robot, cfg, bus_path: Path | None) -> int:
     from drivers.bus_config import load_bus  # noqa: PLC0415 - PyBullet loads only here
     from hpfc_hil.calibration.evaluate import Configs  # noqa: PLC0415
-    from hpfc_hil.calibration.fit import StudyMismatch, fit, uncertainty  # noqa: PLC0415
+    from hpfc_hil.calibration.fit import fit, uncertainty  # noqa: PLC0415
     from hpfc_hil.calibration.report import (  # noqa: PLC0415
         parameter_table,
         profile_yaml,

@@ -230,13 +230,13 @@ def batch_size(cal: Calibration) -> int:
     return opt.population or 4 + int(3 * math.log(len(cal.spec.parameters)))
 
 
-class StudyMismatch(ValueError):
+class StudyMismatchError(ValueError):
     """The storage holds a study of the spec's name over other parameters or bounds."""
 
 
 def open_study(cal: Calibration, storage: str | None):
     """The spec's study in ``storage`` (created, or loaded to resume); trials left
-    running by a stopped fit are marked failed. StudyMismatch: the stored study searched
+    running by a stopped fit are marked failed. StudyMismatchError: the stored study searched
     other parameters or bounds (a changed spec starts a study of its own)."""
     import optuna  # noqa: PLC0415
 
@@ -252,7 +252,7 @@ def open_study(cal: Calibration, storage: str | None):
     for t in study.get_trials(deepcopy=False)[:1]:
         have = {n: (d.low, d.high, d.log) for n, d in t.distributions.items()}
         if have and have != want:
-            raise StudyMismatch(
+            raise StudyMismatchError(
                 f"study {cal.spec.name} in {storage} searched {', '.join(sorted(have))} within other bounds "
                 "than the spec; accepted: the same parameters and bounds (or --fresh, or another --storage)"
             )

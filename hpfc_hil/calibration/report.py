@@ -45,7 +45,12 @@ def parameter_table(cal: Calibration, res: FitResult) -> str:
     for name, p in cal.spec.parameters.items():
         v = res.best.values[name]
         s = sig.get(name, math.nan)
-        sigma = "not identifiable" if s == math.inf else _fmt(s)
+        if s == math.inf:
+            sigma = "not identifiable (the reference does not see it)"
+        elif p.log and v > 0 and s / v > 1.0:
+            sigma = f"{_fmt(s)}: not identified (σ of its log {s / v:.1f}: more than a factor e)"
+        else:
+            sigma = _fmt(s)
         lines.append(f"| {name} | {v:.4g} | {sigma} | [{p.low:g}, {p.high:g}]{' log' if p.log else ''} |")
     return "\n".join(lines)
 

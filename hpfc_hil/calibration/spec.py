@@ -57,7 +57,9 @@ class ParameterCfg:
     low: float = number(ge=-1e9, le=1e9)
     high: float = number(ge=-1e9, le=1e9)
     log: bool = False  #: searched on a log scale (low > 0)
-    start: float = number(ge=-1e9, le=1e9, default=math.nan, doc="where the search starts (default: the middle)")
+    start: float = number(
+        ge=-1e9, le=1e9, default=math.nan, doc="where the search starts (default: the middle)"
+    )
 
     def check(self, name: str) -> None:
         if not self.low < self.high:

@@ -240,6 +240,37 @@ def format_table(results: list[RunResult]) -> str:
     return "\n".join(lines)
 
 
+def format_markdown(results: list[RunResult]) -> str:
+    """The README's Results table: per force run, ours against the paper's max force,
+    time to contact and mean force error, with the ratios, and the contact losses."""
+
+    def ratio(ours: float, paper: float | None) -> str:
+        return f"{ours / paper:.2f}" if paper else "—"
+
+    lines = [
+        "| run | max force [N] ours / paper | ratio | force on → contact [ms] ours / paper | ratio "
+        "| mean F error [N] ours / paper | contact losses |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    from hpfc_hil.experiments.paper import PAPER  # noqa: PLC0415
+
+    for r in results:
+        m = r.metrics
+        if m is None:
+            continue
+        p = PAPER.get(r.run.paper)
+        pf = f"{p.max_force_N:.2f}" if p else "—"
+        pc = f"{p.contact_ms:.0f}" if p else "—"
+        pe = f"{p.mean_force_error_N:.4f}" if p and p.mean_force_error_N is not None else "—"
+        lines.append(
+            f"| {r.experiment} {r.run.label} | {m.max_force_N:.2f} / {pf} "
+            f"| {ratio(m.max_force_N, p and p.max_force_N)} "
+            f"| {m.contact_ms:.0f} / {pc} | {ratio(m.contact_ms, p and p.contact_ms)} "
+            f"| {m.mean_force_error_N:.4f} / {pe} | {m.contact_losses} |"
+        )
+    return "\n".join(lines)
+
+
 def push_results(r: RunResult, timing: TimingCfg) -> list[tuple[int, float, PushMetrics]]:
     """IV-C: (link, sign, metrics) of each push of a run."""
     out = []
