@@ -19,13 +19,15 @@ from __future__ import annotations
 import math
 import struct
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import can
 
 from drivers.bus_config import EMCY_BASE, HEARTBEAT_BASE, BusConfig
 from drivers.bus_open import OutgoingFrames
-from drivers.pdo import CELL_FROZEN, CELL_OVERLOAD, BusLayouts, encode_torques, layouts_for
+from drivers.pdo import CELL_FROZEN, CELL_OVERLOAD, BusLayouts, layouts_for
 from hpfc_base.kinematics import Vec3
 
 
@@ -37,8 +39,11 @@ class EmcyEvent:
     cycle: int
 
 
-@dataclass(frozen=True, slots=True)
-class ArmReading:
+class ArmReading(NamedTuple):
+    """One cycle's reading in SI units. Immutable; a NamedTuple rather than a frozen
+    dataclass because :meth:`ArmIO.read` makes one every cycle (0.4 µs against 1.6 µs for
+    its ten fields)."""
+
     cycle: int
     q: Vec3  #: joint angles [rad]
     force: float  #: load cell [N]
@@ -101,6 +106,18 @@ class ArmIO:
         self.last_heartbeat: dict[int, tuple[int, int]] = {}  #: node -> (cycle, NMT state)
         self._frame = OutgoingFrames()
         self._sync = self._frame(cfg.sync_cob_id, b"")
+        self._hb_every = (0.0, 1)  # (cycle time [s], cycles between heartbeats at it)
+        #: the RPDO frames as :func:`~drivers.pdo.encode_torques` makes them, their codecs
+        #: built once: (COB-ID, packer of all three ‰) or one (COB-ID, packer of one) per drive
+        lay = self.layouts
+        if lay.shared_frame is not None:
+            self._rpdo_shared: tuple[int, Callable[..., bytes]] | None = (
+                lay.shared_frame.cob_id,
+                lay.shared_frame.struct.pack,
+            )
+        else:
+            self._rpdo_shared = None
+        self._rpdo_each = tuple((p.cob_id, p.struct.pack) for p in lay.drive_rpdo)
 
     def sync(self) -> None:
         self.cycle += 1
@@ -108,16 +125,17 @@ class ArmIO:
         self.counters.frames_out += 1
 
     def _take(self, msg: can.Message, fresh: list[bool], emcy: list[EmcyEvent]) -> None:
-        self.counters.frames_in += 1
+        counters = self.counters
+        counters.frames_in += 1
         cob, data = msg.arbitration_id, msg.data
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
-            self.counters.unknown += 1
+            counters.unknown += 1
             return
         hit = self._tpdo.get(cob)
         if hit is not None:
             i, st = hit
             if len(data) != st.size:
-                self.counters.malformed += 1
+                counters.malformed += 1
                 return
             sw, pos, tq = st.unpack(data)
             self._sw[i], self._q[i], self._tq[i] = sw, pos * self._scale_q[i], tq * self._nm_per_pm[i]
@@ -148,50 +166,63 @@ class ArmIO:
         fresh = [False, False, False, False]
         emcy: list[EmcyEvent] = []
         deadline = time.monotonic() + timeout
+        recv, take = self.bus.recv, self._take
         while True:
-            msg = self.bus.recv(0.0)
+            msg = recv(0.0)
             if msg is None:
-                if all(fresh):
+                if fresh[0] and fresh[1] and fresh[2] and fresh[3]:
                     break
                 left = deadline - time.monotonic()
                 if left <= 0:
                     break
-                msg = self.bus.recv(left)
+                msg = recv(left)
                 if msg is None:
                     break
-            self._take(msg, fresh, emcy)
-        for i in range(4):
-            self._age[i] = 0 if fresh[i] else self._age[i] + 1
-        q = self._q
-        return ArmReading(
-            cycle=self.cycle,
-            q=(q[0], q[1], q[2]),
-            force=self._force,
-            statusword=(self._sw[0], self._sw[1], self._sw[2]),
-            torque_actual=(self._tq[0], self._tq[1], self._tq[2]),
-            fresh=(fresh[0], fresh[1], fresh[2], fresh[3]),
-            age=(self._age[0], self._age[1], self._age[2], self._age[3]),
-            cell_counter=self._counter,
-            cell_status=self._status,
-            emcy=tuple(emcy),
+            take(msg, fresh, emcy)
+        f0, f1, f2, f3 = fresh
+        age = self._age
+        a0 = age[0] = 0 if f0 else age[0] + 1
+        a1 = age[1] = 0 if f1 else age[1] + 1
+        a2 = age[2] = 0 if f2 else age[2] + 1
+        a3 = age[3] = 0 if f3 else age[3] + 1
+        q, sw, tq = self._q, self._sw, self._tq
+        return ArmReading(  # positional, in the order of the fields (the cycle's hot path)
+            self.cycle,
+            (q[0], q[1], q[2]),
+            self._force,
+            (sw[0], sw[1], sw[2]),
+            (tq[0], tq[1], tq[2]),
+            (f0, f1, f2, f3),
+            (a0, a1, a2, a3),
+            self._counter,
+            self._status,
+            tuple(emcy),
         )
 
     def permille(self, tau: Vec3) -> tuple[int, int, int]:
         """Joint torques [N m] → 0x6071 per mille, clamped at max torque; NaN → 0."""
-        out = [0, 0, 0]
-        for i in range(3):
-            t = tau[i]
-            if not math.isfinite(t):
-                continue
-            lim = self._max_pm[i]
-            out[i] = max(-lim, min(lim, round(t / self._nm_per_pm[i])))
-        return (out[0], out[1], out[2])
+        t0, t1, t2 = tau[0], tau[1], tau[2]
+        l0, l1, l2 = self._max_pm
+        s0, s1, s2 = self._nm_per_pm
+        finite = math.isfinite
+        return (
+            max(-l0, min(l0, round(t0 / s0))) if finite(t0) else 0,
+            max(-l1, min(l1, round(t1 / s1))) if finite(t1) else 0,
+            max(-l2, min(l2, round(t2 / s2))) if finite(t2) else 0,
+        )
 
     def write(self, tau: Vec3) -> tuple[int, int, int]:
+        """Send the RPDO(s) carrying ``tau`` as :meth:`permille`; the frames of
+        :func:`~drivers.pdo.encode_torques`."""
         pm = self.permille(tau)
-        for cob, data in encode_torques(self.layouts, pm):
-            self.bus.send(self._frame(cob, data))
+        shared = self._rpdo_shared
+        if shared is not None:
+            self.bus.send(self._frame(shared[0], shared[1](*pm)))
             self.counters.frames_out += 1
+        else:
+            for (cob, pack), p in zip(self._rpdo_each, pm, strict=True):
+                self.bus.send(self._frame(cob, pack(p)))
+                self.counters.frames_out += 1
         return pm
 
     def lost_nodes(self) -> tuple[int, ...]:
@@ -211,6 +242,8 @@ class ArmIO:
     def heartbeat_if_due(self, cycle_s: float) -> None:
         """Send the heartbeat every ``heartbeat_period_ms``, half a period away from the
         drives' (which beat at cycle ≡ node id), so that they never share a cycle."""
-        every = max(1, round(self.cfg.heartbeat_period_ms * 1e-3 / cycle_s))
+        if cycle_s != self._hb_every[0]:
+            self._hb_every = (cycle_s, max(1, round(self.cfg.heartbeat_period_ms * 1e-3 / cycle_s)))
+        every = self._hb_every[1]
         if self.cycle % every == every // 2:
             self.heartbeat()

@@ -34,6 +34,10 @@ import can
 
 _POLL_FIRST = 20e-6  #: first sleep while waiting for a frame [s]
 _POLL_MAX = 1e-3  #: longest sleep while waiting [s]
+# looked up once: ``send`` runs for every frame of every cycle
+_new_message = object.__new__
+_Message = can.Message
+_now = time.time
 
 
 class DirectBus(can.BusABC):
@@ -56,8 +60,8 @@ class DirectBus(can.BusABC):
             self.frames_dropped += 1
             return
         data = msg.data
-        copy = object.__new__(can.Message)
-        copy.timestamp = time.time()
+        copy = _new_message(_Message)
+        copy.timestamp = _now()
         copy.arbitration_id = msg.arbitration_id
         copy.is_extended_id = msg.is_extended_id
         copy.is_remote_frame = msg.is_remote_frame

@@ -28,7 +28,7 @@ from hpfc_base.kinematics import PlanarArm3, Vec3
 from hpfc_hil.control import Controller, References, RefMode
 from hpfc_hil.rt_loop import ControlLoop, LockstepClock
 from hpfc_hil.supervisor import CycleInput, Mode
-from hpfc_hil.trace import Phase, Trace, TraceRecorder, cycles, references_per_cycle
+from hpfc_hil.trace import Phase, Rows, Trace, TraceRecorder, cycles, references_per_cycle
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,7 @@ def run_over_bus(
 ) -> BusRun:
     n = cycles(phases, Ts)
     rec = TraceRecorder(n, Ts, arm)
-    sent = np.zeros((n, 3), dtype=np.int32)
+    sent = Rows(n, 3, np.int32)
     loop = ControlLoop(
         io,
         controller,
@@ -88,14 +88,18 @@ def run_over_bus(
         period=Ts,
     )
 
+    add_sent, add_trace = sent.add, rec.add
+
     def record(lp: ControlLoop) -> None:
-        k = lp.stats.cycles - 1
         meas, cmd, refs = lp.last_cycle  # type: ignore[misc]
-        sent[k] = lp.last_permille
+        add_sent(lp.last_permille)
         if on_reading is not None:
             on_reading(lp.last_reading)  # type: ignore[arg-type]
-        rec.add(meas, cmd, refs)
+        add_trace(meas, cmd, refs)
 
     loop.start(q_observer0, freeze_gc=False)
     loop.run(n, on_cycle=record, disable_gc=False)
-    return BusRun(rec.trace(), loop.stats.incomplete_reads, sent)
+    permille = np.zeros((n, 3), dtype=np.int32)  # a row per cycle of the run, recorded or not
+    done = sent.array()
+    permille[: len(done)] = done
+    return BusRun(rec.trace(), loop.stats.incomplete_reads, permille)

@@ -293,6 +293,11 @@ def fit_joint(rec: JointRecord, smoothing: float = 0.025, v_min: float | None = 
         return np.convolve(x, h, mode="valid")
 
     X = np.column_stack([filt(c) for c in cols])
+    # a held joint that does not move at all (stiction holds it) gives a coupling column of
+    # zeros: leave it out rather than make XᵀX singular
+    moving = np.ones(X.shape[1], dtype=bool)
+    moving[3:] = np.abs(X[:, 3:]).max(axis=0) > 1e-9
+    X = X[:, moving]
     y = filt(u_prev[:, i])
     speed = np.abs(v[:, i])
     if v_min is None:
@@ -309,7 +314,7 @@ def fit_joint(rec: JointRecord, smoothing: float = 0.025, v_min: float | None = 
     theta, *_ = np.linalg.lstsq(X, y, rcond=None)
     r = y - X @ theta
     sigma2 = float(r @ r) / (n - p)
-    cov = sigma2 * np.linalg.inv(X.T @ X) / float(h @ h)
+    cov = sigma2 * np.linalg.pinv(X.T @ X) / float(h @ h)
     se = np.sqrt(np.diag(cov))
     return JointFit(
         rec.joint,

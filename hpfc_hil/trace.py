@@ -57,41 +57,78 @@ def column_views(
     return vec, {f: rows[:, base + j] for j, f in enumerate(scalars)}
 
 
+class Rows:
+    """A pre-allocated array filled one row per cycle: rows are kept as tuples and stored
+    ``chunk`` at a time (one conversion of many tuples costs a fraction of as many row
+    stores); :meth:`array` has every row added so far."""
+
+    __slots__ = ("_buf", "_chunk", "_rows", "k")
+
+    def __init__(self, n: int, width: int, dtype: type | np.dtype = float, chunk: int = 512):
+        self._rows = np.zeros((n, width), dtype=dtype)
+        self._buf: list[tuple] = []
+        self._chunk = chunk
+        self.k = 0  #: rows added
+
+    def add(self, row: tuple) -> None:
+        buf = self._buf
+        buf.append(row)
+        self.k += 1
+        if len(buf) >= self._chunk:
+            self._store()
+
+    def _store(self) -> None:
+        buf = self._buf
+        if buf:
+            self._rows[self.k - len(buf) : self.k] = np.array(buf, dtype=self._rows.dtype)
+            buf.clear()
+
+    def array(self) -> np.ndarray:
+        """The rows added so far (a view of the pre-allocated array)."""
+        self._store()
+        return self._rows[: self.k]
+
+
 class TraceRecorder:
-    """Pre-allocated, filled one cycle at a time: one row of one array per cycle (a single
-    store), split into the trace's arrays at the end."""
+    """Pre-allocated, filled one cycle at a time: one row of one array per cycle, split
+    into the trace's arrays at the end."""
 
     VEC = ("q", "tau", "X", "X_ref", "tau_d_hat", "saturated", "q_ref")
     SCALAR = ("fx_ref", "force", "force_filtered", "mode")
 
     def __init__(self, n: int, Ts: float, arm: PlanarArm3):
         self.arm = arm
-        self.k = 0
         self._t = np.arange(n) * Ts
-        self._rows = np.zeros((n, 3 * len(self.VEC) + len(self.SCALAR)))
+        self._rows = Rows(n, 3 * len(self.VEC) + len(self.SCALAR))
+
+    @property
+    def k(self) -> int:
+        """Cycles recorded."""
+        return self._rows.k
 
     def add(self, meas: Measurement, cmd: Command, refs: References) -> None:
         it = cmd.internals
-        self._rows[self.k] = (
-            *meas.q,
-            *cmd.tau,
-            *self.arm.fk(meas.q),
-            *it.X_ref,
-            *it.tau_d_hat,
-            *it.saturated,
-            *it.q_ref,
-            refs.fx,
-            meas.force,
-            it.force_filtered,
-            int(refs.mode),
+        self._rows.add(
+            (
+                *meas.q,
+                *cmd.tau,
+                *self.arm.fk(meas.q),
+                *it.X_ref,
+                *it.tau_d_hat,
+                *it.saturated,
+                *it.q_ref,
+                refs.fx,
+                meas.force,
+                it.force_filtered,
+                int(refs.mode),
+            )
         )
-        self.k += 1
 
     def trace(self) -> Trace:
-        n = self.k
-        vec, scalar = column_views(self._rows[:n], self.VEC, self.SCALAR)
+        rows = self._rows.array()
+        vec, scalar = column_views(rows, self.VEC, self.SCALAR)
         return Trace(
-            t=self._t[:n],
+            t=self._t[: len(rows)],
             fx_ref=scalar["fx_ref"].copy(),
             force=scalar["force"].copy(),
             force_filtered=scalar["force_filtered"].copy(),

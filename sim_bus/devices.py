@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
+from operator import itemgetter
 from pathlib import Path
 
 from canopen.objectdictionary import INTEGER8, INTEGER16, INTEGER32
@@ -65,6 +67,18 @@ _CODES = {
     (16, False): "H",
     (32, False): "I",
 }
+
+# the keys of the value table the cyclic path reads and writes
+_STATUSWORD = (ds.STATUSWORD, 0)
+_ERROR_CODE = (ds.ERROR_CODE, 0)
+_ERROR_REGISTER = (ERROR_REGISTER, 0)
+_MODES_DISPLAY = (ds.MODES_DISPLAY, 0)
+_MAX_TORQUE = (ds.MAX_TORQUE, 0)
+_TARGET_TORQUE = (ds.TARGET_TORQUE, 0)
+_TORQUE_ACTUAL = (ds.TORQUE_ACTUAL, 0)
+_POSITION_ACTUAL = (ds.POSITION_ACTUAL, 0)
+_CONTROLWORD = (ds.CONTROLWORD, 0)
+_FORCE, _COUNTER, _CELL_STATUS = (0x2000, 0), (0x2001, 0), (0x2002, 0)
 
 _PDO_OBJECTS = [(c, s) for c in (0x1400, 0x1800) for s in (1, 2)] + [
     (m, s) for m in (0x1600, 0x1A00) for s in range(9)
@@ -126,9 +140,14 @@ class PdoChannel:
 
     _struct: struct.Struct  #: set by _rebuild, from __init__ on
     objects: tuple[tuple[int, int], ...]  #: the mapped objects, dummies left out
+    maps_controlword: bool  #: 0x6040 is one of :attr:`objects`
+    #: the mapped objects' values from the value table, as a tuple
+    _values_of: Callable[[dict[tuple[int, int], object]], tuple]
 
     def __init__(self, store: ObjectStore, comm: int, mapping: int):
         self.store, self.comm, self.mapping = store, comm, mapping
+        self._values = store.values  # the table itself: read on every cycle
+        self._cob_key = (comm, 1)
         self.receives = comm < 0x1800  #: an RPDO (0x1400-0x15FF), not a TPDO (0x1800-0x19FF)
         store.on_write(comm, 1, self._on_cob_id)
         store.on_write(mapping, 0, self._on_count)
@@ -152,11 +171,21 @@ class PdoChannel:
 
     @property
     def cob_id(self) -> int:
-        return self.store[self.comm, 1] & 0x7FF
+        return self._values[self._cob_key] & 0x7FF  # type: ignore[operator]
 
     @property
     def enabled(self) -> bool:
-        return not self.store[self.comm, 1] & COB_INVALID
+        return not self._values[self._cob_key] & COB_INVALID  # type: ignore[operator]
+
+    def takes(self, cob: int) -> bool:
+        """Enabled, and on COB-ID ``cob`` (:attr:`enabled` and :attr:`cob_id` in one read)."""
+        v: int = self._values[self._cob_key]  # type: ignore[assignment]
+        return not v & COB_INVALID and v & 0x7FF == cob
+
+    def sends_on(self) -> int | None:
+        """The COB-ID if the PDO is enabled, else None (one read of 0x1800:1)."""
+        v: int = self._values[self._cob_key]  # type: ignore[assignment]
+        return None if v & COB_INVALID else v & 0x7FF
 
     def _on_cob_id(self, value: int) -> None:
         if self.enabled and not value & COB_INVALID and (value & 0x7FF) != self.cob_id:
@@ -200,22 +229,32 @@ class PdoChannel:
                 objs.append((index, sub))
         self._struct = struct.Struct(fmt)
         self.objects = tuple(objs)
+        self.maps_controlword = (ds.CONTROLWORD, 0) in self.objects
+        #: the one object mapped (a shared RPDO's slot, the dummies aside), or None
+        self._only = objs[0] if len(objs) == 1 else None
+        if len(objs) == 1:  # itemgetter of one key gives the value, not a 1-tuple
+            key = objs[0]
+            self._values_of = lambda v: (v[key],)
+        else:
+            self._values_of = itemgetter(*objs) if objs else (lambda v: ())
 
     @property
     def size(self) -> int:
         return self._struct.size
 
     def pack(self) -> bytes:
-        v = self.store.values
-        return self._struct.pack(*[v[o] for o in self.objects])
+        return self._struct.pack(*self._values_of(self._values))
 
     def unpack_into_store(self, data: bytes) -> bool:
         """Write an RPDO's values into the mapped objects; False if the length is wrong."""
-        if len(data) != self._struct.size:
+        st = self._struct
+        if len(data) != st.size:
             return False
-        values = self.store.values
-        for obj, v in zip(self.objects, self._struct.unpack(data), strict=True):
-            values[obj] = v
+        only = self._only
+        if only is not None:
+            (self._values[only],) = st.unpack(data)
+        else:
+            self._values.update(zip(self.objects, st.unpack(data), strict=True))
         return True
 
 
@@ -229,6 +268,7 @@ class EmulatedDrive:
         n = cfg.node_id
         self.eds = resolve_eds(cfg.eds if eds is None else eds)
         self.store = _store_from_eds(self.eds, n, serial, DRIVE_NEEDS, "drive")
+        self._values = self.store.values  # the value table itself, for the cyclic path
         self.rpdo = PdoChannel(self.store, 0x1400, 0x1600)
         self.tpdo = PdoChannel(self.store, 0x1800, 0x1A00)
         self.sm = Ds402Device()
@@ -264,30 +304,32 @@ class EmulatedDrive:
         self.store[ds.MODES_DISPLAY, 0] = mode
 
     def _sync_statusword(self) -> None:
-        v = self.store.values
-        v[ds.STATUSWORD, 0] = self.sm.statusword
-        v[ds.ERROR_CODE, 0] = code = self.sm.fault_code
-        v[ERROR_REGISTER, 0] = 1 if code else 0
+        v = self._values
+        v[_STATUSWORD] = self.sm.statusword
+        v[_ERROR_CODE] = code = self.sm.fault_code
+        v[_ERROR_REGISTER] = 1 if code else 0
 
     def receive_rpdo(self, data: bytes) -> bool:
-        ok = self.rpdo.unpack_into_store(data)
+        rpdo = self.rpdo
+        ok = rpdo.unpack_into_store(data)
         if ok:
             self.rpdo_age = 0
-            if (ds.CONTROLWORD, 0) in self.rpdo.objects:
-                self._on_controlword(self.store[ds.CONTROLWORD, 0])
+            if rpdo.maps_controlword:
+                self._on_controlword(self._values[_CONTROLWORD])  # type: ignore[arg-type]
         return ok
 
     def latch(self) -> int:
         """At SYNC: the target received since the last SYNC becomes the applied torque,
         clamped at 0x6072; zero unless operation is enabled."""
-        v = self.store.values
-        if not self.sm.torque_enabled or v[ds.MODES_DISPLAY, 0] != ds.MODE_CST:
-            self.applied_permille = 0
+        v = self._values
+        if not self.sm.torque_enabled or v[_MODES_DISPLAY] != ds.MODE_CST:
+            applied = 0
         else:
-            lim = v[ds.MAX_TORQUE, 0]
-            self.applied_permille = max(-lim, min(lim, v[ds.TARGET_TORQUE, 0]))
-        v[ds.TORQUE_ACTUAL, 0] = self.applied_permille
-        return self.applied_permille
+            lim: int = v[_MAX_TORQUE]  # type: ignore[assignment]
+            target: int = v[_TARGET_TORQUE]  # type: ignore[assignment]
+            applied = max(-lim, min(lim, target))
+        self.applied_permille = v[_TORQUE_ACTUAL] = applied
+        return applied
 
     def joint_torque(self) -> float:
         return self.applied_permille * self.joint_torque_per_permille
@@ -295,9 +337,12 @@ class EmulatedDrive:
     def sample(self, q: float) -> None:
         """At SYNC: position actual (encoder quantisation), statusword, error code and
         error register."""
-        v = self.store.values
-        v[ds.POSITION_ACTUAL, 0] = round(q * self._counts_per_rad)
-        self._sync_statusword()
+        v = self._values
+        v[_POSITION_ACTUAL] = round(q * self._counts_per_rad)
+        sm = self.sm
+        v[_STATUSWORD] = sm.statusword
+        v[_ERROR_CODE] = code = sm.fault_code
+        v[_ERROR_REGISTER] = 1 if code else 0
 
 
 class EmulatedLoadCell:
@@ -308,15 +353,17 @@ class EmulatedLoadCell:
         self.cfg = cfg
         self.eds = resolve_eds(cfg.eds if eds is None else eds)
         self.store = _store_from_eds(self.eds, cfg.node_id, serial, LOAD_CELL_NEEDS, "load cell")
+        self._values = self.store.values  # the value table itself, for the cyclic path
         self.tpdo = PdoChannel(self.store, 0x1800, 0x1A00)
         self.frozen = False
 
     def sample(self, force: float) -> None:
-        v = self.store.values
+        v = self._values
         if self.frozen:
-            v[0x2002, 0] |= 0x02
+            v[_CELL_STATUS] |= 0x02  # type: ignore[operator]
             return
-        counts = round(force / self.cfg.newton_per_count)
-        v[0x2000, 0] = max(-(2**31), min(2**31 - 1, counts))
-        v[0x2001, 0] = (v[0x2001, 0] + 1) & 0xFF
-        v[0x2002, 0] = 0x01 if abs(force) > self.cfg.rated_force else 0  # overload (docs/bus.md)
+        cfg = self.cfg
+        counts = round(force / cfg.newton_per_count)
+        v[_FORCE] = max(-(2**31), min(2**31 - 1, counts))
+        v[_COUNTER] = (v[_COUNTER] + 1) & 0xFF  # type: ignore[operator]
+        v[_CELL_STATUS] = 0x01 if abs(force) > cfg.rated_force else 0  # overload (docs/bus.md)

@@ -43,6 +43,14 @@ _TRANSITIONS: dict[tuple[State, str], State] = {
 }
 
 
+def _status_bits(state: State) -> int:
+    """The statusword of ``state`` without the warning bit."""
+    sw = STATE_BITS[state] | SW_REMOTE
+    if state in (State.OPERATION_ENABLED, State.SWITCHED_ON, State.READY_TO_SWITCH_ON):
+        sw |= 0x10  # voltage enabled
+    return sw
+
+
 class Ds402Device:
     def __init__(self) -> None:
         self.state = State.SWITCH_ON_DISABLED  # after the automatic power-on transitions
@@ -51,17 +59,23 @@ class Ds402Device:
         self.fault_cause_present = False
 
     @property
-    def statusword(self) -> int:
-        sw = STATE_BITS[self.state] | SW_REMOTE
-        if self.state in (State.OPERATION_ENABLED, State.SWITCHED_ON, State.READY_TO_SWITCH_ON):
-            sw |= 0x10  # voltage enabled
-        if self.fault_cause_present and self.state != State.FAULT:
-            sw |= SW_WARNING
-        return sw
+    def state(self) -> State:
+        return self._state
+
+    @state.setter
+    def state(self, state: State) -> None:
+        # what the emulator reads every cycle is worked out here, once per transition
+        self._state = state
+        self._status = _status_bits(state)
+        self._in_fault = state == State.FAULT
+        #: torque reaches the motor (*operation enabled*)
+        self.torque_enabled = state == State.OPERATION_ENABLED
 
     @property
-    def torque_enabled(self) -> bool:
-        return self.state == State.OPERATION_ENABLED
+    def statusword(self) -> int:
+        if self.fault_cause_present and not self._in_fault:
+            return self._status | SW_WARNING
+        return self._status
 
     def on_controlword(self, cw: int) -> None:
         rising_reset = bool(cw & 0x80) and not (self._last_cw & 0x80)
@@ -89,5 +103,5 @@ class Ds402Device:
 
     def tick(self) -> None:
         """Once per cycle: fault reaction (torque off) completes into *fault*."""
-        if self.state == State.FAULT_REACTION_ACTIVE:
+        if self._state is State.FAULT_REACTION_ACTIVE:
             self.state = State.FAULT

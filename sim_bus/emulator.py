@@ -41,6 +41,8 @@ from sim_bus.faults import FaultInjector, FaultPlan
 log = logging.getLogger(__name__)
 
 NMT_BOOT, NMT_STOPPED, NMT_OPERATIONAL, NMT_PREOP = 0x00, 0x04, 0x05, 0x7F
+_CONSUMER_HB = (CONSUMER_HEARTBEAT, 1)
+_PRODUCER_HB = (PRODUCER_HEARTBEAT, 0)
 
 
 class Plant(Protocol):
@@ -95,6 +97,12 @@ class ArmEmulator:
         self._frame = OutgoingFrames()
         self._devices = (*self.drives, self.load_cell)
         self._cycles_of: dict[int, int] = {}
+        # what the cyclic path reads of each device, looked up once: (device, its value
+        # table, its node id, its TPDO); and each drive's RPDO with its node id
+        self._cyclic = tuple((dev, dev.store.values, dev.store.node_id, dev.tpdo) for dev in self._devices)
+        self._rpdo_of = tuple((d, d.rpdo, d.cfg.node_id) for d in self.drives)
+        self._drive_values = tuple(d.store.values for d in self.drives)
+        self._sync_cob = cfg.sync_cob_id
 
     # --- bus -----------------------------------------------------------------------------
     def _send(self, can_id: int, data: bytes) -> None:
@@ -167,14 +175,15 @@ class ArmEmulator:
 
     # --- frames --------------------------------------------------------------------------
     def handle(self, msg: can.Message) -> None:
-        self.stats.frames_in += 1
+        stats = self.stats
+        stats.frames_in += 1
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
-            self.stats.unknown += 1
+            stats.unknown += 1
             return
         cob, data = msg.arbitration_id, bytes(msg.data)
         if cob == 0x000:
             self._on_nmt(data)
-        elif cob == self.cfg.sync_cob_id:
+        elif cob == self._sync_cob:
             self._on_sync()
         elif cob in self._sdo:
             node = cob - 0x600
@@ -188,13 +197,14 @@ class ArmEmulator:
             self._master_hb_age = 0
         else:
             taken = False
-            for d in self.drives:
-                if d.rpdo.enabled and d.rpdo.cob_id == cob and self.nmt[d.cfg.node_id] == NMT_OPERATIONAL:
+            nmt = self.nmt
+            for d, rpdo, node in self._rpdo_of:
+                if rpdo.takes(cob) and nmt[node] == NMT_OPERATIONAL:
                     taken = True
                     if not d.receive_rpdo(data):
-                        self.stats.malformed += 1
+                        stats.malformed += 1
             if not taken:
-                self.stats.unknown += 1
+                stats.unknown += 1
 
     def _on_nmt(self, data: bytes) -> None:
         if len(data) != 2:
@@ -217,70 +227,83 @@ class ArmEmulator:
 
     def _on_sync(self) -> None:
         self.cycle += 1
-        self.stats.syncs += 1
+        stats = self.stats
+        stats.syncs += 1
         k = self.cycle
-        q = self.plant.joint_angles()
+        plant = self.plant
+        q = plant.joint_angles()
         faults = self.faults
+        idle = faults.idle
         # faults raised by the plan, and the watchdogs
-        for f in () if faults.idle else faults.drive_faults_at(k):
+        for f in () if idle else faults.drive_faults_at(k):
             for d in self.drives:
                 if d.cfg.node_id == f.node_id and d.sm.fault(EMCY_INJECTED, f.cause_cycles > 0):
                     self._emcy(f.node_id, EMCY_INJECTED)
-        if self._master_hb_age is not None:
-            self._master_hb_age += 1
-        for d in self.drives:
-            node = d.cfg.node_id
-            if d.sm.fault_cause_present and not faults.fault_cause_present(node, k):
-                d.sm.clear_cause()
-            if self.nmt[node] != NMT_OPERATIONAL:
+        hb_age = self._master_hb_age
+        if hb_age is not None:
+            self._master_hb_age = hb_age = hb_age + 1
+        nmt = self.nmt
+        cycles_of = self._cycles_of
+        rpdo_timeout = self.cfg.rpdo_timeout_cycles
+        for (d, _, node), values in zip(self._rpdo_of, self._drive_values, strict=True):
+            sm = d.sm
+            if sm.fault_cause_present and not faults.fault_cause_present(node, k):
+                sm.clear_cause()
+            if nmt[node] != NMT_OPERATIONAL:
                 continue
             d.rpdo_age += 1
-            if (
-                d.sm.torque_enabled
-                and d.rpdo_age > self.cfg.rpdo_timeout_cycles
-                and d.sm.fault(EMCY_RPDO_TIMEOUT)
-            ):
+            if sm.torque_enabled and d.rpdo_age > rpdo_timeout and sm.fault(EMCY_RPDO_TIMEOUT):
                 self._emcy(node, EMCY_RPDO_TIMEOUT)
-            hb_limit = self._cycles(d.store.values[CONSUMER_HEARTBEAT, 1] & 0xFFFF)
+            ms = values[_CONSUMER_HB] & 0xFFFF  # type: ignore[operator]
+            hb_limit = cycles_of.get(ms)
+            if hb_limit is None:
+                hb_limit = self._cycles(ms)
             if (
-                d.sm.torque_enabled
+                sm.torque_enabled
                 and hb_limit
-                and self._master_hb_age is not None
-                and self._master_hb_age > hb_limit
-                and d.sm.fault(EMCY_HEARTBEAT)
+                and hb_age is not None
+                and hb_age > hb_limit
+                and sm.fault(EMCY_HEARTBEAT)
             ):
                 self._emcy(node, EMCY_HEARTBEAT)
         # sample and send TPDOs (state at SYNC k)
-        self.load_cell.frozen = not faults.idle and faults.load_cell_frozen(k)
-        force = self.plant.load_cell()
-        self.load_cell.sample(force if faults.idle else force + faults.load_cell_offset(k))
+        cell = self.load_cell
+        cell.frozen = not idle and faults.load_cell_frozen(k)
+        force = plant.load_cell()
+        cell.sample(force if idle else force + faults.load_cell_offset(k))
         for d, qi in zip(self.drives, q, strict=True):
             d.sample(qi)
-        nmt = self.nmt
-        for dev in self._devices:
-            node = dev.store.node_id
-            if nmt[node] == NMT_OPERATIONAL and dev.tpdo.enabled:
-                if faults.idle:
-                    self._send(dev.tpdo.cob_id, dev.tpdo.pack())
+        bus, frame = self.bus, self._frame
+        for _, _, node, tpdo in self._cyclic:
+            if nmt[node] == NMT_OPERATIONAL:
+                cob = tpdo.sends_on()
+                if cob is None:
                     continue
-                for cob, data in faults.tpdo(node, k, dev.tpdo.cob_id, dev.tpdo.pack()):
-                    self._send(cob, data)
-        if not faults.idle:
-            for cob, data in faults.due(k):
-                self._send(cob, data)
+                if idle:  # _send without the fault checks
+                    bus.send(frame(cob, tpdo.pack()))
+                    stats.frames_out += 1
+                    continue
+                for c, data in faults.tpdo(node, k, cob, tpdo.pack()):
+                    self._send(c, data)
+        if not idle:
+            for c, data in faults.due(k):
+                self._send(c, data)
         # heartbeats (producer time in ms, counted in cycles), each node at its own phase
         # so that they do not all land in one cycle
-        for dev in self._devices:
-            period = self._cycles(dev.store.values[PRODUCER_HEARTBEAT, 0])
-            node = dev.store.node_id
+        for _, values, node, _ in self._cyclic:
+            ms = values[_PRODUCER_HB]
+            period = cycles_of.get(ms)  # type: ignore[call-overload]
+            if period is None:
+                period = self._cycles(ms)  # type: ignore[arg-type]
             if period and k % period == node % period:
                 self._send(HEARTBEAT_BASE + node, bytes([nmt[node]]))
         # latch targets, fault reaction completes, physics (N m per ‰: each drive's own
         # 0x6076 and 0x6091, from its EDS)
-        tau = tuple(d.latch() * d.joint_torque_per_permille for d in self.drives)
-        for d in self.drives:
+        drives = self.drives
+        tau = tuple([d.latch() * d.joint_torque_per_permille for d in drives])
+        for d in drives:
             d.sm.tick()
-        self.plant.step(tau)  # type: ignore[arg-type]
+        plant.step(tau)  # type: ignore[arg-type]
 
     def _cycles(self, ms: int) -> int:
         """A time in ms as a number of SYNC cycles (memoised: it runs every cycle)."""

@@ -50,6 +50,8 @@ from hpfc_base.robot import RobotConfig
 from sim_bus.flexible_joints import gear_damping, modal_frequencies, natural_frequencies, substeps_for
 from sim_bus.rigid_arm import reflected_inertia, rigid_body_mass_matrix
 
+_NOISE_BLOCK = 1024  #: load-cell noise values drawn at a time
+
 
 @dataclass(frozen=True)
 class Push:
@@ -226,6 +228,7 @@ class PybulletArmPlant:
             )
         self.mount = None
         self._rng = np.random.default_rng(o.seed)
+        self._noise_left: list[float] = []  # load-cell noise drawn and not used yet, last first
         self.t = 0.0
         self.contact_force = 0.0
         self._read_state()
@@ -281,11 +284,20 @@ class PybulletArmPlant:
         self._read_state()
 
     def _read_state(self) -> None:
-        s = pb.getJointStates(self.body, self._all, physicsClientId=self.client)
-        self._q = (s[0][0], s[1][0], s[2][0])
-        self._dq = (s[0][1], s[1][1], s[2][1])
-        self._th = (s[3][0], s[4][0], s[5][0])
-        self._dth = (s[3][1], s[4][1], s[5][1])
+        s0, s1, s2, s3, s4, s5 = pb.getJointStates(self.body, self._all, self.client)
+        self._q = (s0[0], s1[0], s2[0])
+        self._dq = (s0[1], s1[1], s2[1])
+        self._th = (s3[0], s4[0], s5[0])
+        self._dth = (s3[1], s4[1], s5[1])
+        self._rotors_read = True
+
+    def _read_links(self) -> None:
+        """The links' state alone, for a rigid arm's step (nothing in it needs the rotors):
+        the rotors are read when asked for (:meth:`rotor_state`), from the same state."""
+        s0, s1, s2 = pb.getJointStates(self.body, self.joints, self.client)
+        self._q = (s0[0], s1[0], s2[0])
+        self._dq = (s0[1], s1[1], s2[1])
+        self._rotors_read = False
 
     def joint_state(self) -> tuple[Vec3, Vec3]:
         """The links' angles and rates (the truth, not what an encoder sees)."""
@@ -294,6 +306,8 @@ class PybulletArmPlant:
     def rotor_state(self) -> tuple[Vec3, Vec3]:
         """The rotors' angles and rates in joint units (θ, θ̇; equal to the links' when
         the joints are rigid)."""
+        if not self._rotors_read:
+            self._read_state()
         return self._th, self._dth
 
     def joint_angles(self) -> Vec3:
@@ -313,30 +327,44 @@ class PybulletArmPlant:
     def step(self, tau: Vec3) -> None:
         o, c = self.opt, self.client
         if (
-            o.mount_x is not None
-            and self.mount is None
+            self.mount is None
+            and o.mount_x is not None
             and self.t >= o.mount_from - 1e-12
             and self._clear_of_mount()
         ):
             self._place_mount()
-        b = o.viscous
-        for _ in range(self.substeps):
-            self._apply_pushes()
-            if self.flexible:
-                g = self.gear_torque()
-                dth = self._dth
-                forces = [g[0], g[1], g[2], *(tau[i] - g[i] - b[i] * dth[i] for i in range(3))]
-                pb.setJointMotorControlArray(
-                    self.body, self._all, pb.TORQUE_CONTROL, forces=forces, physicsClientId=c
-                )
-            else:
+        b0, b1, b2 = o.viscous
+        t0, t1, t2 = tau[0], tau[1], tau[2]
+        pushes = o.pushes
+        body, step_simulation, torque = self.body, pb.stepSimulation, pb.TORQUE_CONTROL
+        set_torques = pb.setJointMotorControlArray
+        if self.flexible:
+            # the flexspline's torque K (θ - q) + D (θ̇ - q̇) on the link, its reaction and the
+            # motor torque (less the viscous friction b θ̇) on the rotor, at every step
+            k0, k1, k2 = o.gear_stiffness
+            d0, d1, d2 = self.gear_damping
+            joints = self._all
+            for _ in range(self.substeps):
+                if pushes:
+                    self._apply_pushes()
+                q, dq, th, dth = self._q, self._dq, self._th, self._dth
+                g0 = k0 * (th[0] - q[0]) + d0 * (dth[0] - dq[0])
+                g1 = k1 * (th[1] - q[1]) + d1 * (dth[1] - dq[1])
+                g2 = k2 * (th[2] - q[2]) + d2 * (dth[2] - dq[2])
+                forces = [g0, g1, g2, t0 - g0 - b0 * dth[0], t1 - g1 - b1 * dth[1], t2 - g2 - b2 * dth[2]]
+                set_torques(body, joints, torque, forces=forces, physicsClientId=c)
+                step_simulation(c)
+                self._read_state()
+        else:
+            joints = self.joints
+            for _ in range(self.substeps):
+                if pushes:
+                    self._apply_pushes()
                 dq = self._dq
-                forces = [tau[i] - b[i] * dq[i] for i in range(3)]
-                pb.setJointMotorControlArray(
-                    self.body, self.joints, pb.TORQUE_CONTROL, forces=forces, physicsClientId=c
-                )
-            pb.stepSimulation(physicsClientId=c)
-            self._read_state()
+                forces = [t0 - b0 * dq[0], t1 - b1 * dq[1], t2 - b2 * dq[2]]
+                set_torques(body, joints, torque, forces=forces, physicsClientId=c)
+                step_simulation(c)
+                self._read_links()
         self.t += self.Ts
         self.contact_force = self._contact_force()
 
@@ -374,10 +402,20 @@ class PybulletArmPlant:
         """What the cell reads [N]: the contact force along its axis, plus noise, rounded
         to its resolution."""
         f = self.contact_force
-        if self.opt.force_noise > 0:
-            f += float(self._rng.normal(0.0, self.opt.force_noise))
-        r = self.opt.force_resolution
+        o = self.opt
+        if o.force_noise > 0:
+            f += self._noise()
+        r = o.force_resolution
         return round(f / r) * r if r > 0 else f
+
+    def _noise(self) -> float:
+        """The next draw of N(0, force_noise²) from the seeded generator. Drawn a block at
+        a time: the generator gives the same sequence in blocks as one by one (each draw
+        takes the same bits in turn), and a draw of one costs as much as a block of many."""
+        if not self._noise_left:
+            self._noise_left = self._rng.normal(0.0, self.opt.force_noise, _NOISE_BLOCK).tolist()
+            self._noise_left.reverse()  # taken from the end
+        return self._noise_left.pop()
 
     def mass_matrix(self, q: Vec3) -> np.ndarray:
         """The joint-space mass matrix the emulated arm has at low frequency: PyBullet's

@@ -213,3 +213,37 @@ def test_the_paper_spec_fits_table_iv_b_to_the_paper_numbers():
         seen.add((m.run, m.metric))
     assert len(seen) == 18  # 6 runs × (max force, time to contact, mean error)
     assert {r.force_law for r in cal.runs if r.controller == "proposed"} == {"constant"}  # the paper's K_f
+
+
+def test_a_fit_to_a_recorded_run_gets_the_plant_back(tmp_path, cfgs, capsys):
+    """(b) a recording: the force and x of one run on the true plant, written as the
+    reproduction's CSV; the fit on its trajectory finds the contact and the mount again."""
+    from hpfc_hil.calibration.evaluate import simulate  # noqa: PLC0415
+    from hpfc_hil.experiments.reproduce import write_csv  # noqa: PLC0415
+
+    run = {r.label: r for r in load_experiment("iv_b").runs}["proposed-2N"]
+    truth = with_values(load_profile("soft"), TRUTH)
+    write_csv(tmp_path / "rec.csv", simulate(run, truth, cfgs, SECONDS))
+    spec = {
+        "name": "recorded",
+        "scenario": "iv_b",
+        "base_profile": "soft",
+        "simulation": {"seconds": SECONDS, "window": [1.0, 1.5]},
+        "parameters": {
+            "contact_stiffness": {"low": 300.0, "high": 6000.0, "log": True, "start": 700.0},
+            "mount_x": {"low": 0.505, "high": 0.56, "start": 0.545},
+        },
+        "reference": {
+            "recordings": [
+                {"run": "proposed-2N", "file": "rec.csv", "columns": ["F_filt", "x"], "tolerance": [0.2, 0.001]}
+            ]
+        },
+        "optimiser": {"sampler": "cmaes", "trials": 30, "seed": 1, "population": 6, "sigma0": 0.3},
+    }
+    p = tmp_path / "spec.yaml"
+    p.write_text(yaml.safe_dump(spec, sort_keys=False))
+    assert _calibrate(tmp_path, p, "--jobs", "2", "--no-uncertainty") == EXIT_OK
+    assert "| proposed-2N F_filt (recording) |" in capsys.readouterr().out
+    prof = load_profile(tmp_path / "out" / "profile.yaml")
+    assert prof.contact_stiffness == pytest.approx(TRUTH["contact_stiffness"], rel=0.10)
+    assert prof.mount_x == pytest.approx(TRUTH["mount_x"], abs=0.002)

@@ -36,6 +36,9 @@ FRESH = (True, True, True, True)
 HIDDEN = [
     pytest.param(0.6, (0.5, 0.4, 0.2), (0.3, 0.25, 0.15), id="0.6xJn-friction-A"),
     pytest.param(1.5, (0.9, 0.15, 0.35), (0.6, 0.1, 0.4), id="1.5xJn-friction-B"),
+    # paper-fit's values: joint 2's 2.7 N m of Coulomb friction holds it still while the
+    # others are excited (a coupling column of zeros, which once made XᵀX singular)
+    pytest.param(0.361384, (0.0923232, 0.0200723, 0.0450283), (0.270154, 2.70319, 0.105885), id="paper-fit"),
 ]
 
 
@@ -74,7 +77,8 @@ def test_identify_recovers_inertia_viscous_and_coulomb_friction_of_a_plant_it_is
         assert e["ratio"] == pytest.approx(scale, rel=0.10)
         assert e["j_n"] == robot.nominal_inertia[i]
         for k in ("inertia_se", "viscous_se", "coulomb_se"):
-            assert 0 < e[k] < 0.1 * abs(e[k.removesuffix("_se")])
+            # a standard error within 10 % of the value, or of 0.005 (paper-fit's 0.02 viscous)
+            assert 0 < e[k] < 0.1 * max(abs(e[k.removesuffix("_se")]), 0.05)
         lo, hi = e["band"]
         assert 0.15 < lo < 0.25 and 8 < hi < 10
         assert e["inside"] is True and e["suggestion"] == ""

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from hpfc_hil.config import ControllerConfig, DracGains, RobotConfig
-from hpfc_hil.control.base import IdobAccelerationController
+from hpfc_hil.control.base import IdobAccelerationController, pinv
 from hpfc_hil.control.types import Command, Measurement, References, RefMode, Vec3
 
 
@@ -36,13 +36,13 @@ class DracController(IdobAccelerationController):
         dq = np.array(est.dq)
         if refs.mode == RefMode.JOINT:
             ddq_j = self._joint_pd(est, refs.q, self.gains.k_px, self.gains.k_dx)  # type: ignore[arg-type]
-            return self._actuate(est, ddq_j, refs.q, X_hat_t, self.arm.fk(refs.q), f_filt)
+            return self._actuate(est, ddq_j, refs.q, X_hat_t, self._fk_of_reference(refs.q), f_filt)
         if refs.mode == RefMode.FORCE:
             X_ref_t = (self._force_x_reference(X_hat_t[0], refs, f_filt), refs.X[1], refs.X[2])
         else:
             X_ref_t = refs.X
         Jdot = np.array(self.arm.jacobian_dot(est.q, est.dq))
         err = np.array(X_ref_t) - np.array(X_hat_t)
-        ddq = np.linalg.pinv(J, rcond=self.rcond) @ (self.k_px * err - self.k_dx * (J @ dq) - Jdot @ dq)
+        ddq = pinv(J, self.rcond) @ (self.k_px * err - self.k_dx * (J @ dq) - Jdot @ dq)
         a: Vec3 = (float(ddq[0]), float(ddq[1]), float(ddq[2]))
         return self._actuate(est, a, est.q, X_hat_t, X_ref_t, f_filt)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from hpfc_hil.config import ControllerConfig, HpfcGains, RobotConfig
-from hpfc_hil.control.base import IdobAccelerationController
+from hpfc_hil.control.base import IdobAccelerationController, pinv
 from hpfc_hil.control.types import Command, Measurement, References, RefMode, Vec3
 
 
@@ -38,13 +38,13 @@ class HpfcController(IdobAccelerationController):
         X_hat_t, J_t = self.arm.fk_jacobian(est.q)
         if refs.mode == RefMode.JOINT:
             ddq_j = self._joint_pd(est, refs.q, self.gains.k_phx, self.gains.k_dhx)  # type: ignore[arg-type]
-            return self._actuate(est, ddq_j, refs.q, X_hat_t, self.arm.fk(refs.q), f_filt)
+            return self._actuate(est, ddq_j, refs.q, X_hat_t, self._fk_of_reference(refs.q), f_filt)
         X_hat = np.array(X_hat_t)
         J = np.array(J_t)
         dX = J @ np.array(est.dq)
         X_ref = np.array(refs.X)
         S = np.array([0.0, 1.0, 1.0]) if refs.mode == RefMode.FORCE else np.ones(3)
-        J_pinv = np.linalg.pinv(J, rcond=self.rcond)
+        J_pinv = pinv(J, self.rcond)
         ddq = J_pinv @ (self.k_phx * S * (X_ref - X_hat) - self.k_dhx * dX)
         if refs.mode == RefMode.FORCE:
             # (I - S)(F^ref - F) with I - S = diag(1, 0, 0): the load cell measures F_x only

@@ -123,13 +123,19 @@ class IdentityDisturbanceObserver:
     def correct(self, y: Vec3) -> ObserverEstimate:
         """Correct the prediction with the measured angles y(k) (eq. 10, ``L y`` term)."""
         q, dq, td = self._q, self._dq, self._td
-        for i in range(3):
-            c = self._coef[i]
-            r = y[i] - q[i]
-            q[i] += c[5] * r
-            dq[i] += c[6] * r
-            td[i] += c[7] * r
-        self.estimate = ObserverEstimate((q[0], q[1], q[2]), (dq[0], dq[1], dq[2]), (td[0], td[1], td[2]))
+        c0, c1, c2 = self._coef
+        # per joint i: r = y_i - q_i; q_i += L_0 r; dq_i += L_1 r; td_i += L_2 r (written out:
+        # the 1 kHz path)
+        r = y[0] - q[0]
+        q0, dq0, td0 = q[0] + c0[5] * r, dq[0] + c0[6] * r, td[0] + c0[7] * r
+        r = y[1] - q[1]
+        q1, dq1, td1 = q[1] + c1[5] * r, dq[1] + c1[6] * r, td[1] + c1[7] * r
+        r = y[2] - q[2]
+        q2, dq2, td2 = q[2] + c2[5] * r, dq[2] + c2[6] * r, td[2] + c2[7] * r
+        q[0], q[1], q[2] = q0, q1, q2
+        dq[0], dq[1], dq[2] = dq0, dq1, dq2
+        td[0], td[1], td[2] = td0, td1, td2
+        self.estimate = ObserverEstimate((q0, q1, q2), (dq0, dq1, dq2), (td0, td1, td2))
         return self.estimate
 
     def adjust_input(self, delta: Vec3) -> None:
@@ -144,8 +150,15 @@ class IdentityDisturbanceObserver:
     def predict(self, tau: Vec3) -> None:
         """Propagate through A_d, B_d with the torque applied this cycle (saturated)."""
         q, dq, td = self._q, self._dq, self._td
-        for i in range(3):
-            a01, a02, a12, b0, b1 = self._coef[i][:5]
-            u = tau[i]
-            q[i] = q[i] + a01 * dq[i] + a02 * td[i] + b0 * u
-            dq[i] = dq[i] + a12 * td[i] + b1 * u
+        c0, c1, c2 = self._coef
+        # per joint i, with u = τ_i: q_i ← q_i + a01 dq_i + a02 td_i + b0 u (the old dq_i);
+        # dq_i ← dq_i + a12 td_i + b1 u
+        u = tau[0]
+        q[0] = q[0] + c0[0] * dq[0] + c0[1] * td[0] + c0[3] * u
+        dq[0] = dq[0] + c0[2] * td[0] + c0[4] * u
+        u = tau[1]
+        q[1] = q[1] + c1[0] * dq[1] + c1[1] * td[1] + c1[3] * u
+        dq[1] = dq[1] + c1[2] * td[1] + c1[4] * u
+        u = tau[2]
+        q[2] = q[2] + c2[0] * dq[2] + c2[1] * td[2] + c2[3] * u
+        dq[2] = dq[2] + c2[2] * td[2] + c2[4] * u

@@ -117,7 +117,7 @@ class ProposedController(IdobAccelerationController):
         if mode == RefMode.JOINT:
             s = refs.q
             self.ik.reset(s)
-            X_ref = self.arm.fk(s)
+            X_ref = self._fk_of_reference(s)
         else:
             if mode == RefMode.FORCE:
                 X_ref = (self._force_x_reference(X_hat[0], refs, f_filt, meas.force), refs.X[1], refs.X[2])
