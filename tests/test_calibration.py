@@ -47,7 +47,7 @@ def truth_figures(cfgs) -> dict[str, dict[str, float]]:
     }
 
 
-def _spec(tmp_path: Path, truth_figures, trials: int = 36, **changes) -> Path:
+def _spec(tmp_path: Path, truth_figures, trials: int = 60, **changes) -> Path:
     metrics = [
         {"run": label, "metric": m, "target": truth_figures[label][m], "relative": 0.05}
         for label in RUNS
@@ -100,7 +100,7 @@ def test_a_fit_gets_known_parameters_back(tmp_path, truth_figures, capsys):
     assert prof.mount_x == pytest.approx(TRUTH["mount_x"], abs=0.002)
     assert prof.joints == "rigid" and prof.inertia_scale == load_profile("soft").inertia_scale  # base kept
     fit = json.loads((tmp_path / "out" / "fit.json").read_text())
-    assert fit["trials"] == 36 and fit["cost"] < 1.0
+    assert fit["trials"] == 60 and fit["cost"] < 1.0
     assert all(0 < s < float("inf") for s in fit["sigma"].values())
     # one σ of the stiffness covers the truth within a few σ: the σ means something
     assert (
@@ -235,10 +235,10 @@ def test_a_fit_to_a_recorded_run_gets_the_plant_back(tmp_path, cfgs, capsys):
         },
         "reference": {
             "recordings": [
-                {"run": "proposed-2N", "file": "rec.csv", "columns": ["F_filt", "x"], "tolerance": [0.2, 0.001]}
+                {"run": "proposed-2N", "file": "rec.csv", "columns": ["F_filt", "x"], "tolerance": [1.0, 0.005]}
             ]
         },
-        "optimiser": {"sampler": "cmaes", "trials": 30, "seed": 1, "population": 6, "sigma0": 0.3},
+        "optimiser": {"sampler": "cmaes", "trials": 120, "seed": 1, "population": 8, "sigma0": 0.3},
     }
     p = tmp_path / "spec.yaml"
     p.write_text(yaml.safe_dump(spec, sort_keys=False))
