@@ -16,7 +16,7 @@ from drivers.bus_config import load_bus
 from hpfc_hil.calibration.evaluate import Configs, run_task
 from hpfc_hil.calibration.spec import load_spec
 from hpfc_hil.cli import main
-from hpfc_hil.exit_codes import EXIT_CLUSTER, EXIT_CONFIG, EXIT_OK
+from hpfc_hil.exit_codes import EXIT_CLUSTER, EXIT_CONFIG, EXIT_OK, EXIT_USAGE
 from hpfc_hil.experiments.paper import PAPER
 from hpfc_hil.experiments.scenario import load_experiment
 from sim_bus.plant_profiles import load_profile, with_values
@@ -235,7 +235,12 @@ def test_a_fit_to_a_recorded_run_gets_the_plant_back(tmp_path, cfgs, capsys):
         },
         "reference": {
             "recordings": [
-                {"run": "proposed-2N", "file": "rec.csv", "columns": ["F_filt", "x"], "tolerance": [1.0, 0.005]}
+                {
+                    "run": "proposed-2N",
+                    "file": "rec.csv",
+                    "columns": ["F_filt", "x"],
+                    "tolerance": [1.0, 0.005],
+                }
             ]
         },
         "optimiser": {"sampler": "cmaes", "trials": 120, "seed": 1, "population": 8, "sigma0": 0.3},
@@ -247,3 +252,19 @@ def test_a_fit_to_a_recorded_run_gets_the_plant_back(tmp_path, cfgs, capsys):
     prof = load_profile(tmp_path / "out" / "profile.yaml")
     assert prof.contact_stiffness == pytest.approx(TRUTH["contact_stiffness"], rel=0.10)
     assert prof.mount_x == pytest.approx(TRUTH["mount_x"], abs=0.002)
+
+
+def test_a_profile_that_cannot_be_written_is_one_line_and_the_fit_is_kept(tmp_path, truth_figures, capsys):
+    """A --profile-out under a file (as an installed config dir that is not writable):
+    exit 2 naming it; the study stays, so the same command with a good path fits nothing
+    again."""
+    spec = _spec(tmp_path, truth_figures, trials=6)
+    (tmp_path / "a-file").write_text("")
+    bad = ["calibrate", str(spec), "--out", str(tmp_path / "out"), "--no-progress", "--no-uncertainty"]
+    assert main([*bad, "--profile-out", str(tmp_path / "a-file" / "p.yaml")]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "cannot write" in err and "Traceback" not in err and len(err.strip().splitlines()) == 2
+    assert main([*bad, "--profile-out", str(tmp_path / "p.yaml")]) == EXIT_OK
+    fit = json.loads((tmp_path / "out" / "fit.json").read_text())
+    assert (fit["trials"], fit["new_trials"]) == (6, 0)
+    assert load_profile(tmp_path / "p.yaml").contact_stiffness > 0

@@ -143,9 +143,16 @@ def run(args: argparse.Namespace, robot, cfg, bus_path: Path | None) -> int:
     except EngineError as e:
         return _fail(EXIT_CLUSTER, str(e))
     command = f"hpfc calibrate {shlex.quote(args.spec)}"
-    profile_out.parent.mkdir(parents=True, exist_ok=True)
-    profile_out.write_text(profile_yaml(cal, res, command))
-    paths = write_outputs(out, cal, res, where)
+    try:
+        profile_out.parent.mkdir(parents=True, exist_ok=True)
+        profile_out.write_text(profile_yaml(cal, res, command))
+        paths = write_outputs(out, cal, res, where)
+    except OSError as e:  # an installed, read-only config dir; a full disk
+        return _fail(
+            EXIT_USAGE,
+            f"cannot write {e.filename or profile_out} ({e.strerror}); accepted: a writable --profile-out "
+            f"and --out (the fit is kept in {storage}: the same command writes them without fitting again)",
+        )
     print(residual_table(res.best.residuals))
     print()
     print(parameter_table(cal, res))
