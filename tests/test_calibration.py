@@ -9,6 +9,7 @@ import multiprocessing
 import socket
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -268,3 +269,25 @@ def test_a_profile_that_cannot_be_written_is_one_line_and_the_fit_is_kept(tmp_pa
     fit = json.loads((tmp_path / "out" / "fit.json").read_text())
     assert (fit["trials"], fit["new_trials"]) == (6, 0)
     assert load_profile(tmp_path / "p.yaml").contact_stiffness > 0
+
+
+def test_an_mcap_recording_reads_as_its_csv(tmp_path, robot, cfgs):
+    """The project's MCAP of a run (made from its CSV as `hpfc dashboard --mcap` makes it
+    from telemetry) gives the CSV's columns, to float32, with force control where the CSV
+    has it; the raw force, which telemetry does not carry, is refused by name."""
+    from hpfc_hil.calibration.evaluate import simulate  # noqa: PLC0415
+    from hpfc_hil.calibration.recordings import RecordingError, read_recording  # noqa: PLC0415
+    from hpfc_hil.dashboard.offline import to_mcap  # noqa: PLC0415
+    from hpfc_hil.experiments.reproduce import write_csv  # noqa: PLC0415
+
+    run = {r.label: r for r in load_experiment("iv_b").runs}["drac-2N"]
+    write_csv(tmp_path / "rec.csv", simulate(run, load_profile("soft"), cfgs, 0.5))
+    to_mcap(tmp_path / "rec.csv", tmp_path / "rec.mcap", robot)
+    cols = ("F_filt", "x", "tau2")
+    csv, mcap = read_recording(tmp_path / "rec.csv", cols), read_recording(tmp_path / "rec.mcap", cols)
+    assert len(mcap["t"]) == len(csv["t"]) == 500
+    for c in ("t", *cols):
+        assert mcap[c] == pytest.approx(csv[c], rel=1e-6, abs=1e-6), c
+    assert np.array_equal(mcap["mode"] == 2, csv["mode"] == 2)
+    with pytest.raises(RecordingError, match="no column 'F'"):
+        read_recording(tmp_path / "rec.mcap", ("F",))

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from hpfc_base.schema import NO_VALUE, ConfigError, choice, load_yaml, number, text, vector
+from hpfc_hil.calibration.recordings import RecordingError, read_recording
 from hpfc_hil.config import default_config_dir
 from hpfc_hil.control import RefMode
 from hpfc_hil.experiments.scenario import ExperimentCfg, RunCfg, load_experiment
@@ -124,7 +125,9 @@ class MetricRef:
 @dataclass(frozen=True)
 class RecordingRef:
     run: str = text(doc="a run label of the scenario: the run this recording is of")
-    file: str = text(doc="a CSV with the reproduction's columns (relative to the spec)")
+    file: str = text(
+        doc="a CSV with the reproduction's columns, or the project's MCAP (relative to the spec)"
+    )
     columns: tuple[str, ...] = vector(None, min_length=1)
     tolerance: tuple[float, ...] = vector(None, min_length=1, gt=0.0, le=1e9)
     start: float = number(ge=0.0, le=3600.0, default=0.0, doc="from this long after force on [s]")
@@ -298,28 +301,19 @@ def load_spec(path: str | Path) -> Calibration:
 
 
 def _read_recording(root: Path, ref: RecordingRef) -> np.ndarray:
-    """The recording's rows from force on: columns t (from force on), then ``ref.columns``."""
+    """The recording's rows from force on: columns t (from force on), then ``ref.columns``
+    (:mod:`hpfc_hil.calibration.recordings`: a CSV or an MCAP)."""
     f = Path(ref.file) if Path(ref.file).is_absolute() else root / ref.file
     try:
-        data = np.genfromtxt(f, delimiter=",", names=True)
-    except (OSError, ValueError) as e:
-        raise ConfigError(
-            "reference.recordings.file", str(f), "a CSV with a header row", f"cannot be read ({e})"
-        ) from None
-    names = data.dtype.names or ()
-    for c in ("t", "mode", *ref.columns):
-        if c not in names:
-            raise ConfigError(
-                "reference.recordings.file",
-                str(f),
-                f"a CSV with columns t, mode, {', '.join(ref.columns)}",
-                f"has no {c!r}",
-            )
+        data = read_recording(f, tuple(ref.columns))
+    except RecordingError as e:
+        accepted = "a CSV with the reproduction's columns or the project's MCAP, with " + ", ".join(
+            ("t", "mode", *ref.columns)
+        )
+        raise ConfigError("reference.recordings.file", str(f), accepted, str(e)) from None
     force = np.flatnonzero(data["mode"] == int(RefMode.FORCE))
     if not force.size:
-        raise ConfigError(
-            "reference.recordings.file", str(f), "a run with force control (mode 2)", "has none"
-        )
+        raise ConfigError("reference.recordings.file", str(f), "a run with force control", "has none")
     t = data["t"] - data["t"][force[0]]
     keep = (t >= ref.start) & (t <= ref.stop) & (data["mode"] == int(RefMode.FORCE))
     return np.column_stack([t[keep], *(data[c][keep] for c in ref.columns)])
