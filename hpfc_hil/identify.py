@@ -352,13 +352,24 @@ def _torque_scale(loop: ControlLoop) -> np.ndarray:
 class _Runner:
     """Steps the loop; aborts on a stop or a fault; records what the fit needs."""
 
-    def __init__(self, loop: ControlLoop, on_cycle: Callable[[ControlLoop], None] | None):
-        self.loop, self.on_cycle = loop, on_cycle
+    def __init__(
+        self,
+        loop: ControlLoop,
+        on_cycle: Callable[[ControlLoop], None] | None,
+        stop_requested: Callable[[], bool] | None = None,
+    ):
+        self.loop, self.on_cycle, self.stop_requested = loop, on_cycle, stop_requested
         self.scale = _torque_scale(loop)
         self.cycles = 0
+        self._stop_sent = False
 
     def step(self) -> None:
         lp = self.loop
+        if self.stop_requested is not None and not self._stop_sent and self.stop_requested():
+            # a signal asked for it: submitted here, in the loop's thread, never from the
+            # handler (which could interrupt this thread inside the supervisor's lock)
+            lp.supervisor.submit(Request("stop"))
+            self._stop_sent = True
         lp.step()
         self.cycles += 1
         if self.on_cycle is not None:
@@ -413,17 +424,25 @@ def run_identification(
     ctrl_cfg: ControllerConfig,
     on_cycle: Callable[[ControlLoop], None] | None = None,
     observe: int = OBSERVE_CYCLES,
+    motion_done: Callable[[], None] | None = None,
+    stop_requested: Callable[[], bool] | None = None,
 ) -> Identification:
-    """The whole procedure of the module text on a started loop. Raises
+    """The whole procedure of the module text on a started loop. ``motion_done`` is
+    called once the last excitation has settled, before the fit (a real bus: zero torque
+    and the drives disabled, as the loop is stepped no more); ``stop_requested`` is asked
+    before every cycle (a signal's flag: the stop is submitted from the loop's thread).
+    Raises
     :class:`IdentifyRefusedError` before anything moved, :class:`IdentifyAbortedError` once it has
     (the arm then at zero torque, or holding q0_ref if the position did not settle);
-    ValueError for a plan out of range. Leaves the arm holding q0_ref."""
+    ValueError for a plan out of range. Without ``motion_done`` the loop is left holding
+    q0_ref as long as someone steps it."""
     bad = plan.problems()
     if bad:
         raise ValueError("; ".join(bad))
     sup = loop.supervisor
     robot = sup.robot
-    run = _Runner(loop, on_cycle)
+    band = tolerated_band(robot, ctrl_cfg)  # tens of ms: before the loop runs on deadlines
+    run = _Runner(loop, on_cycle, stop_requested)
     for _ in range(observe):  # idle: zero torque; the supervisor sees the bus
         if sup.mode != Mode.IDLE:
             break
@@ -436,7 +455,6 @@ def run_identification(
         err = sup.excite_range_error((j, plan.amplitude, plan.f_start, plan.f_stop, plan.seconds))
         if err:
             raise IdentifyRefusedError(err)
-    band = tolerated_band(robot, ctrl_cfg)
     result = Identification(plan)
     run.submit(Request("position"))
     run.settle(plan.settle_timeout, "the move to q0_ref")
@@ -453,6 +471,8 @@ def run_identification(
         result.records.append(rec)
         run.settle(plan.settle_timeout, f"after joint {j}")
     result.cycles = run.cycles
+    if motion_done is not None:
+        motion_done()
     for rec in result.records:
         try:
             fit = fit_joint(rec, plan.smoothing)

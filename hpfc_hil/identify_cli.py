@@ -60,7 +60,7 @@ from hpfc_hil.identify import (
     run_identification,
 )
 from hpfc_hil.rt_loop import ControlLoop
-from hpfc_hil.supervisor import EXCITE_DURATION, EXCITE_MAX_AMPLITUDE, EXCITE_MAX_FREQUENCY, Request
+from hpfc_hil.supervisor import EXCITE_DURATION, EXCITE_MAX_AMPLITUDE, EXCITE_MAX_FREQUENCY
 
 log = logging.getLogger(__name__)
 
@@ -293,25 +293,47 @@ def bus_session(cfgs: _Configs, interface: str | None, channel: str | None) -> I
             raise _SessionError(EXIT_BUS, f"{PROG}: bring-up failed: {e}") from None
         from drivers.arm_io import ArmIO  # noqa: PLC0415
 
-        io = ArmIO(bus, bus_cfg)  # type: ignore[arg-type]
-        try:
-            rt = cfgs.service.realtime
-            loop = _loop(cfgs, io, RealTimeClock(read_timeout=rt.read_timeout_us * 1e-6))
-            apply_realtime(rt)
-            loop.start(loop.supervisor.q0_ref)  # the heap collected and frozen
-            gc.disable()  # no collection inside a cycle (as ControlLoop.run)
-            yield loop
-        finally:
+        off = [False]
+
+        def shut_down() -> None:
+            """Zero torque and every drive disabled (once): when the motion is over, or on
+            the way out. A drive not confirmed off is logged and made the session's error."""
+            if off[0]:
+                return
+            off[0] = True
             gc.enable()
             with contextlib.suppress(Exception):
                 io.write((0.0, 0.0, 0.0))
             try:
                 with master:
-                    states = disable_drives(master, bus_cfg, retries=1)  # type: ignore[arg-type]
-                if not all(s is not None and s in POWER_OFF_STATES for s in states.values()):
-                    log.error("NOT every drive confirmed disabled: %s", states)
+                    states = disable_drives(master, bus_cfg)  # type: ignore[arg-type]
             except Exception as e:
-                log.error("drives not disabled: %s", e)
+                raise _SessionError(EXIT_BUS, f"{PROG}: drives not disabled: {e}; check them") from None
+            if not all(s is not None and s in POWER_OFF_STATES for s in states.values()):
+                log.error("NOT every drive confirmed disabled: %s", states)
+                raise _SessionError(
+                    EXIT_BUS, f"{PROG}: not every drive confirmed disabled: {states}; check them"
+                )
+
+        io = None
+        try:
+            io = ArmIO(bus, bus_cfg)  # type: ignore[arg-type]
+            rt = cfgs.service.realtime
+            loop = _loop(cfgs, io, RealTimeClock(read_timeout=rt.read_timeout_us * 1e-6))
+            loop.shut_down = shut_down  # type: ignore[attr-defined]  # run_identification's motion_done
+            apply_realtime(rt)
+            loop.start(loop.supervisor.q0_ref)  # the heap collected and frozen
+            gc.disable()  # no collection inside a cycle (as ControlLoop.run)
+            try:
+                yield loop
+            except (OSError, can.CanError) as e:  # the bus failed under the running loop
+                raise _SessionError(EXIT_BUS, f"{PROG}: bus failed: {e}; torque off") from None
+        finally:
+            if io is None:  # ArmIO itself failed: the drives are enabled, disable them
+                with contextlib.suppress(Exception), master:
+                    disable_drives(master, bus_cfg)  # type: ignore[arg-type]
+            else:
+                shut_down()
 
 
 # --- the verb --------------------------------------------------------------------------------
@@ -327,12 +349,23 @@ def plan_of(args: argparse.Namespace) -> ExcitationPlan:
     )
 
 
+def _finite(x):
+    """``x`` with every NaN or infinity (a standard error pinv could not give) as None."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
+
+
 def print_result(
     result: Identification, as_json: bool, extra: dict | None = None, out: TextIO | None = None
 ) -> None:
     out = out or sys.stdout
     if as_json:
-        print(json.dumps({**result.as_dict(), **(extra or {})}, allow_nan=False), file=out)
+        print(json.dumps(_finite({**result.as_dict(), **(extra or {})})), file=out)
         return
     for line in format_report(result):
         print(line, file=out)
@@ -355,16 +388,23 @@ def identify_on(
     if bad:
         print(f"{PROG}: {'; '.join(bad)}", file=sys.stderr)
         return EXIT_USAGE
-    sup = loop.supervisor
     previous = {}
+    asked = [False]
 
     def on_signal(*_) -> None:
-        sup.submit(Request("stop"))  # the excitation ends at the next cycle boundary
+        asked[0] = True  # the runner submits the stop before the next cycle (no lock here)
 
     with contextlib.suppress(ValueError):  # not the main thread: no handlers (tests)
         previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        result = run_identification(loop, plan, ctrl_cfg, on_cycle=on_cycle)
+        result = run_identification(
+            loop,
+            plan,
+            ctrl_cfg,
+            on_cycle=on_cycle,
+            motion_done=getattr(loop, "shut_down", None),
+            stop_requested=lambda: asked[0],
+        )
     except IdentifyError as e:
         print(f"{PROG}: {'refused' if e.code == EXIT_REFUSED else 'aborted'}: {e}", file=sys.stderr)
         return e.code

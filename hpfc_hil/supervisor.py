@@ -122,6 +122,8 @@ EXCITE_MAX_FREQUENCY = 3.0
 EXCITE_DURATION = (1.0, 120.0)
 #: while an excitation runs, a joint rate |q̂̇_i| above this is a fault (kind ``speed``) [rad/s]
 EXCITE_MAX_SPEED = 3.0
+#: the share of :data:`EXCITE_MAX_SPEED` a chirp's reference may ask for (the joint runs past it)
+EXCITE_PEAK_SHARE = 0.8
 #: the raised-cosine fade in and out of an excitation [s] (at most a quarter of its duration)
 EXCITE_FADE = 0.5
 #: points of the swept range checked against the joint and workspace limits
@@ -451,6 +453,15 @@ class Supervisor:
         lo, hi = EXCITE_DURATION
         if not lo <= duration <= hi:
             return f"excite: duration = {duration:g} s; accepted: [{lo:g}, {hi:g}] s"
+        # the chirp's reference speed peaks near 2π A f_stop: a request it would take past
+        # the speed limit is refused here, not faulted halfway through the sweep
+        peak = 2.0 * math.pi * amp * f1
+        if peak > EXCITE_PEAK_SHARE * EXCITE_MAX_SPEED:
+            return (
+                f"excite: 2π × amplitude × f_stop = {peak:.3g} rad/s; accepted: at most "
+                f"{EXCITE_PEAK_SHARE * EXCITE_MAX_SPEED:g} rad/s ({EXCITE_PEAK_SHARE:g} × the "
+                f"{EXCITE_MAX_SPEED:g} rad/s speed limit): a smaller amplitude or f_stop"
+            )
         err = self.torque_limits_error()
         if err:
             return f"excite: {err}"

@@ -165,6 +165,7 @@ def _free_port() -> int:
         ({"parameters": {"stiffness": {"low": 1.0, "high": 2.0}}}, "stiffness"),
         ({"parameters": {"mount_x": {"low": 0.55, "high": 0.52}}}, "parameters.mount_x.high"),
         ({"parameters": {"coulomb.4": {"low": 0.1, "high": 0.2}}}, "coulomb.4"),
+        ({"parameters": {"inertia_scale": {"low": 0.5, "high": 20.0}}}, "parameters.inertia_scale.high"),
         (
             {
                 "reference": {
@@ -291,3 +292,20 @@ def test_an_mcap_recording_reads_as_its_csv(tmp_path, robot, cfgs):
     assert np.array_equal(mcap["mode"] == 2, csv["mode"] == 2)
     with pytest.raises(RecordingError, match="no column 'F'"):
         read_recording(tmp_path / "rec.mcap", ("F",))
+
+
+def test_a_study_made_under_another_spec_is_not_resumed(tmp_path, truth_figures, capsys):
+    """The same name and storage, another target: exit 2 naming both fingerprints; the
+    stored trials are left as they were."""
+    import optuna  # noqa: PLC0415
+
+    spec = _spec(tmp_path, truth_figures, trials=6)
+    assert _calibrate(tmp_path, spec, "--no-uncertainty") == EXIT_OK
+    text = spec.read_text()
+    spec.write_text(text.replace("relative: 0.05", "relative: 0.1", 1))
+    capsys.readouterr()
+    assert _calibrate(tmp_path, spec, "--no-uncertainty") == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "made under another spec" in err and "Traceback" not in err
+    study = optuna.load_study(study_name="known-plant", storage=f"sqlite:///{tmp_path / 'out' / 'study.db'}")
+    assert len(study.trials) == 6

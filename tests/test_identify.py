@@ -204,6 +204,33 @@ def test_a_stop_aborts_the_excitation_at_the_next_cycle_boundary(cfgs, capsys):
     assert len(sent) == k + 1 and sent[k] == (0, 0, 0)  # the next cycle: zero torque, and the end
 
 
+def test_sigint_during_the_excitation_stops_within_two_cycles(cfgs, capsys):
+    """Ctrl-C (SIGINT to this process) mid-sweep: the handler only sets a flag (it could
+    interrupt the loop's thread inside the supervisor's lock); the runner submits the stop
+    before the next cycle: zero torque within two cycles, exit 11."""
+    import os  # noqa: PLC0415
+    import signal  # noqa: PLC0415
+
+    sent_at: list[int] = []
+
+    def interrupt(loop) -> None:
+        sup = loop.supervisor
+        if sup.exciting and sup._excite_k == 500 and not sent_at:
+            os.kill(os.getpid(), signal.SIGINT)
+            sent_at.append(len(sent))
+
+    with _session(cfgs, start=q0_reference(cfgs.robot, cfgs.ctrl.ik.elbow)) as loop:
+        sent = _recording(loop)
+        code = identify_cli.identify_on(loop, PLAN, cfgs.ctrl, on_cycle=interrupt)
+        sent = list(sent)
+        assert loop.supervisor.mode == Mode.STOPPED
+    assert code == EXIT_ABORTED
+    _one_error_line(capsys.readouterr().err, "aborted", "stopped")
+    (k,) = sent_at
+    assert len(sent) <= k + 2 and sent[-1] == (0, 0, 0)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+
+
 # --- bad input ----------------------------------------------------------------------------------
 
 
@@ -309,6 +336,8 @@ def test_the_chirp_stays_within_its_amplitude_and_starts_and_ends_at_rest():
         ((1, 0.1, 0.2, 1.0, 500.0), "duration = 500 s; accepted: [1, 120] s"),
         ((1, 0.1, 0.2, 1.0), "4 values"),
         ((1, math.inf, 0.2, 1.0, 5.0), "amplitude = inf is not finite"),
+        # within every bound alone, but a reference peaking at 5.65 rad/s would fault the sweep
+        ((1, 0.3, 0.2, 3.0, 5.0), "2π × amplitude × f_stop = 5.65 rad/s; accepted: at most 2.4 rad/s"),
     ],
 )
 def test_excite_out_of_its_safe_range_is_refused_naming_it(held, values, part):

@@ -79,7 +79,13 @@ def _fail(code: int, text: str) -> int:
 def run(args: argparse.Namespace, robot, cfg, bus_path: Path | None) -> int:
     from drivers.bus_config import load_bus  # noqa: PLC0415 - PyBullet loads only here
     from hpfc_hil.calibration.evaluate import Configs  # noqa: PLC0415
-    from hpfc_hil.calibration.fit import fit, uncertainty  # noqa: PLC0415
+    from hpfc_hil.calibration.fit import (  # noqa: PLC0415
+        StudyMismatchError,
+        batch_size,
+        fit,
+        storage_problem,
+        uncertainty,
+    )
     from hpfc_hil.calibration.report import (  # noqa: PLC0415
         parameter_table,
         profile_yaml,
@@ -96,23 +102,35 @@ def run(args: argparse.Namespace, robot, cfg, bus_path: Path | None) -> int:
         bus = load_bus(bus_path)
     except ConfigError as e:
         return _fail(EXIT_CONFIG, f"config error: {e}")
+    if args.jobs and args.cluster:
+        return _fail(
+            EXIT_USAGE, "--jobs and --cluster together; accepted: one of them (a cluster has its own workers)"
+        )
+    if args.fresh and args.storage:
+        return _fail(
+            EXIT_USAGE, "--fresh deletes the default storage only; accepted: --fresh without --storage"
+        )
     out = args.out or Path("runs") / "calibrate" / cal.spec.name
     if out.exists() and not out.is_dir():
         return _fail(EXIT_USAGE, f"--out {out} is not a directory; accepted: a directory")
-    out.mkdir(parents=True, exist_ok=True)
-    storage = args.storage or f"sqlite:///{(out / 'study.db').resolve()}"
-    if args.fresh:
-        if args.storage:
-            return _fail(
-                EXIT_USAGE, "--fresh deletes the default storage only; accepted: --fresh without --storage"
-            )
-        (out / "study.db").unlink(missing_ok=True)
-    profile_out = args.profile_out or profile_dirs()[-1] / f"{cal.spec.name}.yaml"
-    total = args.trials or cal.spec.optimiser.trials
     try:
-        engine = Engine(EngineSpec(args.jobs, args.cluster))
+        engine = Engine(EngineSpec(args.jobs, args.cluster))  # before anything is written or deleted
     except EngineError as e:
         return _fail(EXIT_CLUSTER, str(e))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        if args.fresh:
+            (out / "study.db").unlink(missing_ok=True)
+    except OSError as e:
+        engine.close()
+        return _fail(EXIT_USAGE, f"--out {out}: {e.strerror}; accepted: a directory this user can write")
+    storage = args.storage or f"sqlite:///{(out / 'study.db').resolve()}"
+    profile_out = args.profile_out or profile_dirs()[-1] / f"{cal.spec.name}.yaml"
+    total = -(-(args.trials or cal.spec.optimiser.trials) // batch_size(cal)) * batch_size(cal)
+    problem = storage_problem(storage)
+    if problem:
+        engine.close()
+        return _fail(EXIT_USAGE, f"--storage {storage}: {problem}")
     cfgs = Configs(robot, cfg, bus)
     where = engine.spec.describe()
     print(
@@ -133,10 +151,8 @@ def run(args: argparse.Namespace, robot, cfg, bus_path: Path | None) -> int:
 
             try:
                 res = fit(cal, cfgs, engine, storage, total, on_batch=batch)
-            except ValueError as e:  # optuna: a study of this name with other parameters
-                return _fail(
-                    EXIT_USAGE, f"study {cal.spec.name} in {storage}: {e}; use --fresh or another --storage"
-                )
+            except StudyMismatchError as e:
+                return _fail(EXIT_USAGE, str(e))
             if not args.no_uncertainty:
                 bar.to(bar.done, "uncertainty")
                 res = _with_uncertainty(res, uncertainty(cal, cfgs, engine, res.best))

@@ -18,6 +18,7 @@ function from the same trace.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -35,6 +36,8 @@ from hpfc_hil.trace import Phase, Trace, TraceRecorder
 from sim_bus.in_process import in_process_arm
 from sim_bus.plant_profiles import PlantProfile, plant_options
 from sim_bus.pybullet_arm import PybulletArmPlant
+
+log = logging.getLogger(__name__)
 
 #: the trace columns a recording can be compared on, by the reproduction CSV's names
 _COLUMN = {
@@ -142,7 +145,13 @@ def run_task(
 ) -> RunOutcome:
     """One run's figures (and ``columns`` of its trace): what a worker of the engine
     computes. ``window``: the mean force error's, in seconds after force on."""
-    tr = simulate(run, profile, cfgs, seconds, loop)
+    try:
+        tr = simulate(run, profile, cfgs, seconds, loop)
+    except ValueError as e:  # a candidate the plant cannot be (the links alone exceed it)
+        nan = float("nan")
+        log.info("%s: no plant for this candidate (%s): every figure missing", run.label, e)
+        figures = {"max_force_N": nan, "contact_ms": nan, "mean_force_error_N": nan, "contact_losses": nan}
+        return RunOutcome(run.label, figures, {c: np.zeros(0) for c in columns}, np.zeros(0))
     m = compute(tr, cfgs.robot.torque_limits if not run.torque_limits else run.torque_limits, run.fx, window)
     figures = {
         "max_force_N": m.max_force_N,

@@ -102,9 +102,10 @@ def recording_residuals(ref: RecordingRef, rec: np.ndarray, out: RunOutcome) -> 
     samples past its end count as :data:`MISSING_RESIDUAL`)."""
     t = rec[:, 0]
     res = []
+    end = out.t[-1] if out.t.size else -1.0  # no run (an infeasible candidate): every sample missing
     for j, (col, tol) in enumerate(zip(ref.columns, ref.tolerance, strict=True)):
-        inside = t <= out.t[-1]
-        ours = np.interp(t[inside], out.t, out.columns[col])
+        inside = t <= end
+        ours = np.interp(t[inside], out.t, out.columns[col]) if inside.any() else np.zeros(0)
         r = np.clip((ours - rec[inside, j + 1]) / tol, -MISSING_RESIDUAL, MISSING_RESIDUAL)
         r = np.concatenate([r, np.full(int((~inside).sum()), MISSING_RESIDUAL)])
         rms = float(np.sqrt(np.mean(r * r))) if r.size else MISSING_RESIDUAL
@@ -230,14 +231,33 @@ def batch_size(cal: Calibration) -> int:
     return opt.population or 4 + int(3 * math.log(len(cal.spec.parameters)))
 
 
+def storage_problem(storage: str) -> str:
+    """Why Optuna cannot open ``storage`` (a URL it does not take, a driver not installed,
+    a database it cannot write), or "" when it can."""
+    import optuna  # noqa: PLC0415
+
+    try:
+        optuna.storages.get_storage(storage)
+    except ImportError as e:
+        return f"its database driver is not installed ({e}); accepted: sqlite:///PATH or an installed driver"
+    except Exception as e:  # sqlalchemy's errors: a bad URL, an unwritable file
+        kind = type(e).__name__
+        first = str(e).splitlines()[0] if str(e) else kind
+        return (
+            f"cannot be opened ({kind}: {first}); accepted: an RDB URL Optuna can open, e.g. sqlite:///PATH"
+        )
+    return ""
+
+
 class StudyMismatchError(ValueError):
     """The storage holds a study of the spec's name over other parameters or bounds."""
 
 
 def open_study(cal: Calibration, storage: str | None):
     """The spec's study in ``storage`` (created, or loaded to resume); trials left
-    running by a stopped fit are marked failed. StudyMismatchError: the stored study searched
-    other parameters or bounds (a changed spec starts a study of its own)."""
+    running by a stopped fit are marked failed. StudyMismatchError: the stored study was
+    made under another spec (:meth:`CalibrationSpec.fingerprint`: the cost, the parameters,
+    the bounds; a changed spec needs a study of its own)."""
     import optuna  # noqa: PLC0415
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -248,17 +268,20 @@ def open_study(cal: Calibration, storage: str | None):
         direction="minimize",
         load_if_exists=True,
     )
-    want = {n: (p.low, p.high, p.log) for n, p in cal.spec.parameters.items()}
-    for t in study.get_trials(deepcopy=False)[:1]:
-        have = {n: (d.low, d.high, d.log) for n, d in t.distributions.items()}
-        if have and have != want:
-            raise StudyMismatchError(
-                f"study {cal.spec.name} in {storage} searched {', '.join(sorted(have))} within other bounds "
-                "than the spec; accepted: the same parameters and bounds (or --fresh, or another --storage)"
-            )
+    mine = cal.spec.fingerprint()
+    have = study.user_attrs.get("spec")
+    if have is None and study.get_trials(deepcopy=False):
+        have = "(none)"
+    if have is not None and have != mine:
+        raise StudyMismatchError(
+            f"study {cal.spec.name} in {storage} was made under another spec (fingerprint {have}, this "
+            f"spec {mine}); accepted: the same spec (or --fresh, or another --storage)"
+        )
+    study.set_user_attr("spec", mine)
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         study.tell(t.number, state=optuna.trial.TrialState.FAIL)
-    if not study.get_trials(deepcopy=False):  # a new study: its first trial is the start point
+    started = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.WAITING)
+    if not study.get_trials(deepcopy=False, states=started):  # its first trial is the start point
         study.enqueue_trial({name: p.middle() for name, p in cal.spec.parameters.items()})
     return study
 
@@ -271,11 +294,14 @@ def fit(
     trials: int | None = None,
     on_batch: Callable[[int, int, float], None] | None = None,
 ) -> FitResult:
-    """Run the study until it has ``trials`` complete trials (the spec's by default).
+    """Run the study until it has ``trials`` complete trials (the spec's by default),
+    rounded up to whole batches (:func:`batch_size`), so that a fit stopped between two
+    calls resumes on a generation's boundary and draws what one call would have.
     ``on_batch(done, total, best cost)`` after each batch."""
     import optuna  # noqa: PLC0415
 
-    total = trials or cal.spec.optimiser.trials
+    batch = batch_size(cal)
+    total = -(-(trials or cal.spec.optimiser.trials) // batch) * batch  # whole generations
     study = open_study(cal, storage)
     dists = {
         name: optuna.distributions.FloatDistribution(p.low, p.high, log=p.log)
@@ -286,7 +312,7 @@ def fit(
     t0 = time.perf_counter()
     done = done0
     while done < total:
-        k = min(batch_size(cal), total - done)
+        k = min(batch, total - done)
         study.sampler = _sampler(cal, done)
         asked = [study.ask(dists) for _ in range(k)]
         evals = evaluate_points(cal, cfgs, engine, [t.params for t in asked])
@@ -314,19 +340,21 @@ def uncertainty(cal: Calibration, cfgs: Configs, engine: Engine, best: Evaluatio
     u0 = np.array([params[n].to_unit(best.values[n]) for n in names])
     h = np.array([JACOBIAN_STEP * params[n].span for n in names])
     points = []
+    steps = []  # the step actually taken: a value at its bound is differenced one-sided
     for j in range(len(names)):
-        for s in (+1.0, -1.0):
+        lo, hi = (
+            params[names[j]].to_unit(params[names[j]].low),
+            params[names[j]].to_unit(params[names[j]].high),
+        )
+        up, down = min(hi, u0[j] + h[j]), max(lo, u0[j] - h[j])
+        steps.append(up - down)
+        for uj in (up, down):
             u = u0.copy()
-            u[j] += s * h[j]
-            points.append(
-                {
-                    n: min(params[n].high, max(params[n].low, params[n].from_unit(u[i])))
-                    for i, n in enumerate(names)
-                }
-            )
+            u[j] = uj
+            points.append({n: params[n].from_unit(u[i]) for i, n in enumerate(names)})
     evals = evaluate_points(cal, cfgs, engine, points)
     J = np.column_stack(
-        [(evals[2 * j].vector() - evals[2 * j + 1].vector()) / (2 * h[j]) for j in range(len(names))]
+        [(evals[2 * j].vector() - evals[2 * j + 1].vector()) / steps[j] for j in range(len(names))]
     )
     info = J.T @ J
     cov = np.linalg.pinv(info, rcond=1e-10)

@@ -54,8 +54,13 @@ def read_recording(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray
 
 
 def _read_mcap(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
-    from mcap.exceptions import McapError  # noqa: PLC0415 - the dashboard extra
-    from mcap.reader import make_reader  # noqa: PLC0415
+    try:
+        from mcap.exceptions import McapError  # noqa: PLC0415 - the dashboard extra
+        from mcap.reader import make_reader  # noqa: PLC0415
+    except ImportError:
+        raise RecordingError(
+            "is an MCAP, which needs the dashboard extra: pip install 'hpfc-hil[dashboard]'"
+        ) from None
 
     for c in columns:
         if c not in _MCAP_COLUMNS:

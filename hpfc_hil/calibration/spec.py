@@ -26,6 +26,7 @@ force on, and count as their mean square. The cost is Σ weight × residual².
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import types
 from collections.abc import Mapping
@@ -34,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hpfc_base.schema import NO_VALUE, ConfigError, choice, load_yaml, number, text, vector
+from hpfc_base.schema import NO_VALUE, ConfigError, choice, field_bounds, load_yaml, number, text, vector
 from hpfc_hil.calibration.recordings import RecordingError, read_recording
 from hpfc_hil.config import default_config_dir
 from hpfc_hil.control import RefMode
@@ -243,6 +244,46 @@ class CalibrationSpec:
         for name, p in self.parameters.items():
             with_values(prof, {name: p.middle()})  # ConfigError for a name that is not a field
             p.check(name)
+            _within_field(name, p)
+
+    def fingerprint(self) -> str:
+        """A hash of what the cost depends on (scenario, base, fixed values, parameters and
+        bounds, simulation, verification, reference): a study made under another one is
+        not resumed."""
+        import hashlib  # noqa: PLC0415
+        import json  # noqa: PLC0415
+
+        def plain(x):
+            if dataclasses.is_dataclass(x):
+                return {f.name: plain(getattr(x, f.name)) for f in dataclasses.fields(x)}
+            if isinstance(x, Mapping):
+                return {k: plain(v) for k, v in sorted(x.items())}
+            if isinstance(x, tuple | list):
+                return [plain(v) for v in x]
+            return repr(x) if isinstance(x, float) else x
+
+        keys = ("scenario", "base_profile", "fixed", "parameters", "simulation", "verification", "reference")
+        text = json.dumps({k: plain(getattr(self, k)) for k in keys}, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _within_field(name: str, p: ParameterCfg) -> None:
+    """ConfigError when ``p``'s bounds reach outside what the profile field accepts."""
+    b = field_bounds(PlantProfile, name.partition(".")[0])
+    for key, v in (("low", p.low), ("high", p.high)):
+        ok = (
+            (b.ge is None or v >= b.ge)
+            and (b.gt is None or v > b.gt)
+            and (b.le is None or v <= b.le)
+            and (b.lt is None or v < b.lt)
+        )
+        if not ok:
+            raise ConfigError(
+                f"parameters.{name}.{key}",
+                v,
+                f"a value the profile accepts for {name}: {b.describe()}",
+                "is outside it",
+            )
 
 
 @dataclass(frozen=True)

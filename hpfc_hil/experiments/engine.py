@@ -22,7 +22,8 @@ import concurrent.futures
 import logging
 import multiprocessing
 import os
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
 
@@ -127,6 +128,9 @@ class Engine:
         try:
             for fut in concurrent.futures.as_completed(futures):
                 yield futures[fut], fut.result()
+        except BrokenProcessPool as e:  # a worker died (killed, out of memory)
+            self._pool = None
+            raise EngineError(f"a local worker process died ({e}); nothing of this batch is kept") from None
         finally:
             for fut in futures:
                 fut.cancel()
@@ -136,11 +140,13 @@ class Engine:
 
         futures = [self._client.submit(fn, *t, pure=False) for t in tasks]
         index = {f.key: i for i, f in enumerate(futures)}
+        from distributed import KilledWorker  # noqa: PLC0415
+
         try:
             for fut in as_completed(futures):
                 yield index[fut.key], fut.result()
-        except OSError as e:  # the scheduler went away mid-run
-            raise EngineError(f"cluster {self.spec.cluster}: lost ({e})") from None
+        except (OSError, KilledWorker) as e:  # the scheduler went away, or workers kept dying
+            raise EngineError(f"cluster {self.spec.cluster}: lost ({type(e).__name__}: {e})") from None
         finally:
             self._client.cancel([f for f in futures if not f.done()])
 
@@ -158,27 +164,15 @@ def _connect(address: str) -> Any:
             f"cluster {address}: unreachable ({e.__class__.__name__}: {e}); "
             "give the scheduler's address, e.g. tcp://127.0.0.1:8786"
         ) from None
-    if _worker_threads(client) == 0:
-        try:
+    try:
+        if _worker_threads(client) == 0:
             client.wait_for_workers(1, timeout=CONNECT_TIMEOUT)
-        except (OSError, TimeoutError) as e:
-            client.close()
-            raise EngineError(f"cluster {address}: no workers ({e})") from None
+    except (OSError, TimeoutError) as e:
+        client.close()
+        raise EngineError(f"cluster {address}: no workers ({e})") from None
     log.info("cluster %s: %d worker threads", address, _worker_threads(client))
     return client
 
 
 def _worker_threads(client: Any) -> int:
     return sum(client.nthreads().values())
-
-
-def chunks(items: Iterable[Any], size: int) -> Iterator[list[Any]]:
-    """``items`` in lists of ``size`` (the last one shorter)."""
-    batch: list[Any] = []
-    for x in items:
-        batch.append(x)
-        if len(batch) == size:
-            yield batch
-            batch = []
-    if batch:
-        yield batch
