@@ -204,3 +204,23 @@ def test_observer_follows_the_torque_actually_applied(robot, ctrl_cfg):
             assert worst < 1e-6
         else:
             assert worst > 1.0
+
+
+def test_the_baselines_pinv_is_numpys_to_the_bit():
+    """``control.base.pinv`` repeats ``np.linalg.pinv``'s steps without its checks: the same
+    bits on random matrices, rank-deficient ones and the arm's Jacobians near the
+    stretched, singular pose."""
+    import numpy as np  # noqa: PLC0415
+
+    from hpfc_base.kinematics import PlanarArm3  # noqa: PLC0415
+    from hpfc_hil.config import load_robot  # noqa: PLC0415
+    from hpfc_hil.control.base import pinv  # noqa: PLC0415
+
+    rng = np.random.default_rng(7)
+    mats = [rng.normal(size=(3, 3)) for _ in range(200)]
+    mats += [np.outer(rng.normal(size=3), rng.normal(size=3)) for _ in range(50)]  # rank 1
+    arm = PlanarArm3.from_lengths(load_robot().links.lengths)
+    mats += [np.asarray(arm.jacobian((1e-6 * k, -2e-6 * k, 1e-6 * k))) for k in range(50)]
+    for rcond in (1e-6, 1e-15):
+        for a in mats:
+            assert np.array_equal(pinv(a, rcond), np.linalg.pinv(a, rcond=rcond))

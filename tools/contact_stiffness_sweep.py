@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 import time
 
@@ -64,6 +65,21 @@ def _jobs(text: str) -> int:
     return v
 
 
+def _positive(name: str, hi: float):
+    """argparse type: a finite number in (0, hi]."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and 0.0 < v <= hi):
+            raise argparse.ArgumentTypeError(f"{name} = {text!r}; accepted: a number in (0, {hi:g}]")
+        return v
+
+    return parse
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument(
@@ -73,20 +89,31 @@ def parser() -> argparse.ArgumentParser:
         help=f"emulator profile: a name in config/profiles or a .yaml path (default {DEFAULT_PROFILE})",
     )
     ap.add_argument(
-        "--mount-x", type=float, default=None, help="the mount's face [m] (default: the profile's)"
+        "--mount-x",
+        type=_positive("--mount-x", 0.6),
+        default=None,
+        help="the mount's face [m] (default: the profile's)",
     )
-    ap.add_argument("--inertia", type=float, default=None, help="arm inertia / J_n (default: the profile's)")
+    ap.add_argument(
+        "--inertia",
+        type=_positive("--inertia", 10.0),
+        default=None,
+        help="arm inertia / J_n (default: the profile's)",
+    )
     ap.add_argument("--rigid", type=float, nargs="*", default=[1e3, 1e4, 1e5], help="stiffness, rigid joints")
     ap.add_argument("--flexible", type=float, nargs="*", default=[1e3, 1e5, 1e6], help="stiffness, flexible")
     ap.add_argument("--damping", type=float, nargs="+", default=[0.0, 5.0], help="contact damping [N s/m]")
     ap.add_argument("--fx", type=float, nargs="+", default=[2.0, 5.0], help="F_x^ref [N]")
     ap.add_argument(
-        "--seconds", type=float, default=12.0, help="force control after the earliest touch, per case [s]"
+        "--seconds",
+        type=_positive("--seconds", 3600.0),
+        default=12.0,
+        help="force control after the earliest touch, per case [s]",
     )
     ap.add_argument("--controllers", nargs="+", default=[c[0] for c in CONTROLLERS])
     ap.add_argument(
         "--approach",
-        type=float,
+        type=_positive("--approach", 1.0),
         nargs="+",
         default=None,
         help="approach speeds v_a [m/s] for the adaptive law, one row each (default: controller.yaml's)",
