@@ -28,13 +28,13 @@ force_noise: 0.01
 force_resolution: 0.0
 steps_per_period: 0
 uncertainty:
-  contact_stiffness: 1110.0
-  contact_damping: 14.5
-  mount_x: 0.00304
+  contact_stiffness: 1650.0
+  contact_damping: 38.8
+  mount_x: 0.00319
   inertia_scale: 0.109
-  coulomb.1: 20.6
-  coulomb.2: 1.26
-  coulomb.3: 9.98
-  viscous.1: 3.76
-  viscous.2: 1.7
-  viscous.3: 6.42
+  coulomb.1: 45.4
+  coulomb.2: 1.25
+  coulomb.3: 14.4
+  viscous.1: 12.2
+  viscous.2: 2.02
+  viscous.3: 7.27
