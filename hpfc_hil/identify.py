@@ -48,9 +48,9 @@ of each value is the square root of its diagonal entry.
 
 **The verdict.** J_i / J_n,i is compared with the band the loop tolerates: from
 :func:`~hpfc_hil.control.inertia_margin.smallest_inertia_ratio` to
-:func:`largest_inertia_ratio` (the same linearised joint loop, on the controller's poles
-and T_ref: about 0.17-0.2 and 9); outside it, the suggestion is to set J_n (``robot.yaml``,
-``nominal_inertia``) to the identified value.
+:func:`~hpfc_hil.control.inertia_margin.largest_inertia_ratio` (the same linearised joint
+loop, on the controller's poles and T_ref: about 0.17-0.2 and 9); outside it, the
+suggestion is to set J_n (``robot.yaml``, ``nominal_inertia``) to the identified value.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hpfc_hil.config import ControllerConfig, RobotConfig
-from hpfc_hil.control.inertia_margin import joint_loop_matrix, smallest_inertia_ratio, spectral_radius
+from hpfc_hil.control.inertia_margin import largest_inertia_ratio, smallest_inertia_ratio
 from hpfc_hil.control.pfc import design_pfc
 from hpfc_hil.exit_codes import EXIT_ABORTED, EXIT_REFUSED
 from hpfc_hil.rt_loop import ControlLoop
@@ -227,28 +227,6 @@ def _joint_gains(
     poles = tuple(cfg.idob.poles[3 * i : 3 * i + 3])
     d = design_pfc(cfg.pfc.t_ref[i], robot.sample_time, cfg.pfc.coincidence_points)
     return poles, d.kp, d.kd  # type: ignore[return-value]
-
-
-def largest_inertia_ratio(
-    j_n: float, Ts: float, poles: tuple[float, float, float], kp: float, kd: float, hi: float = 50.0
-) -> float:
-    """The largest J / J_n in [1, ``hi``] at which the linearised joint loop of
-    :mod:`~hpfc_hil.control.inertia_margin` is still stable (bisection; ``hi`` if stable
-    all the way)."""
-
-    def stable(r: float) -> bool:
-        return spectral_radius(joint_loop_matrix(j_n, r * j_n, Ts, poles, kp, kd)) < 1.0
-
-    if stable(hi):
-        return hi
-    lo = 1.0
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        if stable(mid):
-            lo = mid
-        else:
-            hi = mid
-    return lo
 
 
 def tolerated_band(robot: RobotConfig, cfg: ControllerConfig) -> list[tuple[float, float]]:
@@ -513,7 +491,6 @@ __all__: Sequence[str] = (
     "JointRecord",
     "fit_joint",
     "format_report",
-    "largest_inertia_ratio",
     "refusal",
     "run_identification",
     "tolerated_band",

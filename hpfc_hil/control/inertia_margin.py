@@ -80,13 +80,38 @@ def smallest_inertia_ratio(
 
     if not stable(1.0):
         raise ValueError("the loop is not stable at J = J_n: check the poles and T_ref")
-    lo, hi = 1e-4, 1.0  # hi stable; lo taken as unstable
-    if stable(lo):
-        return lo
-    for _ in range(50):
-        mid = 0.5 * (lo + hi)
+    if stable(1e-4):
+        return 1e-4
+    return _stable_edge(stable, 1.0, 1e-4, 50)
+
+
+def largest_inertia_ratio(
+    j_n: float,
+    Ts: float,
+    poles: tuple[float, float, float],
+    kp: float,
+    kd: float,
+    hi: float = 50.0,
+    torque_delay: bool = True,
+) -> float:
+    """The largest J / J_n in [1, ``hi``] at which the loop is still stable (bisection;
+    ``hi`` if stable all the way): the other end of the band ``hpfc identify`` checks."""
+
+    def stable(r: float) -> bool:
+        return spectral_radius(joint_loop_matrix(j_n, r * j_n, Ts, poles, kp, kd, torque_delay)) < 1.0
+
+    if stable(hi):
+        return hi
+    return _stable_edge(stable, 1.0, hi, 40)
+
+
+def _stable_edge(stable, good: float, bad: float, steps: int) -> float:
+    """Bisect ``steps`` times between a stable ratio ``good`` and an unstable one ``bad``;
+    the stable end of the last interval."""
+    for _ in range(steps):
+        mid = 0.5 * (good + bad)
         if stable(mid):
-            hi = mid
+            good = mid
         else:
-            lo = mid
-    return hi
+            bad = mid
+    return good
