@@ -44,19 +44,7 @@ from hpfc_hil.exit_codes import (
     EXIT_ZENOH,
 )
 from hpfc_hil.identify_cli import add_identify_parser, run_identify
-from sim_bus.plant_profiles import DEFAULT_PROFILE
-
-
-def _plant_profile(text: str) -> str:
-    """argparse type: a plant profile's name or a path to its YAML file
-    (:mod:`sim_bus.plant_profiles`, which loads PyBullet only when a plant is built)."""
-    from sim_bus.plant_profiles import check_profile  # noqa: PLC0415
-
-    try:
-        return check_profile(text)
-    except ConfigError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
+from sim_bus.plant_profiles import DEFAULT_PROFILE, profile_argument
 
 PROFILE_HELP = (
     "emulator physics: a profile name or a .yaml path (sim_bus/plant_profiles.py; default paper-fit: "
@@ -346,7 +334,7 @@ def _build_verbs(sub) -> None:
         default=None,
         help="mount face x [m] (default: the profile's)",
     )
-    s.add_argument("--profile", type=_plant_profile, default=DEFAULT_PROFILE, help=PROFILE_HELP)
+    s.add_argument("--profile", type=profile_argument, default=DEFAULT_PROFILE, help=PROFILE_HELP)
     s.add_argument(
         "--mount-from",
         type=_nonnegative("--mount-from", 1e6),
@@ -382,7 +370,7 @@ def _build_verbs(sub) -> None:
     )
     r.add_argument(
         "--profile",
-        type=_plant_profile,
+        type=profile_argument,
         default=None,
         help="the plant of every scenario (default: each one's); " + PROFILE_HELP,
     )
@@ -425,7 +413,7 @@ def _build_verbs(sub) -> None:
     )
     dm.add_argument("--seconds", type=_positive("--seconds", 1e7), default=None, help="stop after this long")
     dm.add_argument(
-        "--sim-profile", type=_plant_profile, default=DEFAULT_PROFILE, help="--sim: " + PROFILE_HELP
+        "--sim-profile", type=profile_argument, default=DEFAULT_PROFILE, help="--sim: " + PROFILE_HELP
     )
     dm.add_argument(
         "--sim-mount-from",

@@ -23,6 +23,7 @@ CLI can list and check profile names at parse time.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
 import types
@@ -127,9 +128,18 @@ def profile_from_mapping(data: Mapping[str, Any]) -> PlantProfile:
 
 
 def check_profile(name_or_path: str) -> str:
-    """``name_or_path`` if it loads (argparse ``type=``); ConfigError otherwise."""
+    """``name_or_path`` if it loads; ConfigError otherwise."""
     load_profile(name_or_path)
     return name_or_path
+
+
+def profile_argument(text: str) -> str:
+    """argparse ``type=`` of ``--profile``: :func:`check_profile`, its ConfigError as the
+    argument's error (the message names the profiles there are)."""
+    try:
+        return check_profile(text)
+    except ConfigError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def plant_options(profile: str | Path | PlantProfile, **overrides: Any) -> PybulletOptions:

@@ -34,35 +34,15 @@ import sys
 import time
 
 from drivers.bus_config import load_bus
-from hpfc_base.schema import ConfigError
 from hpfc_hil.config import load_controller, load_robot
 from hpfc_hil.demo import q0_reference
 from hpfc_hil.exit_codes import EXIT_CLUSTER, EXIT_OK
 from hpfc_hil.experiments.contact_sweep import CONTROLLERS, Outcome, approach_distance, run_case, table_row
-from hpfc_hil.experiments.engine import Engine, EngineError, EngineSpec, default_jobs
+from hpfc_hil.experiments.engine import Engine, EngineError, EngineSpec, add_engine_arguments, default_jobs
 from hpfc_hil.progress import Progress
-from sim_bus.plant_profiles import DEFAULT_PROFILE, check_profile, load_profile, plant_options
+from sim_bus.plant_profiles import DEFAULT_PROFILE, load_profile, plant_options, profile_argument
 
 TOOL = "contact_stiffness_sweep"
-
-
-def _profile(text: str) -> str:
-    """argparse type: a profile name or a path to its YAML file."""
-    try:
-        return check_profile(text)
-    except ConfigError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def _jobs(text: str) -> int:
-    """argparse type: a whole number >= 1."""
-    try:
-        v = int(text)
-    except ValueError:
-        v = 0
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"--jobs = {text!r}; accepted: a whole number >= 1")
-    return v
 
 
 def _positive(name: str, hi: float):
@@ -84,7 +64,7 @@ def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument(
         "--profile",
-        type=_profile,
+        type=profile_argument,
         default=DEFAULT_PROFILE,
         help=f"emulator profile: a name in config/profiles or a .yaml path (default {DEFAULT_PROFILE})",
     )
@@ -118,15 +98,7 @@ def parser() -> argparse.ArgumentParser:
         default=None,
         help="approach speeds v_a [m/s] for the adaptive law, one row each (default: controller.yaml's)",
     )
-    ap.add_argument(
-        "--jobs",
-        type=_jobs,
-        default=None,
-        help="runs at once, each in a process of its own (default: the CPUs this process may use)",
-    )
-    ap.add_argument(
-        "--cluster", default=None, help="a Dask scheduler's address (tcp://HOST:8786): the runs go there"
-    )
+    add_engine_arguments(ap)
     return ap
 
 

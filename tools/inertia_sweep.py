@@ -28,33 +28,14 @@ from hpfc_base.schema import ConfigError
 from hpfc_hil.config import load_controller, load_robot
 from hpfc_hil.demo import q0_reference
 from hpfc_hil.exit_codes import EXIT_CLUSTER, EXIT_CONFIG, EXIT_OK
-from hpfc_hil.experiments.engine import Engine, EngineError, EngineSpec, default_jobs
+from hpfc_hil.experiments.engine import Engine, EngineError, EngineSpec, add_engine_arguments, default_jobs
 from hpfc_hil.experiments.reproduce import RunResult, run_one_task
 from hpfc_hil.experiments.scenario import ExperimentCfg, load_experiment
 from hpfc_hil.progress import Progress
-from sim_bus.plant_profiles import check_profile
+from sim_bus.plant_profiles import profile_argument
 from sim_bus.rigid_arm import reflected_inertia
 
 TOOL = "inertia_sweep"
-
-
-def _profile(text: str) -> str:
-    """argparse type: a profile name or a path to its YAML file."""
-    try:
-        return check_profile(text)
-    except ConfigError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def _jobs(text: str) -> int:
-    """argparse type: a whole number >= 1."""
-    try:
-        v = int(text)
-    except ValueError:
-        v = 0
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"--jobs = {text!r}; accepted: a whole number >= 1")
-    return v
 
 
 def parser() -> argparse.ArgumentParser:
@@ -65,19 +46,11 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--short", action="store_true", help="the scenario's short variant")
     ap.add_argument(
         "--profile",
-        type=_profile,
+        type=profile_argument,
         default=None,
         help="emulator profile, a name in config/profiles or a .yaml path (default: the scenario's)",
     )
-    ap.add_argument(
-        "--jobs",
-        type=_jobs,
-        default=None,
-        help="runs at once, each in a process of its own (default: the CPUs this process may use)",
-    )
-    ap.add_argument(
-        "--cluster", default=None, help="a Dask scheduler's address (tcp://HOST:8786): the runs go there"
-    )
+    add_engine_arguments(ap)
     return ap
 
 

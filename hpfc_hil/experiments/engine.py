@@ -18,6 +18,7 @@ configs, not the code).
 
 from __future__ import annotations
 
+import argparse
 import concurrent.futures
 import logging
 import multiprocessing
@@ -43,6 +44,30 @@ def default_jobs() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not Linux
         return max(1, os.cpu_count() or 1)
+
+
+def jobs_argument(text: str) -> int:
+    """argparse ``type=`` of a tool's ``--jobs``: a whole number >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"--jobs = {text!r}; accepted: a whole number >= 1")
+    return v
+
+
+def add_engine_arguments(ap: argparse.ArgumentParser) -> None:
+    """A sweep tool's ``--jobs`` and ``--cluster`` (:class:`EngineSpec`'s two fields)."""
+    ap.add_argument(
+        "--jobs",
+        type=jobs_argument,
+        default=None,
+        help="runs at once, each in a process of its own (default: the CPUs this process may use)",
+    )
+    ap.add_argument(
+        "--cluster", default=None, help="a Dask scheduler's address (tcp://HOST:8786): the runs go there"
+    )
 
 
 @dataclass(frozen=True)
