@@ -81,10 +81,10 @@ def run(args: argparse.Namespace, robot, cfg, bus_path: Path | None) -> int:
     from hpfc_hil.calibration.evaluate import Configs  # noqa: PLC0415
     from hpfc_hil.calibration.fit import (  # noqa: PLC0415
         StudyMismatchError,
-        batch_size,
         fit,
         storage_problem,
         uncertainty,
+        whole_batches,
     )
     from hpfc_hil.calibration.report import (  # noqa: PLC0415
         parameter_table,
@@ -126,7 +126,7 @@ def run(args: argparse.Namespace, robot, cfg, bus_path: Path | None) -> int:
         return _fail(EXIT_USAGE, f"--out {out}: {e.strerror}; accepted: a directory this user can write")
     storage = args.storage or f"sqlite:///{(out / 'study.db').resolve()}"
     profile_out = args.profile_out or profile_dirs()[-1] / f"{cal.spec.name}.yaml"
-    total = -(-(args.trials or cal.spec.optimiser.trials) // batch_size(cal)) * batch_size(cal)
+    total = whole_batches(cal, args.trials)
     problem = storage_problem(storage)
     if problem:
         engine.close()

@@ -152,7 +152,8 @@ def run_task(
         log.info("%s: no plant for this candidate (%s): every figure missing", run.label, e)
         figures = {"max_force_N": nan, "contact_ms": nan, "mean_force_error_N": nan, "contact_losses": nan}
         return RunOutcome(run.label, figures, {c: np.zeros(0) for c in columns}, np.zeros(0))
-    m = compute(tr, cfgs.robot.torque_limits if not run.torque_limits else run.torque_limits, run.fx, window)
+    robot = configs_for(run, cfgs.robot, cfgs.controller, cfgs.bus)[0]  # the run's limits, as simulated
+    m = compute(tr, robot.torque_limits, run.fx, window)
     figures = {
         "max_force_N": m.max_force_N,
         "contact_ms": m.contact_ms,

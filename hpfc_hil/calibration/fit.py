@@ -231,6 +231,13 @@ def batch_size(cal: Calibration) -> int:
     return opt.population or 4 + int(3 * math.log(len(cal.spec.parameters)))
 
 
+def whole_batches(cal: Calibration, trials: int | None) -> int:
+    """``trials`` (the spec's when None) rounded up to whole batches: a fit stopped between
+    two calls then resumes on a generation's boundary."""
+    batch = batch_size(cal)
+    return -(-(trials or cal.spec.optimiser.trials) // batch) * batch
+
+
 def storage_problem(storage: str) -> str:
     """Why Optuna cannot open ``storage`` (a URL it does not take, a driver not installed,
     a database it cannot write), or "" when it can."""
@@ -301,7 +308,7 @@ def fit(
     import optuna  # noqa: PLC0415
 
     batch = batch_size(cal)
-    total = -(-(trials or cal.spec.optimiser.trials) // batch) * batch  # whole generations
+    total = whole_batches(cal, trials)
     study = open_study(cal, storage)
     dists = {
         name: optuna.distributions.FloatDistribution(p.low, p.high, log=p.log)
@@ -325,11 +332,12 @@ def fit(
     trials_done = study.get_trials(deepcopy=False, states=(complete,))
     history = tuple((dict(t.params), float(t.value)) for t in trials_done)  # type: ignore[arg-type]
     best_values = dict(study.best_params)
-    best = evaluate_points(cal, cfgs, engine, [best_values])[0]
-    if cal.spec.verification.seconds > 0:
+    if cal.spec.verification.seconds > 0:  # the figures reported are the longer runs'
         best = evaluate_points(
             cal, cfgs, engine, [best_values], sim=cal.spec.verification.simulation(), every=True
         )[0]
+    else:
+        best = evaluate_points(cal, cfgs, engine, [best_values])[0]
     return FitResult(best, len(trials_done), done - done0, history, time.perf_counter() - t0)
 
 
