@@ -14,7 +14,7 @@ The shipped profiles:
 * ``steel-mount``: the stress case, the paper's arm as catalogues put it (flexible
   joints, a load cell on a steel mount of 0.99 MN/m, 0.3 × J_n), which the paper's own
   measurements rule out as its hardware (docs/calibration.md);
-* ``soft``: the first wave's plant (rigid joints, J_n, 1 kN/m with 50 N s/m), a cheap
+* ``soft``: rigid joints, J_n, 1 kN/m with 50 N s/m: a cheap
   quiet plant for tests and tools.
 
 This module does not import PyBullet until :func:`plant_options` is called, so that the
