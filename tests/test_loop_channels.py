@@ -149,6 +149,27 @@ def test_status_through_shared_memory_is_the_in_process_status(wired):
     assert there["telemetry"]["queued"] == 20 and there["loop_pid"] == os.getpid()
 
 
+def test_a_status_write_under_way_gives_the_last_status_with_its_true_age_not_starting(wired):
+    """The loop's process preempted in the middle of a status write (the sequence left
+    odd, as on a loaded machine): the service answers with the last status it read whole,
+    aged as it is, never ``starting`` as if the loop had not begun."""
+    loop, channels, target = wired
+    _step(loop, channels, 20)
+    before = target.status()
+    assert before["mode"] == "idle" and before["cycles"] == 20
+    channels.status.block._seq[0] += 1  # a write begun and not finished
+    try:
+        during = target.status()
+    finally:
+        channels.status.block._seq[0] += 1
+    assert during["mode"] == "idle" and during["cycles"] == 20, during
+    assert target.reader.fallbacks == 1
+    assert during["status_age_s"] >= before["status_age_s"]
+    _step(loop, channels)
+    after = target.status()
+    assert after["cycles"] == 21 and target.reader.fallbacks == 1
+
+
 def test_every_cycle_s_sample_reaches_the_service_in_order(wired):
     loop, channels, target = wired
     _step(loop, channels, 300)

@@ -28,6 +28,7 @@ TEXT_BYTES = 3072
 #: CLOCK_MONOTONIC] (u64); queued, dumps failed, pid (u32); text length u16, 2 pad; text
 STATUS = struct.Struct(f"<BB2xI10Q3IH2x{TEXT_BYTES}s")
 STALE_AFTER = 0.5  #: s without a new status: the loop is not completing cycles
+READ_PATIENCE = 0.05  #: s a status read retries while a write is under way
 
 
 def _encode_text(fault: str, causes: list[str], reaction: str, files: list[str]) -> bytes:
@@ -152,18 +153,40 @@ def decode_status(raw: bytes) -> dict[str, Any]:
 
 
 class StatusReader:
-    """The service process's end."""
+    """The service process's end.
+
+    The loop's process can be preempted in the middle of a write (a loaded machine: the
+    sequence stays odd for a whole scheduler slice). A read then retries for up to
+    :data:`READ_PATIENCE` s, sleeping between rounds of tries so that the writer gets the
+    core, and if every try still met a write under way it gives the last status it read
+    whole: its ``status_age_s`` is its true age, so ``stale`` says what it means. Only a
+    reader that has never read a status gives None (the service says ``starting``)."""
 
     def __init__(self, name: str):
         self.block = ShmBlock.attach(name)
+        self._last: bytes | None = None  #: the last payload read whole
+        self.fallbacks = 0  #: reads that gave the last status because a write was under way
 
     def read(self) -> dict[str, Any] | None:
-        """The status, or None while the loop has not written one yet (or a write was
-        under way for every try)."""
-        if self.block.writes == 0:
+        """The status, or None while the loop has not written one yet (and none was read)."""
+        if self.block.writes == 0 and self._last is None:
             return None
-        raw = self.block.read()
-        return None if raw is None else decode_status(raw)
+        raw = self._read_whole()
+        if raw is None:
+            if self._last is None:
+                return None
+            self.fallbacks += 1
+            raw = self._last
+        self._last = raw
+        return decode_status(raw)
+
+    def _read_whole(self) -> bytes | None:
+        deadline = time.monotonic() + READ_PATIENCE
+        while True:
+            raw = self.block.read(tries=200)
+            if raw is not None or time.monotonic() >= deadline:
+                return raw
+            time.sleep(0.0005)
 
     def close(self) -> None:
         self.block.close()
