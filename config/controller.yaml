@@ -24,11 +24,26 @@ force:
   lowpass_time_constant: 0.05     # load-cell low-pass [s]
   max_reference: 50.0             # largest F_x^ref accepted [N]
   # The proposed method's K_f (docs/method.md, "The adaptive force gain"): constant =
-  # gain_per_newton * F_x^ref; adaptive = the largest of that, k_p F_x^ref / (k_d v_a)
-  # (approach at most approach_speed) and k_p K_e_hat / G* (force loop damped at
-  # damping_ratio for the contact stiffness estimated online), bounded and rate limited.
+  # gain_per_newton * F_x^ref (the paper's); adaptive = the largest of that, k_p F_x^ref /
+  # (k_d v_a) (approach at v_a) and k_p K_e_hat / G* (force loop damped at damping_ratio
+  # for the contact stiffness estimated online), bounded and rate limited, with the
+  # contact reflex (below) for the impact.
   law: adaptive
-  approach_speed: 0.002           # v_a [m/s]
+  # v_a is derived (docs/method.md, "The approach speed"): the fastest approach whose
+  # impact on the stiffest contact declared here, braked by the reflex, stays below
+  # impact_force; never faster than the paper's law. Declare the stiffest contact the tip
+  # may meet as the tip sees it: the cell and mount in series with the arm's gears.
+  max_contact_stiffness: 2.5e5    # [N/m]: a steel mount (1 MN/m) behind the harmonic drives (2.9e5 at the tip)
+  impact_force: 15.0              # [N] the raw force an impact may reach (cell: 50 N, collision: 30 N)
+  reflex:                         # the contact reflex (docs/method.md, "The contact reflex")
+    threshold_sigma: 8.0          # touch at the offset + 8 sigma of the cell's noise ...
+    noise_sigma: 0.01             # ... its declared noise [N] (the measured one if larger)
+    threshold_min: 0.1            # ... and at least this [N]
+    brake_rate: 100.0             # brake: ddq_ref -= brake_rate * dq, dq from the encoders [1/s]
+    hold_time: 0.2                # full brake at least [s] ...
+    hold_time_max: 0.5            # ... until K_e_hat is believed, at most [s]
+    release_time: 0.2             # then the brake ramps out over [s]
+    rearm_time: 0.05              # contact gone this long: armed again [s]
   damping_ratio: 0.7              # zeta of the force loop in contact
   gain_max: 1.0e6                 # K_f never above [N/m]
   contact_fraction: 0.2           # in contact at F >= this * F_x^ref (the K_e_hat fit's samples)

@@ -297,7 +297,7 @@ def _build_verbs(sub) -> None:
         type=_positive("--force-seconds", 600.0),
         default=30.0,
         help="force control [s] (default 30: the adaptive K_f approaches the wall 3 cm away at "
-        "force.approach_speed, 2 mm/s as shipped, and touches after about 16 s)",
+        "its derived approach speed, about 10 mm/s as shipped, and touches after about 3 s)",
     )
     d.add_argument("--json", action="store_true", help="print the figures as JSON")
     d.add_argument("--no-progress", action="store_true", help=NO_PROGRESS_HELP)

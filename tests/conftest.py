@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import os
-import re
 import shutil
 import tempfile
 from pathlib import Path
@@ -23,31 +22,24 @@ def ctrl_cfg() -> ControllerConfig:
     return load_controller()
 
 
-#: The approach speed of the tests against the soft contacts (1 kN/m, 50 N s/m: the
-#: nominal plant, the emulator's ``soft`` profile and PyBullet's default options). The
-#: shipped 2 mm/s is chosen for the steel mount (docs/method.md, "The approach speed");
-#: against a soft contact 10 mm/s meets the wall with no contact loss in a fifth of the time,
-#: which is what a user commissioning such a contact would set.
-SOFT_APPROACH = 0.01
+#: The tests against the soft contacts (1 kN/m, 50 N s/m: the nominal plant, the
+#: emulator's ``soft`` profile and PyBullet's default options) run the shipped config: its
+#: derived approach speed (force.max_contact_stiffness, docs/method.md "The approach
+#: speed") is about 10 mm/s, which meets a soft wall with no contact loss.
 
 
 @pytest.fixture(scope="session")
 def soft_cfg(ctrl_cfg) -> ControllerConfig:
-    """The shipped controller config with the soft contacts' approach speed."""
-    return ctrl_cfg.with_force(approach_speed=SOFT_APPROACH)
+    """The controller config of the soft-contact tests (the shipped one)."""
+    return ctrl_cfg
 
 
 @pytest.fixture
 def soft_config_dir(tmp_path) -> Path:
-    """A copy of the shipped config directory whose controller.yaml approaches at
-    :data:`SOFT_APPROACH`, for ``hpfc --config-dir`` in another process."""
+    """A copy of the shipped config directory, for ``hpfc --config-dir`` in another
+    process (a test may edit its copy)."""
     d = tmp_path / "config-soft-contact"
     shutil.copytree(default_config_dir(), d)
-    f = d / "controller.yaml"
-    text = f.read_text()
-    new, n = re.subn(r"(?m)^(  approach_speed:) *[0-9.eE+-]+", rf"\g<1> {SOFT_APPROACH}", text)
-    assert n == 1, "controller.yaml: force.approach_speed not found"
-    f.write_text(new)
     return d
 
 

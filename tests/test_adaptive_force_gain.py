@@ -26,6 +26,9 @@ from hpfc_hil.demo import q0_reference
 
 T_F = 0.05  #: controller.yaml force.lowpass_time_constant [s]
 ZETA = 0.7  #: controller.yaml force.damping_ratio
+#: the law's v_a when nobody sets one (AdaptiveGainParams' default; the controller sets
+#: the derived one when force control starts, tests/test_contact_reflex.py)
+V_A = 0.002
 
 
 def model_damping(loop_gain: float, kd: float, t_f: float) -> float:
@@ -58,7 +61,8 @@ def adaptive(ctrl_cfg, t_ref=None):
 def test_the_configuration_is_the_one_these_expectations_assume(robot, ctrl_cfg):
     f = ctrl_cfg.force
     assert (f.lowpass_time_constant, f.damping_ratio, f.gain_per_newton) == (T_F, ZETA, 10.0)
-    assert (f.approach_speed, f.gain_max, f.contact_fraction, f.min_deflection) == (0.002, 1e6, 0.2, 1e-5)
+    assert (f.gain_max, f.contact_fraction, f.min_deflection) == (1e6, 0.2, 1e-5)
+    assert AdaptiveGainParams.of(f).approach_speed == V_A  # until the controller sets its own
     assert robot.sample_time == 1e-3 and ctrl_cfg.pfc.t_ref == (1.0, 1.0, 1.0)
     d = design_pfc(1.0, robot.sample_time, ctrl_cfg.pfc.coincidence_points)
     assert d.kd == pytest.approx(12.0, rel=2e-3)  # "k_d = 12 for T_ref = 1 s"
@@ -123,7 +127,7 @@ def test_the_free_space_gain_caps_the_approach_speed(robot, ctrl_cfg, fx):
     law = make_law(robot, ctrl_cfg)
     d = design_pfc(1.0, robot.sample_time, ctrl_cfg.pfc.coincidence_points)
     k_free = law.free_space_gain(fx)
-    v_a = ctrl_cfg.force.approach_speed
+    v_a = V_A
     # free space: x̃ = F_ref / K_f, and the joint loop drives the tip at k_p x̃ / k_d
     assert d.kp / d.kd * fx / k_free <= v_a * (1 + 1e-12)
     assert k_free >= ctrl_cfg.force.gain_per_newton * fx
@@ -243,7 +247,7 @@ def test_first_contact_changes_the_x_reference_smoothly(robot, ctrl_cfg, k_e, fx
     c = max(1.0 - 1.0 / rise, 1.0 / fall - 1.0)
     x_c = 0.45
     # approach at v_a for 0.3 s, then the force rises to 3 F_ref in 0.3 s and is held 0.5 s
-    raw_x = [x_c - fc.approach_speed * ts * (300 - i) for i in range(300)]
+    raw_x = [x_c - V_A * ts * (300 - i) for i in range(300)]
     raw_f = [0.0] * 300
     for i in range(800):
         fi = 3 * fx * min(1.0, (i + 1) / 300)
@@ -314,7 +318,7 @@ def test_after_an_approach_at_v_a_the_contact_is_still_damped_at_zeta(robot, ctr
     lp = ForceLowPass(fc.lowpass_time_constant, ts)
     x_c = 0.45
     for i in range(300):
-        law.update(fx, lp.update(0.0), x_c - fc.approach_speed * ts * (300 - i), 0.0)
+        law.update(fx, lp.update(0.0), x_c - V_A * ts * (300 - i), 0.0)
     for i in range(1300):
         f = 3 * fx * min(1.0, (i + 1) / 300)
         law.update(fx, lp.update(f), x_c + f / k_e, f)
@@ -365,8 +369,10 @@ def test_the_controller_uses_the_law_in_force_mode_and_resets_it_after(robot, ct
     law = ctrl.gain_law
     assert isinstance(law, AdaptiveForceGain)
     force_cycles(ctrl, q0, 1, 0.0)
-    # first cycle, no force: the free-space gain k_p F_ref / (k_d v_a) = 27.297 · 2 / (12.012 · 0.002)
-    assert ctrl.k_f == pytest.approx(27.29690981954165 * 2.0 / (12.012012012023876 * 0.002), rel=1e-9)
+    # first cycle, no force: the free-space gain k_p F_ref / (k_d v_a), v_a the derived one
+    v_a = ctrl.approach_speed
+    assert v_a == ctrl.derived_approach_speed(q0) and law.approach_speed == v_a
+    assert ctrl.k_f == pytest.approx(27.29690981954165 * 2.0 / (12.012012012023876 * v_a), rel=1e-9)
     for f in (0.5, 2.0, 5.0):  # pressing harder with the arm held: no deflection seen
         force_cycles(ctrl, q0, 50, f)
     assert law.k_e_hat > 0.0 and law.k_f > 0.0
@@ -393,9 +399,7 @@ def test_set_t_ref_retunes_the_law_to_the_new_joint_loop(robot, ctrl_cfg, q0):
     k_e = 1e4
     assert model_damping(d.kp * k_e / law.contact_gain(k_e), d.kd, T_F) >= ZETA - 1e-12
     # the free-space gain too: k_p / k_d · F_ref / K_free = v_a on the new loop
-    assert d.kp / d.kd * 2.0 / law.free_space_gain(2.0) == pytest.approx(
-        ctrl_cfg.force.approach_speed, rel=1e-9
-    )
+    assert d.kp / d.kd * 2.0 / law.free_space_gain(2.0) == pytest.approx(V_A, rel=1e-9)
 
 
 def test_with_unequal_t_ref_every_joint_loop_is_damped_at_the_contact_gain(robot, ctrl_cfg, q0):

@@ -19,7 +19,7 @@ from sim_bus.devices import EMCY_INJECTED
 from sim_bus.faults import DriveFault, FaultPlan, NodeWindow, Window
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
-T_POS, T_FORCE = 3.0, 8.0  # the adaptive K_f approaches the wall 3 cm away at 10 mm/s
+T_POS, T_FORCE = 3.0, 10.0  # the adaptive K_f approaches the wall 3 cm away at its derived ~10 mm/s
 
 
 @pytest.fixture(scope="module")

@@ -31,7 +31,7 @@ from hpfc_hil.config.controller import PfcConfig
 
 
 def test_demo_prints_json_figures(capsys):
-    # the shipped approach, 2 mm/s: the wall 3 cm away is met 15.8 s after force on
+    # the shipped derived approach, about 10 mm/s: the wall 3 cm away is met after about 3.3 s
     rc = main(["demo", "--fx", "2", "--position-seconds", "3", "--force-seconds", "25", "--json"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)

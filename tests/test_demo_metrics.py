@@ -57,7 +57,7 @@ def test_demo_over_the_bus_reports_the_same_figures(bus_run, robot, ctrl_cfg):
 
 
 def test_no_contact_is_nan(robot, ctrl_cfg):
-    # after the demo's 4 s joint move to X0_ref, the proposed method approaches at 2 mm/s:
+    # after the demo's 4 s joint move to X0_ref, the proposed method approaches at ~10 mm/s:
     # the wall 3 cm away is not touched within 1 s
     figures = demo(robot, ctrl_cfg, "proposed", 2.0, 4.0, 1.0, progress_mode="off")
     assert math.isnan(figures["time_to_contact_ms"])

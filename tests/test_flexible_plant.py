@@ -315,4 +315,4 @@ def test_a_run_can_choose_the_proposed_methods_force_law(robot, ctrl_cfg):
         run = RunCfg(label="r", controller="proposed", fx=2.0, force_law=law)
         _, c, _ = configs_for(run, robot, ctrl_cfg, _bus())
         assert c.force.law == want
-        assert c.force.approach_speed == ctrl_cfg.force.approach_speed
+        assert c.force.max_contact_stiffness == ctrl_cfg.force.max_contact_stiffness

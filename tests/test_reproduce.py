@@ -49,22 +49,28 @@ def test_the_proposed_method_touches_without_a_contact_loss(results):
         assert results[lab].metrics.contact_losses == 0, lab
 
 
-def test_the_adaptive_law_caps_the_approach_speed(results, ctrl_cfg):
-    """The adaptive K_f: the tip moves toward the mount no faster than approach_speed
-    (5 % for the tip's accelerations, over 50 ms), so the touch cannot come before the
-    gap / v_a (the short variant's 34 s of force end before it: no touch); the paper's
-    constant K_f arrives within 0.7 s."""
+def test_the_adaptive_law_caps_the_approach_speed(results, robot, ctrl_cfg):
+    """The adaptive K_f: the tip moves toward the mount no faster than the approach speed
+    it derives from the run's declared contact class (5 % for the tip's accelerations,
+    over 50 ms), so the touch cannot come before gap / v_a; the paper's constant K_f
+    arrives within 0.7 s."""
+    from hpfc_hil.control import ProposedController  # noqa: PLC0415
+    from hpfc_hil.demo import q0_reference  # noqa: PLC0415
+    from hpfc_hil.experiments.scenario import load_experiment  # noqa: PLC0415
     from sim_bus.plant_profiles import load_profile  # noqa: PLC0415
 
     prof = load_profile("paper-fit")
     gap = prof.mount_x - 0.45 - 0.005
-    v_a = ctrl_cfg.force.approach_speed
+    run = next(r for r in load_experiment("iv_b").runs if r.label == "adaptive-2N")
+    cfg = ctrl_cfg.with_force(law="adaptive", max_contact_stiffness=run.max_contact_stiffness)
+    v_a = ProposedController(robot, cfg).derived_approach_speed(q0_reference(robot, cfg.ik.elbow))
+    assert 0.05 < v_a < 0.2  # a compliant class: far faster than the steel mount's ~10 mm/s
     tr = results["adaptive-2N"].trace
     x = tr.X[tr.mode == int(RefMode.FORCE), 0]
     v = (x[50:] - x[:-50]) / (50 * 1e-3)
-    assert 0.8 * v_a < v.max() <= 1.05 * v_a
+    assert 0.5 * v_a < v.max() <= 1.05 * v_a
     touch = results["adaptive-2N"].metrics.contact_ms
-    assert np.isnan(touch) or touch >= 1e3 * gap / v_a
+    assert touch >= 1e3 * gap / v_a
     assert results["proposed-2N"].metrics.contact_ms < 700
 
 

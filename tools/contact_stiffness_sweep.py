@@ -5,12 +5,15 @@ Per case (joints rigid or flexible, contact stiffness, contact damping, F_x^ref)
 controller (proposed with the adaptive K_f, proposed with K_f = 10 F_x^ref, HPFC, DRAC):
 the arm starts at rest at q0_ref (X0_ref = [0.45, 0, 0]), the mount's face at
 ``--mount-x`` (default: the profile's; at 0.50 m, as in IV-B, 4.5 cm to go once the tip
-radius is taken off), and force control runs. Printed: the peak contact force, the
-contact losses after the first touch (the force falling below 5 % of F_x^ref), the time
+radius is taken off), and force control runs. Printed: the time to the touch, the peak
+raw contact force, the contact losses after the first touch, whether the low-passed force
+stayed within ±5 % of F_x^ref from 5 s after the touch to the end, the time
 from force on until the low-passed force stays within ±5 % of F_x^ref, and the mean and
 σ of the low-passed force over the last second. A run lasts ``--seconds`` after the touch
-it can make at the earliest: the distance to the face / v_a for the adaptive law (which
-caps the approach at v_a), at once for the others (they arrive within 0.5 s).
+it can make at the earliest: the distance to the face / v_a for the adaptive law (v_a
+derived from ``force.max_contact_stiffness``, ``--max-contact-stiffness`` to declare
+another), at once for the others (they arrive within 0.5 s). A contact loss is what
+hpfc_hil.experiments.metrics counts: the raw force below 0.05 N for 20 ms or more.
 
 The loop here is the plant without the bus: what the bus adds is one cycle of torque
 delay (the drive latches the RPDO at the next SYNC) and the encoder's quantisation, and
@@ -22,7 +25,7 @@ builds its own plant, so the table is the same wherever they run.
 
     python tools/contact_stiffness_sweep.py [--profile paper-fit] [--mount-x 0.50]
         [--inertia 0.3] [--rigid 1e3 1e4 1e5] [--flexible 1e3 1e5 1e6] [--damping 0 5]
-        [--fx 2 5] [--jobs N | --cluster tcp://HOST:8786]
+        [--fx 2 5] [--max-contact-stiffness K] [--jobs N | --cluster tcp://HOST:8786]
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import time
 
 from drivers.bus_config import load_bus
 from hpfc_hil.config import load_controller, load_robot
+from hpfc_hil.control import ProposedController
 from hpfc_hil.demo import q0_reference
 from hpfc_hil.exit_codes import EXIT_CLUSTER, EXIT_OK
 from hpfc_hil.experiments.contact_sweep import CONTROLLERS, Outcome, approach_distance, run_case, table_row
@@ -92,11 +96,11 @@ def parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--controllers", nargs="+", default=[c[0] for c in CONTROLLERS])
     ap.add_argument(
-        "--approach",
-        type=_positive("--approach", 1.0),
-        nargs="+",
+        "--max-contact-stiffness",
+        type=_positive("--max-contact-stiffness", 1e9),
         default=None,
-        help="approach speeds v_a [m/s] for the adaptive law, one row each (default: controller.yaml's)",
+        help="force.max_contact_stiffness the adaptive law derives its approach speed from [N/m] "
+        "(default: controller.yaml's)",
     )
     add_engine_arguments(ap)
     return ap
@@ -107,13 +111,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     robot, cfg, bus = load_robot(), load_controller(), load_bus()
     counts = tuple(d.counts_per_rad for d in bus.drives)
-    controllers: list[tuple[str, str, object]] = list(CONTROLLERS)
-    if args.approach:
-        controllers = [c for c in controllers if c[2] != "adaptive"]
-        for v in args.approach:
-            label = f"proposed adaptive K_f, v_a {v * 1e3:g} mm/s"
-            controllers.insert(0, (label, "proposed", ("adaptive", v)))
-            args.controllers.append(label)
+    if args.max_contact_stiffness is not None:
+        cfg = cfg.with_force(max_contact_stiffness=args.max_contact_stiffness)
+    controllers = list(CONTROLLERS)
     q0 = q0_reference(robot, cfg.ik.elbow)
     mount_x = load_profile(args.profile).mount_x if args.mount_x is None else args.mount_x
     extra = {} if args.inertia is None else {"inertia_scale": args.inertia}
@@ -135,11 +135,17 @@ def main(argv: list[str] | None = None) -> int:
         f"force control until {args.seconds:g} s after the earliest touch; "
         "losses: force below 5 % of F^ref after the first touch"
     )
+    v_a = ProposedController(robot, cfg.with_force(law="adaptive")).derived_approach_speed(q0)
+    print(
+        f"adaptive law: max_contact_stiffness {cfg.force.max_contact_stiffness:g} N/m, impact_force "
+        f"{cfg.force.impact_force:g} N: approach at {v_a * 1e3:.2f} mm/s; band: within ±5 % of F^ref "
+        "from 5 s after the touch to the end"
+    )
     print(
         "| joints | K_e [N/m] | c [N s/m] | F^ref [N] | controller | touch [s] | peak [N] | losses "
-        "| ±5 % after [s] | mean [N] | σ [N] |"
+        "| in band | ±5 % after [s] | mean [N] | σ [N] |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     t0 = time.perf_counter()
     try:
         with engine, Progress(len(rows), TOOL, "runs") as pr:
@@ -155,6 +161,9 @@ def plan(args: argparse.Namespace, robot, cfg, base, counts: tuple[float, ...], 
     """The table's rows in order, each (its first five cells, :func:`run_case`'s
     arguments): per case (joints, stiffness, damping, F_x^ref) each chosen controller."""
     gap = approach_distance(base)
+    v_a = ProposedController(robot, cfg.with_force(law="adaptive")).derived_approach_speed(
+        base.reference_pose
+    )
     rows: list[tuple[tuple, tuple]] = []
     cases = [("rigid", k) for k in args.rigid] + [("flexible", k) for k in args.flexible]
     for joints, k in cases:
@@ -164,13 +173,8 @@ def plan(args: argparse.Namespace, robot, cfg, base, counts: tuple[float, ...], 
                 for label, name, spec in controllers:
                     if label not in args.controllers:
                         continue
-                    run_cfg, seconds, law = cfg, args.seconds, spec
-                    if isinstance(spec, tuple):
-                        law, v = spec
-                        run_cfg = cfg.with_force(approach_speed=v)
-                    if law == "adaptive":
-                        seconds += gap / run_cfg.force.approach_speed
-                    task = (robot, run_cfg, name, law, opts, fx, seconds, counts)
+                    seconds = args.seconds + (gap / v_a if spec == "adaptive" else 0.0)
+                    task = (robot, cfg, name, spec, opts, fx, seconds, counts)
                     rows.append(((joints, k, c, fx, label), task))
     return rows
 

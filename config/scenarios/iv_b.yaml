@@ -6,7 +6,7 @@
 name: iv_b
 description: Hybrid position/force control against the mount (paper Figs. 8, 9)
 timing: {duration: 100.0, force_from: 30.0, window: [50.0, 100.0]}
-short: {duration: 38.0, force_from: 4.0, window: [36.0, 38.0]}   # adaptive K_f: touch at ~27.7 s
+short: {duration: 38.0, force_from: 4.0, window: [36.0, 38.0]}
 # The emulator fitted to this table by `hpfc calibrate config/calibration/paper_iv_b.yaml`
 # (sim_bus/plant_profiles.py, docs/calibration.md); `hpfc reproduce --profile` runs another.
 plant: {profile: paper-fit}
@@ -24,5 +24,7 @@ runs:
   - {label: proposed-5N, controller: proposed, fx: 5.0, gain_set: 5N, force_law: constant, paper: IV-B 5N proposed}
   - {label: hpfc-5N, controller: hpfc, fx: 5.0, gain_set: 5N, paper: IV-B 5N hpfc}
   - {label: drac-5N, controller: drac, fx: 5.0, gain_set: 5N, paper: IV-B 5N drac}
-  - {label: adaptive-2N, controller: proposed, fx: 2.0, gain_set: 2N, force_law: adaptive}
-  - {label: adaptive-5N, controller: proposed, fx: 5.0, gain_set: 5N, force_law: adaptive}
+  # The adaptive rows declare the paper's contact class: compliant (Table IV-B's contact
+  # times and forces rule out a stiff one; paper-fit's K_e is 2.5 kN/m), at most 1e4 N/m.
+  - {label: adaptive-2N, controller: proposed, fx: 2.0, gain_set: 2N, force_law: adaptive, max_contact_stiffness: 4.0e3}
+  - {label: adaptive-5N, controller: proposed, fx: 5.0, gain_set: 5N, force_law: adaptive, max_contact_stiffness: 4.0e3}

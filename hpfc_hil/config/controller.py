@@ -58,6 +58,33 @@ class IkConfig:
 
 
 @dataclass(frozen=True)
+class ReflexConfig:
+    """The contact reflex of the adaptive law (docs/method.md, "The contact reflex")."""
+
+    threshold_sigma: float = number(
+        gt=0.0, le=100.0, default=8.0, doc="touch threshold in σ of the cell's noise"
+    )
+    noise_sigma: float = number(gt=0.0, le=10.0, default=0.01, doc="the cell's declared noise σ [N]")
+    threshold_min: float = number(
+        ge=0.0, le=10.0, default=0.1, doc="touch threshold at least [N] above the offset"
+    )
+    brake_rate: float = number(gt=0.0, le=2000.0, default=100.0, doc="brake q̈^ref = -b q̇ (encoders) [1/s]")
+    hold_time: float = number(gt=0.0, le=10.0, default=0.2, doc="brake at full weight at least [s]")
+    hold_time_max: float = number(gt=0.0, le=10.0, default=0.5, doc="... and at most [s]")
+    release_time: float = number(gt=0.0, le=10.0, default=0.2, doc="brake weight 1 → 0 over [s]")
+    rearm_time: float = number(gt=0.0, le=10.0, default=0.05, doc="below threshold this long: re-armed [s]")
+
+    def __post_init__(self) -> None:
+        if self.hold_time_max < self.hold_time:
+            raise ConfigError(
+                "hold_time_max",
+                self.hold_time_max,
+                f"a number >= hold_time ({self.hold_time:g})",
+                "is too small",
+            )
+
+
+@dataclass(frozen=True)
 class ForceConfig:
     gain_per_newton: float = number(gt=0.0, le=1e6, doc="K_f = gain_per_newton · F_x^ref [1/m]")
     gain_floor: float = number(gt=0.0, le=1e6, doc="lower bound on K_f [N/m] (F_x^ref → 0)")
@@ -66,7 +93,19 @@ class ForceConfig:
     #: the proposed method's K_f: "adaptive" (docs/method.md) or "constant" (K_f = 10 F_x^ref);
     #: DRAC always uses the constant one (the paper's gains)
     law: str = choice("adaptive", "constant", default="adaptive", doc="the proposed method's K_f law")
-    approach_speed: float = number(gt=0.0, le=1.0, default=0.002, doc="adaptive: fastest contact speed [m/s]")
+    max_contact_stiffness: float = number(
+        gt=0.0,
+        le=1e9,
+        default=2.5e5,
+        doc="adaptive: the stiffest contact the tip may meet, as the tip sees it [N/m]",
+    )
+    impact_force: float = number(
+        gt=0.0,
+        le=1e4,
+        default=15.0,
+        doc="adaptive: the raw force an impact at the approach speed may reach [N]",
+    )
+    reflex: ReflexConfig = dataclasses.field(default_factory=ReflexConfig)
     damping_ratio: float = number(gt=0.0, lt=1.0, default=0.7, doc="adaptive: ζ of the force loop in contact")
     gain_max: float = number(gt=0.0, le=1e9, default=1e6, doc="adaptive: upper bound on K_f [N/m]")
     contact_fraction: float = number(

@@ -105,7 +105,6 @@ class AdaptiveGainParams:
 
     gain_per_newton: float  #: the paper's K_f = this · F_x^ref [1/m]
     gain_floor: float  #: K_f never below [N/m]
-    approach_speed: float  #: v_a: the fastest the tip may meet a contact [m/s]
     damping_ratio: float  #: ζ the force loop keeps in contact
     gain_max: float  #: K_f never above [N/m]
     contact_fraction: float  #: a sample is in contact when F ≥ this · |F_x^ref|
@@ -114,13 +113,19 @@ class AdaptiveGainParams:
     rise_time_constant: float  #: K_f rises at most by e per this time [s]
     fall_time_constant: float  #: K_f falls at most by e per this time [s]
     estimate_time_constant: float = 0.2  #: forgetting of the K̂_e fit [s]
+    #: v_a: the fastest the tip may meet a contact [m/s]; the controller sets it when force
+    #: control starts (:meth:`AdaptiveForceGain.set_approach_speed`, from
+    #: :mod:`hpfc_hil.control.approach`)
+    approach_speed: float = 0.002
 
     @classmethod
     def of(cls, settings: object, **overrides: float) -> AdaptiveGainParams:
         """The parameters from an object with attributes of the same names (controller.yaml's
         ``force`` section, :class:`hpfc_hil.config.controller.ForceConfig`), ``overrides``
         on top."""
-        values = {f.name: getattr(settings, f.name) for f in dataclasses.fields(cls)}
+        values = {
+            f.name: getattr(settings, f.name) for f in dataclasses.fields(cls) if hasattr(settings, f.name)
+        }
         return cls(**{**values, **overrides})
 
 
@@ -147,6 +152,7 @@ class AdaptiveForceGain:
         "_rise",
         "_sums",
         "_t_f",
+        "approach_speed",
         "believed",
         "dx_max",
         "f_max",
@@ -165,7 +171,14 @@ class AdaptiveForceGain:
         self._rise = math.exp(Ts / params.rise_time_constant)
         self._fall = math.exp(-Ts / params.fall_time_constant)
         self._forget = math.exp(-Ts / params.estimate_time_constant)
+        self.approach_speed = params.approach_speed
         self.reset()
+
+    def set_approach_speed(self, v: float) -> None:
+        """v_a from now on (> 0) [m/s]."""
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"approach speed = {v!r}; accepted: a finite number > 0 [m/s]")
+        self.approach_speed = float(v)
 
     def prepare(self, kd: float) -> float:
         """G* for a joint loop with this k_d, computed once and kept (call it where
@@ -219,6 +232,11 @@ class AdaptiveForceGain:
             self.k_e_hat = max(self.k_e_hat, secant)
 
     @property
+    def joint_loop(self) -> tuple[float, float]:
+        """(k_p, k_d) of the joint loop the law is designed on."""
+        return self._kp, self._kd
+
+    @property
     def loop_gain_limit(self) -> float:
         """G* of the law's damping ratio [1/s²]."""
         return self._g_star
@@ -226,7 +244,7 @@ class AdaptiveForceGain:
     def free_space_gain(self, fx_ref: float) -> float:
         """max(10 |F_x^ref|, k_p |F_x^ref| / (k_d v_a), floor)."""
         p, f = self.p, abs(fx_ref)
-        return max(p.gain_per_newton * f, self._kp * f / (self._kd * p.approach_speed), p.gain_floor)
+        return max(p.gain_per_newton * f, self._kp * f / (self._kd * self.approach_speed), p.gain_floor)
 
     def contact_gain(self, k_e: float) -> float:
         """k_p K_e / G*: the smallest K_f that keeps the damping ratio at K_e."""

@@ -19,11 +19,28 @@ previous set point (``reference``); see :mod:`hpfc_hil.control.inverse_kinematic
 from __future__ import annotations
 
 from hpfc_hil.config import ControllerConfig, RobotConfig
+from hpfc_hil.control.approach import (
+    ImpactModel,
+    approach_speed,
+    paper_speed,
+    stop_time_per_speed,
+)
 from hpfc_hil.control.base import IdobAccelerationController
+from hpfc_hil.control.contact_reflex import ContactReflex, ReflexParams
 from hpfc_hil.control.force_law import AdaptiveForceGain, AdaptiveGainParams, implicit_x_reference
 from hpfc_hil.control.inverse_kinematics import LevenbergMarquardtIK
 from hpfc_hil.control.pfc import JointPfc, PfcDesign, design_pfc
 from hpfc_hil.control.types import Command, Measurement, References, RefMode, Vec3
+
+#: readings the brake's encoder speed spans (the speed is SPEED_SPAN/2 cycles old)
+SPEED_SPAN = 3
+
+
+def brake_delay(Ts: float) -> float:
+    """t_d of the impact model: from the touch to the brake's full effect — the encoder
+    speed's age (SPEED_SPAN/2 cycles), the cycle the reading arrives in and the SYNC that
+    latches the torque [s]."""
+    return (SPEED_SPAN / 2 + 2) * Ts
 
 
 class ProposedController(IdobAccelerationController):
@@ -49,8 +66,17 @@ class ProposedController(IdobAccelerationController):
                 AdaptiveGainParams.of(f), p0.kp, p0.kd, f.lowpass_time_constant, self.Ts
             )
             self.gain_law.retune(*self._force_loop_gains())  # prepares G* of every joint's k_d
+        #: the contact reflex (the adaptive law's impact phase; None with the paper's law)
+        self.reflex: ContactReflex | None = None
+        if self.gain_law is not None:
+            self.reflex = ContactReflex(ReflexParams.of(f.reflex), self.Ts)
+        self._brake_rate = f.reflex.brake_rate
+        self._q_hist: tuple[Vec3, ...] = ()  # the last SPEED_SPAN measured angles, newest first
+        self._force_on = False  # force control ran last cycle
         #: K_f of the last FORCE cycle [N/m] (nan before any)
         self.k_f = float("nan")
+        #: v_a the adaptive law chose when force control last started [m/s] (nan before)
+        self.approach_speed = float("nan")
 
     def _force_loop_gains(self) -> tuple[float, float]:
         """(k_p, k_d) the force law is designed on: of the joint that needs the largest
@@ -96,8 +122,55 @@ class ProposedController(IdobAccelerationController):
     def reset(self, q0: Vec3) -> None:
         super().reset(q0)
         self.ik.reset(q0)
+        self._end_force()
+
+    def _end_force(self) -> None:
+        """Force control ended (or never began): the adaptive law forgets K̂_e and the
+        reflex re-arms, so that the next start approaches and touches afresh."""
+        self._force_on = False
         if self.gain_law is not None:
             self.gain_law.reset()
+        if self.reflex is not None:
+            self.reflex.reset()
+
+    def impact_model(self, q: Vec3) -> ImpactModel:
+        """The impact model (:mod:`hpfc_hil.control.approach`) at pose ``q``: the declared
+        stiffest contact, the reflex's threshold before any reading, two cycles from the
+        touch to the brake's torque."""
+        f, r = self._fcfg, self._fcfg.reflex
+        return ImpactModel(
+            stiffness=f.max_contact_stiffness,
+            threshold=max(r.threshold_sigma * r.noise_sigma, r.threshold_min),
+            delay=brake_delay(self.Ts),
+            stop_time_per_speed=stop_time_per_speed(self.arm, self.j_n, self.tau_limit, q),
+        )
+
+    def _encoder_speed(self, q: Vec3) -> Vec3:
+        """The joint speeds from the encoders alone: (q(k) - q(k-n)) / (n T_s) over the
+        last SPEED_SPAN readings [rad/s] (zeros before two readings)."""
+        h = self._q_hist  # the readings before this one, newest first
+        if not h:
+            return (0.0, 0.0, 0.0)
+        old, n = h[-1], len(h) * self.Ts
+        return ((q[0] - old[0]) / n, (q[1] - old[1]) / n, (q[2] - old[2]) / n)
+
+    def derived_approach_speed(self, q: Vec3) -> float:
+        """v_a the adaptive law approaches at when force control starts at pose ``q``
+        [m/s] (nan with the paper's law)."""
+        law = self.gain_law
+        if law is None:
+            return float("nan")
+        cap = paper_speed(*law.joint_loop, self._fcfg.gain_per_newton)
+        return approach_speed(self.impact_model(q), self._fcfg.impact_force, cap)
+
+    def _start_force(self, q: Vec3) -> None:
+        """The first FORCE cycle: the adaptive law's approach speed for this pose."""
+        self._force_on = True
+        law = self.gain_law
+        if law is None:
+            return
+        self.approach_speed = v = self.derived_approach_speed(q)
+        law.set_approach_speed(max(v, 1e-6))
 
     def _force_x_reference(
         self, x_hat: float, refs: References, f_filt: float, force: float | None = None
@@ -112,8 +185,15 @@ class ProposedController(IdobAccelerationController):
         est, f_filt = self._sense(meas)
         X_hat = self.arm.fk(est.q)
         mode = refs.mode
-        if mode != RefMode.FORCE and self.gain_law is not None and self.gain_law.k_f:
-            self.gain_law.reset()
+        brake = 0.0
+        if mode != RefMode.FORCE:
+            if self._force_on:
+                self._end_force()
+        else:
+            if not self._force_on:
+                self._start_force(est.q)
+            if self.reflex is not None:
+                brake = self.reflex.update(meas.force, self.gain_law.believed)  # type: ignore[union-attr]
         if mode == RefMode.JOINT:
             s = refs.q
             self.ik.reset(s)
@@ -129,4 +209,11 @@ class ProposedController(IdobAccelerationController):
         u0, v0, c0 = p0.update(q[0], dq[0], td[0], s[0])
         u1, v1, c1 = p1.update(q[1], dq[1], td[1], s[1])
         u2, v2, c2 = p2.update(q[2], dq[2], td[2], s[2])
+        if brake:
+            b = brake * self._brake_rate
+            w = self._encoder_speed(meas.q)
+            e0, e1, e2 = b * w[0], b * w[1], b * w[2]
+            u0, u1, u2 = u0 - e0, u1 - e1, u2 - e2
+            v0, v1, v2 = v0 - e0, v1 - e1, v2 - e2
+        self._q_hist = (meas.q, *self._q_hist[: SPEED_SPAN - 1])
         return self._actuate(est, (u0, u1, u2), s, X_hat, X_ref, f_filt, (c0, c1, c2), (v0, v1, v2))

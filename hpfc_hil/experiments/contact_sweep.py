@@ -21,33 +21,41 @@ import numpy as np
 from hpfc_hil.config import ControllerConfig, RobotConfig
 from hpfc_hil.control import Measurement, References, RefMode, make_controller
 from hpfc_hil.demo import X0_REF
+from hpfc_hil.experiments.metrics import CONTACT_THRESHOLD_N, contact_losses
 from sim_bus.pybullet_arm import PybulletArmPlant, PybulletOptions
 
 #: (table label, controller, force law) of each controller the sweep runs; the law is
-#: None for a controller without one, or ("adaptive", v_a) for an adaptive law at v_a
+#: None for a controller without one
 CONTROLLERS: tuple[tuple[str, str, str | None], ...] = (
-    ("proposed adaptive K_f", "proposed", "adaptive"),
+    ("proposed adaptive K_f + reflex", "proposed", "adaptive"),
     ("proposed K_f = 10 F^ref", "proposed", "constant"),
     ("hpfc", "hpfc", None),
     ("drac", "drac", None),
 )
 
-#: the share of F_x^ref below which the tip counts as off the mount, and the band the
-#: low-passed force settles into
-CONTACT_SHARE = 0.05
+#: the band the low-passed force settles into (a share of F_x^ref); a contact loss is
+#: what hpfc_hil.experiments.metrics counts: the raw force below CONTACT_THRESHOLD_N for
+#: LOSS_MIN_CYCLES or more after the first touch
 BAND_SHARE = 0.05
+LOSS_MIN_CYCLES = 20
+#: the band is judged from this long after the touch [s] (the issue's "within ±5 % from
+#: 5 s after the touch")
+BAND_FROM_TOUCH = 5.0
 
 
 @dataclass(frozen=True)
 class Outcome:
     """What one case measured."""
 
-    peak: float  #: [N]
-    losses: int  #: contact losses after the first touch
+    peak: float  #: raw [N]
+    losses: int  #: contact losses after the first touch (as metrics.py counts them)
     settle: float  #: [s] from force on; nan: never within ±5 % to the end
     mean: float  #: low-passed force, last second [N]
     sigma: float  #: [N]
     touch: float  #: first touch [s] from force on; nan: none
+    #: the low-passed force stayed within ±5 % of F_x^ref from 5 s after the touch to the
+    #: end (False too when the run ends sooner or never touches)
+    in_band: bool = False
 
 
 def approach_distance(opts: PybulletOptions) -> float:
@@ -99,10 +107,13 @@ def outcome(force: np.ndarray, filt: np.ndarray, fx: float, Ts: float) -> Outcom
     """The measures of a run's contact force and low-passed force (one sample per cycle
     of ``Ts``)."""
     n = len(force)
-    on = force > CONTACT_SHARE * fx
+    on = force > CONTACT_THRESHOLD_N
     first = int(np.argmax(on)) if on.any() else -1
-    losses = int(np.sum(on[first:-1] & ~on[first + 1 :])) if first >= 0 else 0
-    outside = np.flatnonzero(np.abs(filt - fx) > BAND_SHARE * fx)
+    losses = contact_losses(force, CONTACT_THRESHOLD_N, LOSS_MIN_CYCLES)
+    off_band = np.abs(filt - fx) > BAND_SHARE * fx
+    judged = first + round(BAND_FROM_TOUCH / Ts)
+    in_band = bool(first >= 0 and judged < n and not off_band[judged:].any())
+    outside = np.flatnonzero(off_band)
     settle = (
         math.nan if outside.size and outside[-1] >= n - 1 else (outside[-1] + 1) * Ts if outside.size else 0.0
     )
@@ -114,6 +125,7 @@ def outcome(force: np.ndarray, filt: np.ndarray, fx: float, Ts: float) -> Outcom
         float(last.mean()),
         float(last.std()),
         first * Ts if first >= 0 else math.nan,
+        in_band,
     )
 
 
@@ -121,5 +133,5 @@ def table_row(joints: str, k: float, c: float, fx: float, label: str, o: Outcome
     """The sweep's Markdown table row of one case."""
     return (
         f"| {joints} | {k:.0e} | {c:g} | {fx:g} | {label} | {o.touch:.2f} | {o.peak:.1f} "
-        f"| {o.losses} | {o.settle:.2f} | {o.mean:.2f} | {o.sigma:.3f} |"
+        f"| {o.losses} | {'yes' if o.in_band else 'no'} | {o.settle:.2f} | {o.mean:.2f} | {o.sigma:.3f} |"
     )

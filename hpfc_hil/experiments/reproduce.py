@@ -60,6 +60,8 @@ def configs_for(run: RunCfg, robot: RobotConfig, ctrl_cfg: ControllerConfig, bus
     ctrl_cfg = dataclasses.replace(ctrl_cfg, pfc=dataclasses.replace(ctrl_cfg.pfc, t_ref=run.t_ref))
     if run.force_law != "config":
         ctrl_cfg = ctrl_cfg.with_force(law=run.force_law)
+    if run.max_contact_stiffness > 0:
+        ctrl_cfg = ctrl_cfg.with_force(max_contact_stiffness=run.max_contact_stiffness)
     if run.torque_limits:
         robot = dataclasses.replace(robot, torque_limits=tuple(run.torque_limits))
         drives = tuple(

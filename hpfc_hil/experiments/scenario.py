@@ -133,6 +133,9 @@ class RunCfg:
     paper: str = text(default="", doc="key of the paper's numbers to compare with")
     #: the proposed method's K_f for this run (controller.yaml's force.law unless given)
     force_law: str = choice("config", "adaptive", "constant", default="config")
+    #: the contact class this run declares: force.max_contact_stiffness for the adaptive
+    #: law's approach speed [N/m] (0: controller.yaml's)
+    max_contact_stiffness: float = number(ge=0.0, le=1e9, default=0.0)
     #: external forces on this run (IV-C); times count from the start of the second phase
     pushes: tuple[PushCfg, ...] = vector(None, min_length=0, default=())
 

@@ -1,0 +1,203 @@
+"""The contact reflex (hpfc_hil/control/contact_reflex.py) and the derived approach speed
+(hpfc_hil/control/approach.py): the state machine on its own, the controller that runs
+it, and the steel mount through the CAN stack."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+
+import numpy as np
+import pytest
+from bus_helpers import bring_up, buses, emulator
+
+from drivers.arm_io import ArmIO
+from drivers.bus_config import load_bus
+from hpfc_hil.bus_lockstep import run_over_bus
+from hpfc_hil.control import Measurement, ProposedController, References, RefMode
+from hpfc_hil.control.approach import ImpactModel, approach_speed, paper_speed
+from hpfc_hil.control.contact_reflex import ContactReflex, ReflexParams, ReflexPhase
+from hpfc_hil.demo import X0_REF, q0_reference, standard_phases
+from hpfc_hil.experiments.metrics import CONTACT_THRESHOLD_N, contact_losses
+from sim_bus.plant_profiles import load_profile, plant_options
+from sim_bus.pybullet_arm import PybulletArmPlant
+
+TS = 1e-3
+
+
+@pytest.fixture
+def params(ctrl_cfg) -> ReflexParams:
+    return ReflexParams.of(ctrl_cfg.force.reflex)
+
+
+def test_it_fires_on_a_step_of_the_raw_force_in_that_cycle_and_not_on_the_noise(params):
+    """5 s of the cell's noise at its declared σ (and an offset of 0.05 N) never fire it;
+    a step of 0.5 N fires it in the cycle of the step's first reading."""
+    rng = np.random.default_rng(7)
+    r = ContactReflex(params, TS)
+    noise = 0.05 + rng.normal(0.0, params.noise_sigma, 5000)
+    assert all(r.update(float(f), False) == 0.0 for f in noise)
+    assert r.phase == ReflexPhase.ARMED and r.fired_at == -1
+    want = 0.05 + max(params.threshold_sigma * params.noise_sigma, params.threshold_min)
+    assert r.threshold == pytest.approx(want, abs=3e-3)
+    assert r.update(0.55, False) == 1.0
+    assert r.phase == ReflexPhase.BRAKING and r.fired_at == 5000
+
+
+def test_a_noisier_cell_than_declared_raises_the_threshold_with_it(params):
+    rng = np.random.default_rng(3)
+    r = ContactReflex(params, TS)
+    sigma = 2.5 * params.noise_sigma  # the first readings are judged by the declared σ
+    assert all(r.update(float(f), False) == 0.0 for f in rng.normal(0.0, sigma, 3000))
+    assert r.threshold == pytest.approx(params.threshold_sigma * sigma, rel=0.1)
+
+
+def test_the_brake_holds_then_hands_over_without_a_step(params):
+    """Full weight for hold_time (K̂_e believed), then the weight falls by 1/release
+    cycles per cycle to 0: never a step larger than that, and TRACKING after."""
+    r = ContactReflex(params, TS)
+    for _ in range(100):
+        r.update(0.0, False)
+    weights = [r.update(3.0, True) for _ in range(2000)]
+    hold, release = round(params.hold_time / TS), round(params.release_time / TS)
+    assert weights[:hold] == [1.0] * hold
+    steps = np.abs(np.diff(weights))
+    assert steps.max() <= 1.0 / release + 1e-12
+    assert weights[hold + release :] == [0.0] * (2000 - hold - release)
+    assert r.phase == ReflexPhase.TRACKING
+
+
+def test_without_a_believed_stiffness_the_hold_ends_at_its_longest(params):
+    r = ContactReflex(params, TS)
+    r.update(0.0, False)
+    weights = [r.update(3.0, False) for _ in range(round(params.hold_time_max / TS) + 5)]
+    assert weights[round(params.hold_time_max / TS) - 1] == 1.0 and weights[-1] < 1.0
+
+
+def test_a_start_in_contact_is_no_impact_and_a_lost_contact_re_arms(params):
+    r = ContactReflex(params, TS)
+    assert r.update(2.0, False) == 0.0 and r.phase == ReflexPhase.TRACKING
+    for _ in range(round(params.rearm_time / TS)):
+        r.update(0.0, True)
+    assert r.phase == ReflexPhase.ARMED
+    assert r.update(1.0, True) == 1.0
+
+
+def _controller(robot, ctrl_cfg) -> tuple[ProposedController, tuple[float, float, float]]:
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    c = ProposedController(robot, ctrl_cfg.with_force(law="adaptive"))
+    c.reset(q0)
+    return c, q0
+
+
+def test_the_controller_brakes_in_the_cycle_the_touch_is_read_and_re_arms_on_restart(robot, ctrl_cfg):
+    """Two controllers fed the same approach (the joints moving at 0.01 rad/s): the one
+    whose cycle k reads a touch puts out another torque in cycle k, against the motion;
+    after a cycle out of force control its reflex is armed again."""
+    a, q0 = _controller(robot, ctrl_cfg)
+    b, _ = _controller(robot, ctrl_cfg)
+    force = References(RefMode.FORCE, X=X0_REF, fx=2.0)
+    for k in range(300):
+        q = tuple(v + 1e-5 * k for v in q0)
+        ta = a.update(Measurement(q, 0.0), force).tau
+        tb = b.update(Measurement(q, 1.0 if k == 299 else 0.0), force).tau
+    assert b.reflex.phase == ReflexPhase.BRAKING and b.reflex.fired_at == 299
+    assert a.reflex.phase == ReflexPhase.ARMED
+    # the brake: q̈ −= b q̇ with q̇ = 0.01 rad/s on every joint, J_n b q̇ less torque (to
+    # 1 %: the force law saw the 1 N too, through its low-pass)
+    b_rate = ctrl_cfg.force.reflex.brake_rate
+    for i in range(3):
+        brake = robot.nominal_inertia[i] * b_rate * 0.01
+        assert ta[i] - tb[i] == pytest.approx(brake, rel=0.01)
+    b.update(Measurement(q, 1.0), References(RefMode.WORKSPACE, X=X0_REF))
+    assert b.reflex.phase == ReflexPhase.ARMED and b.reflex.fired_at == -1
+    b.update(Measurement(q, 0.0), force)
+    assert b.reflex.phase == ReflexPhase.ARMED
+
+
+def test_the_derived_approach_speed_falls_as_the_declared_stiffness_rises(robot, ctrl_cfg):
+    """v_a(K) strictly falls with K; at each, the impact model's peak is the impact force
+    (until the paper's speed caps it, on the compliant contacts)."""
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    speeds = []
+    for k in (1e3, 1e4, 1e5, 2.5e5, 1e6, 1e7):
+        c = ProposedController(robot, ctrl_cfg.with_force(law="adaptive", max_contact_stiffness=k))
+        v = c.derived_approach_speed(q0)
+        model = c.impact_model(q0)
+        cap = paper_speed(*c.gain_law.joint_loop, ctrl_cfg.force.gain_per_newton)
+        if v < cap:
+            assert model.peak_force(v) == pytest.approx(ctrl_cfg.force.impact_force, rel=1e-9)
+        else:
+            assert v == cap
+        speeds.append(v)
+    assert speeds[0] >= speeds[1]  # the cap may bind on both compliant ones
+    assert all(a > b for a, b in itertools.pairwise(speeds[1:]))
+    assert 0.008 < speeds[3] < 0.012  # the shipped class (a steel mount behind the gears): ~10 mm/s
+
+
+def test_the_impact_model_solves_its_quadratic():
+    m = ImpactModel(stiffness=2e5, threshold=0.1, delay=0.0035, stop_time_per_speed=0.5)
+    v = m.fastest(15.0)
+    assert 0.5 * 0.5 * v * v + 0.0035 * v == pytest.approx((15.0 - 0.1) / 2e5, rel=1e-12)
+    assert m.fastest(0.05) == 0.0
+    assert approach_speed(m, 15.0, cap=0.001) == 0.001
+
+
+def test_the_paper_fit_run_declares_a_compliant_class_and_approaches_far_faster(robot, ctrl_cfg):
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    steel = ProposedController(robot, ctrl_cfg).derived_approach_speed(q0)
+    paper = ProposedController(robot, ctrl_cfg.with_force(max_contact_stiffness=4e3)).derived_approach_speed(
+        q0
+    )
+    assert paper > 10 * steel
+
+
+@pytest.mark.parametrize("fx", [2.0, 5.0])
+def test_the_steel_mount_through_the_can_stack_touches_fast_softly_and_settles(robot, ctrl_cfg, fx):
+    """The issue's case, short: the steel-mount profile (flexible joints, the 1 MN/m cell,
+    0.3 × J_n), the face 4.5 cm from X0_ref, the shipped controller.yaml, through frames:
+    the touch within 5 s of force on, no contact loss after it (as metrics.py counts
+    them), a raw peak ≤ 15 N, and at 2 N the low-passed force within ±5 % of F_x^ref
+    from 5 s after the touch to the end. At 5 N, after this joint move, the rotors'
+    stiction holds 6.9 N (from rest, without the move, the sweep's loop settles at
+    5.00 N): the last newtons there are open (docs/method.md, "The last newtons")."""
+    cfg = load_bus()
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    t_pos, t_force = 3.0, 11.0
+    prof = load_profile("steel-mount")
+    opts = dataclasses.replace(plant_options("steel-mount", reference_pose=q0), mount_from=t_pos)
+    assert opts.mount_x - X0_REF[0] - opts.tip_radius == pytest.approx(0.045) and prof.contact_stiffness > 9e5
+    with buses(2) as (mbus, ebus):
+        plant = PybulletArmPlant(robot, opts)
+        try:
+            emu = emulator(ebus, cfg, plant)
+            bring_up(mbus, emu, cfg)
+            ctrl = ProposedController(robot, ctrl_cfg)
+            run = run_over_bus(
+                ctrl,
+                ArmIO(mbus, cfg),
+                standard_phases(q0, fx, t_pos, t_force),
+                plant.arm,
+                robot.sample_time,
+                q0,
+                pump=emu.service,
+            )
+        finally:
+            plant.close()
+    tr = run.trace
+    force = tr.mode == int(RefMode.FORCE)
+    f, ff = tr.force[force], tr.force_filtered[force]
+    touching = f > CONTACT_THRESHOLD_N
+    assert touching.any()
+    first = int(np.argmax(touching))
+    assert first * TS <= 5.0, f"touch {first * TS:.2f} s after force on"
+    assert contact_losses(f, CONTACT_THRESHOLD_N, 20) == 0
+    assert f.max() <= 15.0
+    after = ff[first + 5000 :]
+    assert len(after) > 500
+    if fx == 2.0:
+        assert np.all(np.abs(after - fx) <= 0.05 * fx), (after.min(), after.max())
+    else:
+        assert np.all((after > fx) & (after < 1.5 * fx)), (after.min(), after.max())
+    assert not math.isnan(ctrl.approach_speed) and ctrl.reflex.fired_at == first
