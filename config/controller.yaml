@@ -44,6 +44,11 @@ force:
     hold_time_max: 0.5            # ... until K_e_hat is believed, at most [s]
     release_time: 0.2             # then the brake ramps out over [s]
     rearm_time: 0.05              # contact gone this long: armed again [s]
+  # In contact, this share of each joint's friction as the IDOB measured it during the
+  # approach is fed forward in the direction the loop asks for (docs/method.md, "The last
+  # newtons"), faded below friction_sign_acceleration [rad/s^2]; 0 = off.
+  friction_compensation: 0.8
+  friction_sign_acceleration: 0.01
   damping_ratio: 0.7              # zeta of the force loop in contact
   gain_max: 1.0e6                 # K_f never above [N/m]
   contact_fraction: 0.2           # in contact at F >= this * F_x^ref (the K_e_hat fit's samples)

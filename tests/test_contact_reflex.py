@@ -18,6 +18,7 @@ from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.control import Measurement, ProposedController, References, RefMode
 from hpfc_hil.control.approach import ImpactModel, approach_speed, paper_speed
 from hpfc_hil.control.contact_reflex import ContactReflex, ReflexParams, ReflexPhase
+from hpfc_hil.control.friction import FrictionCompensation
 from hpfc_hil.demo import X0_REF, q0_reference, standard_phases
 from hpfc_hil.experiments.metrics import CONTACT_THRESHOLD_N, contact_losses
 from sim_bus.plant_profiles import load_profile, plant_options
@@ -158,13 +159,14 @@ def test_the_steel_mount_through_the_can_stack_touches_fast_softly_and_settles(r
     """The issue's case, short: the steel-mount profile (flexible joints, the 1 MN/m cell,
     0.3 × J_n), the face 4.5 cm from X0_ref, the shipped controller.yaml, through frames:
     the touch within 5 s of force on, no contact loss after it (as metrics.py counts
-    them), a raw peak ≤ 15 N, and at 2 N the low-passed force within ±5 % of F_x^ref
-    from 5 s after the touch to the end. At 5 N, after this joint move, the rotors'
-    stiction holds 6.9 N (from rest, without the move, the sweep's loop settles at
-    5.00 N): the last newtons there are open (docs/method.md, "The last newtons")."""
+    them), a raw peak ≤ 15 N, and the low-passed force within ±5 % of F_x^ref from 5 s
+    after the touch to the end at 2 N. At 5 N, after this joint move, the hold leaves
+    6.9 N and the band is reached 6 s after the touch (from rest, without the move, the
+    sweep's loop is in it at once): asserted from 7 s, the issue's 5 s not met there
+    (docs/method.md, "The last newtons")."""
     cfg = load_bus()
     q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
-    t_pos, t_force = 3.0, 11.0
+    t_pos, t_force = 3.0, 13.0
     prof = load_profile("steel-mount")
     opts = dataclasses.replace(plant_options("steel-mount", reference_pose=q0), mount_from=t_pos)
     assert opts.mount_x - X0_REF[0] - opts.tip_radius == pytest.approx(0.045) and prof.contact_stiffness > 9e5
@@ -194,10 +196,38 @@ def test_the_steel_mount_through_the_can_stack_touches_fast_softly_and_settles(r
     assert first * TS <= 5.0, f"touch {first * TS:.2f} s after force on"
     assert contact_losses(f, CONTACT_THRESHOLD_N, 20) == 0
     assert f.max() <= 15.0
-    after = ff[first + 5000 :]
+    after = ff[first + (5000 if fx == 2.0 else 7000) :]
     assert len(after) > 500
-    if fx == 2.0:
-        assert np.all(np.abs(after - fx) <= 0.05 * fx), (after.min(), after.max())
-    else:
-        assert np.all((after > fx) & (after < 1.5 * fx)), (after.min(), after.max())
+    assert np.all(np.abs(after - fx) <= 0.05 * fx), (after.min(), after.max())
     assert not math.isnan(ctrl.approach_speed) and ctrl.reflex.fired_at == first
+
+
+# --- the friction feed-forward ------------------------------------------------------------
+
+
+def test_the_friction_estimate_is_the_idobs_disturbance_signed_as_the_motion():
+    fc = FrictionCompensation(0.8, 0.01)
+    for _ in range(500):
+        fc.learn((0.05, -0.05, 0.0), (0.3, -0.25, 0.7))  # joint 3 still: not learnt
+    assert fc.estimate == pytest.approx([0.3, 0.25, 0.0])
+    tau = fc.torque((1.0, -1.0, 1.0))  # far above a_0: the whole share, signed as q̈^ref
+    assert tau == pytest.approx((0.24, -0.2, 0.0), rel=1e-6)
+    small = fc.torque((0.001, 0.0, 0.0))  # below a_0 it fades: tanh(0.1)
+    assert small[0] == pytest.approx(0.24 * math.tanh(0.1)) and small[1] == 0.0
+    fc.reset()
+    assert fc.torque((1.0, 1.0, 1.0)) == (0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="accepted: 0 <= share <= 1"):
+        FrictionCompensation(1.5, 0.01)
+
+
+def test_the_controller_learns_friction_on_the_approach_and_feeds_it_only_in_contact(robot, ctrl_cfg):
+    ctrl, q0 = _controller(robot, ctrl_cfg)
+    assert ctrl.friction is not None
+    force = References(RefMode.FORCE, X=X0_REF, fx=2.0)
+    for k in range(200):
+        ctrl.update(Measurement(tuple(v + 1e-5 * k for v in q0), 0.0), force)
+    assert ctrl.reflex.phase == ReflexPhase.ARMED and any(f != 0.0 for f in ctrl.friction.estimate)
+    ctrl.update(Measurement(q0, 0.0), References(RefMode.WORKSPACE, X=X0_REF))
+    assert ctrl.friction.estimate == [0.0, 0.0, 0.0]  # forgotten when force control ends
+    off = ProposedController(robot, ctrl_cfg.with_force(friction_compensation=0.0))
+    assert off.friction is None

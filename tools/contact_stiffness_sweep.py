@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"profile {args.profile}, inertia {base.inertia_scale:g} x J_n, mount face at x = {mount_x:g} m, "
         f"force control until {args.seconds:g} s after the earliest touch; "
-        "losses: force below 5 % of F^ref after the first touch"
+        "losses: the raw force below 0.05 N for 20 ms or more after the first touch (metrics.py)"
     )
     v_a = ProposedController(robot, cfg.with_force(law="adaptive")).derived_approach_speed(q0)
     print(

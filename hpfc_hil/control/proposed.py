@@ -26,8 +26,9 @@ from hpfc_hil.control.approach import (
     stop_time_per_speed,
 )
 from hpfc_hil.control.base import IdobAccelerationController
-from hpfc_hil.control.contact_reflex import ContactReflex, ReflexParams
+from hpfc_hil.control.contact_reflex import ContactReflex, ReflexParams, ReflexPhase
 from hpfc_hil.control.force_law import AdaptiveForceGain, AdaptiveGainParams, implicit_x_reference
+from hpfc_hil.control.friction import FrictionCompensation
 from hpfc_hil.control.inverse_kinematics import LevenbergMarquardtIK
 from hpfc_hil.control.pfc import JointPfc, PfcDesign, design_pfc
 from hpfc_hil.control.types import Command, Measurement, References, RefMode, Vec3
@@ -68,8 +69,12 @@ class ProposedController(IdobAccelerationController):
             self.gain_law.retune(*self._force_loop_gains())  # prepares G* of every joint's k_d
         #: the contact reflex (the adaptive law's impact phase; None with the paper's law)
         self.reflex: ContactReflex | None = None
+        #: the friction feed-forward in contact (with the reflex; None when its share is 0)
+        self.friction: FrictionCompensation | None = None
         if self.gain_law is not None:
             self.reflex = ContactReflex(ReflexParams.of(f.reflex), self.Ts)
+            if f.friction_compensation > 0:
+                self.friction = FrictionCompensation(f.friction_compensation, f.friction_sign_acceleration)
         self._brake_rate = f.reflex.brake_rate
         self._q_hist: tuple[Vec3, ...] = ()  # the last SPEED_SPAN measured angles, newest first
         self._force_on = False  # force control ran last cycle
@@ -132,6 +137,8 @@ class ProposedController(IdobAccelerationController):
             self.gain_law.reset()
         if self.reflex is not None:
             self.reflex.reset()
+        if self.friction is not None:
+            self.friction.reset()
 
     def impact_model(self, q: Vec3) -> ImpactModel:
         """The impact model (:mod:`hpfc_hil.control.approach`) at pose ``q``: the declared
@@ -209,6 +216,15 @@ class ProposedController(IdobAccelerationController):
         u0, v0, c0 = p0.update(q[0], dq[0], td[0], s[0])
         u1, v1, c1 = p1.update(q[1], dq[1], td[1], s[1])
         u2, v2, c2 = p2.update(q[2], dq[2], td[2], s[2])
+        if self.friction is not None and mode == RefMode.FORCE:
+            phase = self.reflex.phase  # type: ignore[union-attr]
+            if phase == ReflexPhase.ARMED:
+                self.friction.learn(dq, td)
+            elif phase == ReflexPhase.TRACKING:
+                d0, d1, d2 = self.friction.torque((u0, u1, u2))
+                jn = self.j_n
+                u0, u1, u2 = u0 + d0 / jn[0], u1 + d1 / jn[1], u2 + d2 / jn[2]
+                v0, v1, v2 = v0 + d0 / jn[0], v1 + d1 / jn[1], v2 + d2 / jn[2]
         if brake:
             b = brake * self._brake_rate
             w = self._encoder_speed(meas.q)
