@@ -48,7 +48,7 @@ force:
   # approach is fed forward in the direction the loop asks for (docs/method.md, "The last
   # newtons"), faded below friction_sign_acceleration [rad/s^2]; 0 = off.
   friction_compensation: 0.8
-  friction_sign_acceleration: 0.01
+  friction_sign_acceleration: 0.003
   damping_ratio: 0.7              # zeta of the force loop in contact
   gain_max: 1.0e6                 # K_f never above [N/m]
   contact_fraction: 0.2           # in contact at F >= this * F_x^ref (the K_e_hat fit's samples)

@@ -110,7 +110,7 @@ class ForceConfig:
         ge=0.0, le=1.0, default=0.8, doc="adaptive: share of the approach's friction fed forward in contact"
     )
     friction_sign_acceleration: float = number(
-        gt=0.0, le=100.0, default=0.01, doc="adaptive: the feed-forward fades below this |q̈^ref| [rad/s²]"
+        gt=0.0, le=100.0, default=0.003, doc="adaptive: the feed-forward fades below this |q̈^ref| [rad/s²]"
     )
     damping_ratio: float = number(gt=0.0, lt=1.0, default=0.7, doc="adaptive: ζ of the force loop in contact")
     gain_max: float = number(gt=0.0, le=1e9, default=1e6, doc="adaptive: upper bound on K_f [N/m]")

@@ -14,7 +14,7 @@ armed and the joint moves (|q̇̂_i| ≥ ``speed_min``), and once in contact add
 
 to the torque, in the direction the loop asks the joint to go: a share s < 1 of the
 friction (``friction_compensation``, 0.8) so that it never drives a joint on its own, and
-faded by tanh below a_0 (``friction_sign_acceleration``) so that it does not chatter
+faded by tanh below a_0 (``friction_sign_acceleration``, 0.003 rad/s²) so that it does not chatter
 where the loop asks for nothing. It goes in as q̈^ref (τ_ff / J_n), so the saturation,
 the observer's input and the supervisor's limits apply to it as to the rest.
 """
