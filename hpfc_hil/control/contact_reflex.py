@@ -70,6 +70,15 @@ class ReflexParams:
 #: readings since force on before σ̂ counts beside σ_decl
 NOISE_SAMPLES_MIN = 50
 
+# the phases as module names: an Enum member looked up on its class costs ~0.1 µs a time
+# in the 1 kHz path
+_ARMED, _BRAKING, _RELEASING, _TRACKING = (
+    ReflexPhase.ARMED,
+    ReflexPhase.BRAKING,
+    ReflexPhase.RELEASING,
+    ReflexPhase.TRACKING,
+)
+
 
 class ContactReflex:
     """The reflex's state machine (see the module text). Per cycle: :meth:`update` with
@@ -136,41 +145,53 @@ class ContactReflex:
         k = self._cycles
         self._cycles = k + 1
         phase = self.phase
-        if phase == ReflexPhase.ARMED:
+        if phase is _TRACKING:
+            if force > self.threshold:
+                self._below = 0
+            else:
+                self._below += 1
+                if self._below >= self._rearm:
+                    self.phase, self._below = _ARMED, 0
+            return 0.0
+        if phase is _ARMED:
             if k == 0:
                 # the first reading: the offset prior is 0 (a tared cell); a start in
                 # contact (above the declared threshold already) is no impact to brake
                 self.threshold = self._noise_threshold()
                 if force > self.threshold:
-                    self.phase, self.weight = ReflexPhase.TRACKING, 0.0
+                    self.phase, self.weight = _TRACKING, 0.0
                     return 0.0
             if force > self.threshold:
-                self.phase, self.weight, self.fired_at = ReflexPhase.BRAKING, 1.0, k
+                self.phase, self.weight, self.fired_at = _BRAKING, 1.0, k
                 return 1.0
-            self._learn(force)
-            self.threshold = self._noise_threshold()
+            # Welford's running mean and variance of the readings out of contact, and the
+            # threshold from them (_learn and _noise_threshold, written out: the 1 kHz path)
+            n = self._n + 1
+            d = force - self._mean
+            mean = self._mean + d / n
+            m2 = self._m2 + d * (force - mean)
+            self._n, self._mean, self._m2 = n, mean, m2
+            p = self.p
+            sigma = p.noise_sigma
+            if n >= NOISE_SAMPLES_MIN:
+                var = m2 / (n - 1)
+                if var > sigma * sigma:
+                    sigma = math.sqrt(var)
+            band = p.threshold_sigma * sigma
+            self.threshold = mean + (band if band > p.threshold_min else p.threshold_min)
             return 0.0
-        if phase == ReflexPhase.BRAKING:
+        if phase is _BRAKING:
             held = k - self.fired_at
             if held >= self._hold_max or (held >= self._hold and believed):
-                self.phase = ReflexPhase.RELEASING
+                self.phase = _RELEASING
                 self._below = k  # the cycle the release began
-            return 1.0 if self.phase == ReflexPhase.BRAKING else self._release_weight(k)
-        if phase == ReflexPhase.RELEASING:
-            return self._release_weight(k)
-        # TRACKING
-        if force > self.threshold:
-            self._below = 0
-        else:
-            self._below += 1
-            if self._below >= self._rearm:
-                self.phase, self._below = ReflexPhase.ARMED, 0
-        return 0.0
+            return 1.0 if self.phase is _BRAKING else self._release_weight(k)
+        return self._release_weight(k)  # RELEASING
 
     def _release_weight(self, k: int) -> float:
         done = k - self._below + 1
         if done >= self._release:
-            self.phase, self.weight, self._below = ReflexPhase.TRACKING, 0.0, 0
+            self.phase, self.weight, self._below = _TRACKING, 0.0, 0
             return 0.0
         self.weight = 1.0 - done / self._release
         return self.weight

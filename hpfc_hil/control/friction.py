@@ -32,7 +32,7 @@ LEARN_RATE = 0.01
 class FrictionCompensation:
     """f̂ per joint, learnt in free motion; τ_ff in contact (see the module text)."""
 
-    __slots__ = ("a0", "estimate", "share", "speed_min")
+    __slots__ = ("_gains", "_inv_a0", "a0", "estimate", "share", "speed_min")
 
     def __init__(self, share: float, sign_acceleration: float, speed_min: float = 1e-3):
         if not (0.0 <= share <= 1.0 and sign_acceleration > 0 and speed_min > 0):
@@ -41,26 +41,31 @@ class FrictionCompensation:
                 f"{speed_min!r}; accepted: 0 <= share <= 1, the other two > 0"
             )
         self.share, self.a0, self.speed_min = float(share), float(sign_acceleration), float(speed_min)
-        self.estimate = [0.0, 0.0, 0.0]  #: f̂ per joint [N m]
+        self._inv_a0 = 1.0 / self.a0
+        self.reset()
 
     def reset(self) -> None:
-        self.estimate = [0.0, 0.0, 0.0]
+        self.estimate = [0.0, 0.0, 0.0]  #: f̂ per joint [N m]
+        self._gains: Vec3 | None = None  # s max(f̂, 0) per joint, fixed at the first torque()
 
     def learn(self, dq: Vec3, tau_d: Vec3) -> None:
         """One cycle of free motion: each moving joint's τ̂_d, signed as its speed."""
-        f = self.estimate
-        for i in range(3):
+        f, vmin = self.estimate, self.speed_min
+        self._gains = None
+        for i in (0, 1, 2):
             v = dq[i]
-            if abs(v) >= self.speed_min:
+            if v >= vmin or v <= -vmin:
                 sample = tau_d[i] if v > 0 else -tau_d[i]
-                f[i] = sample if f[i] == 0.0 else f[i] + LEARN_RATE * (sample - f[i])
+                fi = f[i]
+                f[i] = sample if fi == 0.0 else fi + LEARN_RATE * (sample - fi)
 
     def torque(self, ddq_ref: Vec3) -> Vec3:
-        """τ_ff for this cycle's q̈^ref [N m] (a negative f̂, e.g. learnt while something
-        pushed the arm along, gives none)."""
-        s, a0, f = self.share, self.a0, self.estimate
-        return (
-            s * max(f[0], 0.0) * math.tanh(ddq_ref[0] / a0),
-            s * max(f[1], 0.0) * math.tanh(ddq_ref[1] / a0),
-            s * max(f[2], 0.0) * math.tanh(ddq_ref[2] / a0),
-        )
+        """τ_ff for this cycle's q̈^ref [N m]. The estimate is frozen at the first call (the
+        contact: nothing more is learnt there); a negative f̂, e.g. learnt while something
+        pushed the arm along, gives none."""
+        g = self._gains
+        if g is None:
+            s, f = self.share, self.estimate
+            g = self._gains = (s * max(f[0], 0.0), s * max(f[1], 0.0), s * max(f[2], 0.0))
+        k, tanh = self._inv_a0, math.tanh
+        return (g[0] * tanh(ddq_ref[0] * k), g[1] * tanh(ddq_ref[1] * k), g[2] * tanh(ddq_ref[2] * k))

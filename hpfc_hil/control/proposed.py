@@ -33,7 +33,7 @@ from hpfc_hil.control.inverse_kinematics import LevenbergMarquardtIK
 from hpfc_hil.control.pfc import JointPfc, PfcDesign, design_pfc
 from hpfc_hil.control.types import Command, Measurement, References, RefMode, Vec3
 
-#: readings the brake's encoder speed spans (the speed is SPEED_SPAN/2 cycles old)
+#: the cycles the brake's encoder speed spans (the speed is SPEED_SPAN/2 cycles old)
 SPEED_SPAN = 3
 
 
@@ -42,6 +42,10 @@ def brake_delay(Ts: float) -> float:
     speed's age (SPEED_SPAN/2 cycles), the cycle the reading arrives in and the SYNC that
     latches the torque [s]."""
     return (SPEED_SPAN / 2 + 2) * Ts
+
+
+_FORCE = RefMode.FORCE
+_ARMED, _TRACKING = ReflexPhase.ARMED, ReflexPhase.TRACKING
 
 
 class ProposedController(IdobAccelerationController):
@@ -76,7 +80,10 @@ class ProposedController(IdobAccelerationController):
             if f.friction_compensation > 0:
                 self.friction = FrictionCompensation(f.friction_compensation, f.friction_sign_acceleration)
         self._brake_rate = f.reflex.brake_rate
-        self._q_hist: tuple[Vec3, ...] = ()  # the last SPEED_SPAN measured angles, newest first
+        # the last three readings, newest first (None before there are three)
+        self._q1: Vec3 | None = None
+        self._q2: Vec3 | None = None
+        self._q3: Vec3 | None = None
         self._force_on = False  # force control ran last cycle
         #: K_f of the last FORCE cycle [N/m] (nan before any)
         self.k_f = float("nan")
@@ -153,12 +160,12 @@ class ProposedController(IdobAccelerationController):
         )
 
     def _encoder_speed(self, q: Vec3) -> Vec3:
-        """The joint speeds from the encoders alone: (q(k) - q(k-n)) / (n T_s) over the
-        last SPEED_SPAN readings [rad/s] (zeros before two readings)."""
-        h = self._q_hist  # the readings before this one, newest first
-        if not h:
+        """The joint speeds from the encoders alone: (q(k) - q(k-3)) / (3 T_s) [rad/s]
+        (zeros before three earlier readings)."""
+        old = self._q3
+        if old is None:
             return (0.0, 0.0, 0.0)
-        old, n = h[-1], len(h) * self.Ts
+        n = SPEED_SPAN * self.Ts
         return ((q[0] - old[0]) / n, (q[1] - old[1]) / n, (q[2] - old[2]) / n)
 
     def derived_approach_speed(self, q: Vec3) -> float:
@@ -193,14 +200,15 @@ class ProposedController(IdobAccelerationController):
         X_hat = self.arm.fk(est.q)
         mode = refs.mode
         brake = 0.0
-        if mode != RefMode.FORCE:
+        if mode != _FORCE:
             if self._force_on:
                 self._end_force()
         else:
             if not self._force_on:
                 self._start_force(est.q)
-            if self.reflex is not None:
-                brake = self.reflex.update(meas.force, self.gain_law.believed)  # type: ignore[union-attr]
+            reflex = self.reflex
+            if reflex is not None:
+                brake = reflex.update(meas.force, self.gain_law.believed)  # type: ignore[union-attr]
         if mode == RefMode.JOINT:
             s = refs.q
             self.ik.reset(s)
@@ -216,12 +224,13 @@ class ProposedController(IdobAccelerationController):
         u0, v0, c0 = p0.update(q[0], dq[0], td[0], s[0])
         u1, v1, c1 = p1.update(q[1], dq[1], td[1], s[1])
         u2, v2, c2 = p2.update(q[2], dq[2], td[2], s[2])
-        if self.friction is not None and mode == RefMode.FORCE:
+        fc = self.friction
+        if fc is not None and mode == _FORCE:
             phase = self.reflex.phase  # type: ignore[union-attr]
-            if phase == ReflexPhase.ARMED:
-                self.friction.learn(dq, td)
-            elif phase == ReflexPhase.TRACKING:
-                d0, d1, d2 = self.friction.torque((u0, u1, u2))
+            if phase is _ARMED:
+                fc.learn(dq, td)
+            elif phase is _TRACKING:
+                d0, d1, d2 = fc.torque((u0, u1, u2))
                 jn = self.j_n
                 u0, u1, u2 = u0 + d0 / jn[0], u1 + d1 / jn[1], u2 + d2 / jn[2]
                 v0, v1, v2 = v0 + d0 / jn[0], v1 + d1 / jn[1], v2 + d2 / jn[2]
@@ -231,5 +240,5 @@ class ProposedController(IdobAccelerationController):
             e0, e1, e2 = b * w[0], b * w[1], b * w[2]
             u0, u1, u2 = u0 - e0, u1 - e1, u2 - e2
             v0, v1, v2 = v0 - e0, v1 - e1, v2 - e2
-        self._q_hist = (meas.q, *self._q_hist[: SPEED_SPAN - 1])
+        self._q3, self._q2, self._q1 = self._q2, self._q1, meas.q
         return self._actuate(est, (u0, u1, u2), s, X_hat, X_ref, f_filt, (c0, c1, c2), (v0, v1, v2))
