@@ -160,13 +160,10 @@ def test_the_steel_mount_through_the_can_stack_touches_fast_softly_and_settles(r
     0.3 × J_n), the face 4.5 cm from X0_ref, the shipped controller.yaml, through frames:
     the touch within 5 s of force on, no contact loss after it (as metrics.py counts
     them), a raw peak ≤ 15 N, and the low-passed force within ±5 % of F_x^ref from 5 s
-    after the touch to the end at 2 N. At 5 N, after this joint move, the hold leaves
-    6.9 N and the band is reached 6 s after the touch (from rest, without the move, the
-    sweep's loop is in it at once): asserted from 7 s, the issue's 5 s not met there
-    (docs/method.md, "The last newtons")."""
+    after the touch to the end (measured: 1.988-2.008 N and 5.022-5.232 N)."""
     cfg = load_bus()
     q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
-    t_pos, t_force = 3.0, 13.0
+    t_pos, t_force = 3.0, 11.0
     prof = load_profile("steel-mount")
     opts = dataclasses.replace(plant_options("steel-mount", reference_pose=q0), mount_from=t_pos)
     assert opts.mount_x - X0_REF[0] - opts.tip_radius == pytest.approx(0.045) and prof.contact_stiffness > 9e5
@@ -196,7 +193,7 @@ def test_the_steel_mount_through_the_can_stack_touches_fast_softly_and_settles(r
     assert first * TS <= 5.0, f"touch {first * TS:.2f} s after force on"
     assert contact_losses(f, CONTACT_THRESHOLD_N, 20) == 0
     assert f.max() <= 15.0
-    after = ff[first + (5000 if fx == 2.0 else 7000) :]
+    after = ff[first + 5000 :]
     assert len(after) > 500
     assert np.all(np.abs(after - fx) <= 0.05 * fx), (after.min(), after.max())
     assert not math.isnan(ctrl.approach_speed) and ctrl.reflex.fired_at == first
