@@ -35,6 +35,7 @@ force:
   # may meet as the tip sees it: the cell and mount in series with the arm's gears.
   max_contact_stiffness: 2.5e5    # [N/m]: a steel mount (1 MN/m) behind the harmonic drives (2.9e5 at the tip)
   impact_force: 15.0              # [N] the raw force an impact may reach (cell: 50 N, collision: 30 N)
+  impact_inertia: 1.0             # the arm's inertia / J_n for the impact model (from `hpfc identify`)
   reflex:                         # the contact reflex (docs/method.md, "The contact reflex")
     threshold_sigma: 8.0          # touch at the offset + 8 sigma of the cell's noise ...
     noise_sigma: 0.01             # ... its declared noise [N] (the measured one if larger)

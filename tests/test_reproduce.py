@@ -62,7 +62,9 @@ def test_the_adaptive_law_caps_the_approach_speed(results, robot, ctrl_cfg):
     prof = load_profile("paper-fit")
     gap = prof.mount_x - 0.45 - 0.005
     run = next(r for r in load_experiment("iv_b").runs if r.label == "adaptive-2N")
-    cfg = ctrl_cfg.with_force(law="adaptive", max_contact_stiffness=run.max_contact_stiffness)
+    cfg = ctrl_cfg.with_force(
+        law="adaptive", max_contact_stiffness=run.max_contact_stiffness, impact_inertia=run.impact_inertia
+    )
     v_a = ProposedController(robot, cfg).derived_approach_speed(q0_reference(robot, cfg.ik.elbow))
     assert 0.05 < v_a < 0.2  # a compliant class: far faster than the steel mount's ~10 mm/s
     tr = results["adaptive-2N"].trace

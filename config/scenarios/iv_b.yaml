@@ -24,7 +24,8 @@ runs:
   - {label: proposed-5N, controller: proposed, fx: 5.0, gain_set: 5N, force_law: constant, paper: IV-B 5N proposed}
   - {label: hpfc-5N, controller: hpfc, fx: 5.0, gain_set: 5N, paper: IV-B 5N hpfc}
   - {label: drac-5N, controller: drac, fx: 5.0, gain_set: 5N, paper: IV-B 5N drac}
-  # The adaptive rows declare the paper's contact class: compliant (Table IV-B's contact
-  # times and forces rule out a stiff one; paper-fit's K_e is 2.5 kN/m), at most 1e4 N/m.
-  - {label: adaptive-2N, controller: proposed, fx: 2.0, gain_set: 2N, force_law: adaptive, max_contact_stiffness: 4.0e3}
-  - {label: adaptive-5N, controller: proposed, fx: 5.0, gain_set: 5N, force_law: adaptive, max_contact_stiffness: 4.0e3}
+  # The adaptive rows declare what the fit says of the paper's arm (paper-fit, one σ on the
+  # safe side): a compliant contact, K_e + 1 σ = 4 kN/m, and an arm of inertia + 1 σ =
+  # 0.47 x J_n for the impact model (docs/method.md, "The approach speed").
+  - {label: adaptive-2N, controller: proposed, fx: 2.0, gain_set: 2N, force_law: adaptive, max_contact_stiffness: 4.0e3, impact_inertia: 0.47}
+  - {label: adaptive-5N, controller: proposed, fx: 5.0, gain_set: 5N, force_law: adaptive, max_contact_stiffness: 4.0e3, impact_inertia: 0.47}

@@ -105,6 +105,9 @@ class ForceConfig:
         default=15.0,
         doc="adaptive: the raw force an impact at the approach speed may reach [N]",
     )
+    impact_inertia: float = number(
+        gt=0.0, le=100.0, default=1.0, doc="adaptive: the arm's inertia / J_n the impact model assumes"
+    )
     reflex: ReflexConfig = dataclasses.field(default_factory=ReflexConfig)
     friction_compensation: float = number(
         ge=0.0, le=1.0, default=0.8, doc="adaptive: share of the approach's friction fed forward in contact"

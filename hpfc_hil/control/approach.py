@@ -7,7 +7,8 @@ cycle the raw reading passes its threshold F_th; its brake acts on the encoders'
 which is a cycle and a half old, and its torque is latched at the next SYNC: the tip
 runs on by v·t_d before the brake bites (t_d = 3.5 T_s). The drives then stop it; at
 most they stop it with their whole torque, in β v (β: the time the slowest joint's drive
-needs to stop a unit tip speed, from J_n and τ_limit at the pose), a further β v²/2.
+needs to stop a unit tip speed, from J_n × ``impact_inertia`` and τ_limit at the pose), a
+further β v²/2.
 The run-on d(v) = v t_d + β v²/2 is pressed into the contact:
 
     F_peak(v) = F_th + K d(v)                                         (impact model)

@@ -149,14 +149,14 @@ class ProposedController(IdobAccelerationController):
 
     def impact_model(self, q: Vec3) -> ImpactModel:
         """The impact model (:mod:`hpfc_hil.control.approach`) at pose ``q``: the declared
-        stiffest contact, the reflex's threshold before any reading, two cycles from the
-        touch to the brake's torque."""
+        stiffest contact, the reflex's threshold before any reading, the brake's delay, and
+        the drives' stop for an arm of ``impact_inertia`` × J_n."""
         f, r = self._fcfg, self._fcfg.reflex
         return ImpactModel(
             stiffness=f.max_contact_stiffness,
             threshold=max(r.threshold_sigma * r.noise_sigma, r.threshold_min),
             delay=brake_delay(self.Ts),
-            stop_time_per_speed=stop_time_per_speed(self.arm, self.j_n, self.tau_limit, q),
+            stop_time_per_speed=f.impact_inertia * stop_time_per_speed(self.arm, self.j_n, self.tau_limit, q),
         )
 
     def _encoder_speed(self, q: Vec3) -> Vec3:

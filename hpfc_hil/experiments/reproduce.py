@@ -62,6 +62,8 @@ def configs_for(run: RunCfg, robot: RobotConfig, ctrl_cfg: ControllerConfig, bus
         ctrl_cfg = ctrl_cfg.with_force(law=run.force_law)
     if run.max_contact_stiffness > 0:
         ctrl_cfg = ctrl_cfg.with_force(max_contact_stiffness=run.max_contact_stiffness)
+    if run.impact_inertia > 0:
+        ctrl_cfg = ctrl_cfg.with_force(impact_inertia=run.impact_inertia)
     if run.torque_limits:
         robot = dataclasses.replace(robot, torque_limits=tuple(run.torque_limits))
         drives = tuple(

@@ -136,6 +136,8 @@ class RunCfg:
     #: the contact class this run declares: force.max_contact_stiffness for the adaptive
     #: law's approach speed [N/m] (0: controller.yaml's)
     max_contact_stiffness: float = number(ge=0.0, le=1e9, default=0.0)
+    #: the arm's inertia / J_n this run declares for the impact model (0: controller.yaml's)
+    impact_inertia: float = number(ge=0.0, le=100.0, default=0.0)
     #: external forces on this run (IV-C); times count from the start of the second phase
     pushes: tuple[PushCfg, ...] = vector(None, min_length=0, default=())
 
