@@ -228,3 +228,13 @@ def test_the_controller_learns_friction_on_the_approach_and_feeds_it_only_in_con
     assert ctrl.friction.estimate == [0.0, 0.0, 0.0]  # forgotten when force control ends
     off = ProposedController(robot, ctrl_cfg.with_force(friction_compensation=0.0))
     assert off.friction is None
+
+
+def test_a_lighter_declared_arm_stops_sooner_in_the_model_and_approaches_faster(robot, ctrl_cfg):
+    q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
+    full = ProposedController(robot, ctrl_cfg.with_force(max_contact_stiffness=4e3))
+    light = ProposedController(robot, ctrl_cfg.with_force(max_contact_stiffness=4e3, impact_inertia=0.47))
+    assert light.impact_model(q0).stop_time_per_speed == pytest.approx(
+        0.47 * full.impact_model(q0).stop_time_per_speed, rel=1e-12
+    )
+    assert light.derived_approach_speed(q0) > 1.3 * full.derived_approach_speed(q0)
