@@ -252,3 +252,13 @@ def test_field_bounds_are_the_declared_ones():
     assert field_bounds(PfcConfig, "t_ref") == Bounds(ge=0.01, le=60.0)
     with pytest.raises(KeyError):
         field_bounds(PfcConfig, "nope")
+
+
+def test_an_impact_force_at_or_below_the_touch_threshold_is_refused_naming_both():
+    """The approach speed is derived from impact_force: one the reflex cannot tell from a
+    touch would leave the law standing still; refused at load, naming the threshold."""
+    e = _err(ControllerConfig, _mutate("controller.yaml", ["force", "impact_force"], 0.05))
+    assert e.path == "force.impact_force"
+    assert "touch threshold (0.1 N" in str(e) and "is too small" in str(e)
+    ok = _mutate("controller.yaml", ["force", "impact_force"], 0.5)
+    assert build(ControllerConfig, ok).force.impact_force == 0.5

@@ -129,6 +129,18 @@ class ForceConfig:
     )
     fall_time_constant: float = number(gt=0.0, le=100.0, default=0.5, doc="adaptive: K_f falls ≤ e per [s]")
 
+    def __post_init__(self) -> None:
+        r = self.reflex
+        touch = max(r.threshold_sigma * r.noise_sigma, r.threshold_min)
+        if self.impact_force <= touch:
+            raise ConfigError(
+                "impact_force",
+                self.impact_force,
+                f"a force above the reflex's touch threshold ({touch:g} N: reflex.threshold_sigma × "
+                "reflex.noise_sigma, at least reflex.threshold_min), or the law would never approach",
+                "is too small",
+            )
+
 
 @dataclass(frozen=True)
 class HpfcGains:
