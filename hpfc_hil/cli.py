@@ -49,7 +49,7 @@ from sim_bus.plant_profiles import DEFAULT_PROFILE, profile_argument
 PROFILE_HELP = (
     "emulator physics: a profile name or a .yaml path (sim_bus/plant_profiles.py; default paper-fit: "
     "fitted to the paper's Table IV-B; steel-mount: the stress case, flexible joints and a 1 MN/m cell; "
-    "soft: the first wave's quiet plant)"
+    "soft: a cheap quiet plant, rigid joints and a 1 kN/m damped contact)"
 )
 
 log = logging.getLogger("hpfc")

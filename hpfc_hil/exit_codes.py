@@ -1,5 +1,5 @@
 """The exit codes of every ``hpfc`` verb, one table for the CLI, the daemon and the bus
-tools (the README's table and ``hpfc --help`` list them)."""
+tools (docs/cli.md's table and ``hpfc --help`` list them)."""
 
 from __future__ import annotations
 

@@ -39,7 +39,7 @@ def _start_sim(procs, cwd, *args: str) -> Proc:
     """`hpfc sim` on the netns udp_multicast bus; returns once it says it is ready."""
     # the soft profile: these tests are about the processes, the bus and the commands, and
     # want force control settled in seconds (a 1e6 N/m cell behind flexible joints takes
-    # tens; README "Stiff contacts")
+    # tens; docs/method.md, "Stiff contacts")
     sim = procs.hpfc("sim", "--interface", "udp_multicast", "--profile", "soft", *args, cwd=cwd)
     assert sim.wait_for_line("emulator ready", 60), sim.log()
     return sim

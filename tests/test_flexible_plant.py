@@ -162,7 +162,7 @@ def _push_to_the_mount(plant: PybulletArmPlant, limits, cycles: int) -> tuple[np
 def test_a_push_at_the_torque_limits_cannot_put_the_tip_through_the_mount(robot, q0):
     """The softest contact (1 kN/m, undamped) and the drives' full torque along +x for
     2 s: the tip sinks deep into the soft contact but never past the mount, and the cell
-    reads compression whenever the tip is in it (the first wave's mount, 10 cm deep and
+    reads compression whenever the tip is in it (a mount 10 cm deep and
     4 cm high, let a deep soft contact's normal turn: the cell then read -5.2 N)."""
     opts = PybulletOptions(
         reference_pose=q0, mount_x=0.48, contact_stiffness=1e3, contact_damping=0.0, **QUIET
@@ -203,7 +203,7 @@ def test_the_load_cell_reads_in_steps_of_its_resolution(robot, q0):
 
 def test_the_profiles_say_what_they_are(robot, q0):
     """steel-mount: flexible, stiff and barely damped, the catalogue K1 stiffnesses,
-    0.3 × J_n; soft: the first wave's plant. An override wins over the profile; a name
+    0.3 × J_n; soft: rigid joints and a damped 1 kN/m contact. An override wins over the profile; a name
     that is not a profile is refused, naming the ones there are."""
     hw = plant_options("steel-mount", reference_pose=q0)
     assert hw.joints == "flexible" and hw.gear_stiffness == (1.0e4, 1.0e4, 0.47e4)

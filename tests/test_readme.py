@@ -1,7 +1,8 @@
-"""The README's commands, checked so that the README cannot drift from the code.
+"""The README's and docs/'s commands, checked so that neither can drift from the code.
 
-* Every command in a ```sh block is checked: an ``hpfc`` command (bare, ``.venv/bin/hpfc``
-  or inside ``tools/netns_session.sh -- …``) parses with the real argument parser; a
+* Every command in a ```sh block of README.md or docs/*.md is checked: an ``hpfc``
+  command (bare, ``.venv/bin/hpfc`` or inside ``tools/netns_session.sh -- …``) parses
+  with the real argument parser; a
   ``tools/X.py`` or ``tools/X.sh`` exists and every ``--flag`` the README gives it is in its
   ``--help``; a ``make`` target exists in the Makefile.
 * The quick start (the first ```sh block under "## Quick start") runs verbatim, line by
@@ -27,6 +28,8 @@ from hpfc_hil.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+#: the pages whose ```sh blocks are checked: the README and every page of docs/
+PAGES = (README, *sorted((ROOT / "docs").glob("*.md")))
 
 #: commands the quick start holds that this test does not run, and why
 NOT_RUN_IN_QUICK_START = {"make test": "the suite this test is part of (.ci/run runs it)"}
@@ -63,7 +66,15 @@ def _commands(lines: list[str]) -> list[str]:
 
 
 def _all_commands() -> list[str]:
-    return [c for _, lines in _sh_blocks(README.read_text()) for c in _commands(lines)]
+    return [c for page in PAGES for _, lines in _sh_blocks(page.read_text()) for c in _commands(lines)]
+
+
+def test_the_readme_is_one_a_newcomer_reads_in_ten_minutes():
+    """At most 250 lines; the rest lives in docs/, and every docs/ page it links exists."""
+    text = README.read_text()
+    assert text.count("\n") <= 250, f"README: {text.count(chr(10))} lines; accepted: at most 250"
+    for link in re.findall(r"\]\((docs/[\w./-]+)\)", text):
+        assert (ROOT / link).exists(), f"README links {link}, which does not exist"
 
 
 def _quick_start() -> list[str]:
@@ -103,7 +114,9 @@ def test_every_hpfc_command_in_the_readme_parses(cmd, capsys):
     try:
         build_parser().parse_args(argv)
     except SystemExit as e:
-        pytest.fail(f"README: `{cmd}` does not parse (exit {e.code}): {capsys.readouterr().err.strip()}")
+        pytest.fail(
+            f"README or docs/: `{cmd}` does not parse (exit {e.code}): {capsys.readouterr().err.strip()}"
+        )
 
 
 def _tool_commands() -> list[tuple[str, str]]:
@@ -118,7 +131,7 @@ def _tool_commands() -> list[tuple[str, str]]:
 @pytest.mark.parametrize(("cmd", "tool"), _tool_commands())
 def test_every_tool_in_the_readme_takes_the_flags_it_shows(cmd, tool):
     path = ROOT / tool
-    assert path.is_file(), f"README: `{cmd}`: {tool} does not exist"
+    assert path.is_file(), f"README or docs/: `{cmd}`: {tool} does not exist"
     runner = [sys.executable, str(path)] if tool.endswith(".py") else ["sh", str(path)]
     done = subprocess.run(
         [*runner, "--help"], check=False, capture_output=True, text=True, timeout=120, cwd=ROOT
@@ -130,7 +143,7 @@ def test_every_tool_in_the_readme_takes_the_flags_it_shows(cmd, tool):
         own = own[: own.index("--")]
     for flag in (w.split("=")[0] for w in own if w.startswith("--")):
         shown = re.search(rf"(?<![\w-]){re.escape(flag)}(?![\w-])", done.stdout)
-        assert shown, f"README: `{cmd}`: {tool} has no {flag} in its --help"
+        assert shown, f"README or docs/: `{cmd}`: {tool} has no {flag} in its --help"
 
 
 def test_every_make_target_in_the_readme_exists():

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Beyond the paper: the IV-B runs (2 N and 5 N, all three controllers) on the `soft`
-profile with K_f = 10 F_x^ref (the first wave's plant and law) with the plant changed —
+profile with K_f = 10 F_x^ref (the paper's law on a quiet plant) with the plant changed —
 inertia ±30 % from J_n, the mount 2 cm nearer and farther, the contact 10×
 stiffer and 10× softer — through the whole CAN stack, as `hpfc reproduce` runs them.
 
@@ -46,7 +46,7 @@ def main() -> None:
     ap.add_argument("--only", nargs="+", default=None, help="variation names to run")
     args = ap.parse_args()
     robot, ctrl_cfg, bus = load_robot(), load_controller(), load_bus()
-    # the first wave's plant and force law, the variations' baseline (the README's table):
+    # the soft plant and the paper's force law, the variations' baseline (docs/method.md's table):
     # the soft profile (1 kN/m, 50 N s/m, rigid joints, 1 x J_n) and K_f = 10 F_x^ref
     base = load_experiment("iv_b")
     base = dataclasses.replace(

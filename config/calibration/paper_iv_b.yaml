@@ -3,7 +3,7 @@
 # proposed method with the paper's K_f = 10 F_x^ref and both baselines with the paper's
 # gains, at 2 N and 5 N. `hpfc calibrate config/calibration/paper_iv_b.yaml` writes
 # config/profiles/paper-fit.yaml (docs/calibration.md discusses each fitted value).
-# IV-C and IV-D are not in the fit: they are the predictions (README, "Results").
+# IV-C and IV-D are not in the fit: they are the predictions (docs/results.md).
 name: paper-fit
 description: >-
   Fitted to the paper's Table IV-B: rigid joints, a compliant damped contact, the mount's

@@ -1,7 +1,7 @@
 # yaml-language-server: $schema=../schema/plant_profile.schema.json
 # The stress case: the arm of the paper as catalogues put it (each value's source is in
 # docs/method.md, "The emulated hardware"). Not the paper's hardware: the paper's own
-# Table IV-B rules a 1 MN/m contact out (README, "Results"; docs/calibration.md).
+# Table IV-B rules a 1 MN/m contact out (docs/results.md; docs/calibration.md).
 description: >-
   Stress case: flexible joints (Harmonic Drive CSF-17/17/14 flexsplines), a 50 N load cell
   on a steel mount (0.99 MN/m, 2 N s/m), the arm at 0.3 x J_n

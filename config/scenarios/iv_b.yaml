@@ -13,7 +13,7 @@ plant: {profile: paper-fit}
 # Torque limits: the paper's (20.736, 20.736, 12.672 N m) in every run. The paper says the
 # 5 N runs saturate in steady state; in this plant steady contact at 5 N needs well under
 # 1 N m per joint, so with the paper's limits the 5 N runs saturate at impact, not in
-# steady state (README "Results", docs/calibration.md).
+# steady state (docs/results.md, docs/calibration.md).
 # The proposed method with the paper's K_f = 10 F_x^ref (force_law: constant), as the paper
 # ran it; the project's adaptive K_f (docs/method.md) in rows of its own; the baselines with
 # the paper's gains (DRAC's K_f = 10 F_x^ref).

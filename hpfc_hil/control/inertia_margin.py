@@ -18,7 +18,7 @@ the matrix's). With J < J_n the IDOB attributes the missing inertia to the distu
 the loop's gain grows by J_n / J; below :func:`smallest_inertia_ratio` (about 0.17-0.2 for
 the shipped poles and T_ref, with or without the delay) it is unstable. Friction damps
 it for small motions; a large one (the joint move from the singular pose) limit-cycles at
-the torque limits, which is what the emulator shows below 0.2 × J_n (README, "IV-B at 2 N
+the torque limits, which is what the emulator shows below 0.2 × J_n (docs/method.md, "IV-B at 2 N
 over the arm's true inertia"). The arm's inertia must be known to within that factor:
 identify J_n, do not guess it high. (Above J_n the margin is far wider: the model turns
 weakly unstable only above 8.8-9.7 × J_n for the shipped poles.)
