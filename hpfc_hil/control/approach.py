@@ -17,9 +17,9 @@ an estimate, not a bound: the contact's own reaction helps the brake, the arm's 
 inertia is not J_n, and a light link ahead of flexible gears strikes the cell before any
 torque can act (docs/method.md compares it with the emulator's peaks). The law approaches
 at the largest v with F_peak(v) ≤ ``impact_force`` for K = ``max_contact_stiffness``,
-and never faster than the paper's law would (the free-space speed of K_f = 10 F_x^ref:
-k_p x̃ / k_d with x̃ = 1 / gain_per_newton), so that on a compliant contact it is as fast
-as the paper's.
+and never faster than the paper's law's terminal speed in free space (K_f = 10 F_x^ref:
+k_p x̃ / k_d with x̃ = 1 / gain_per_newton, 2.3 m/s with T_ref = 1 s: a bound that only a
+very compliant declared contact reaches).
 
 Pure arithmetic on the arm's geometry and nominal values; the controller calls
 :func:`approach_speed` once, when force control starts, at the pose it starts from.

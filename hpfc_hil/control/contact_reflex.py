@@ -132,13 +132,6 @@ class ContactReflex:
             sigma = max(sigma, math.sqrt(self._m2 / (self._n - 1)))
         return self._mean + max(p.threshold_sigma * sigma, p.threshold_min)
 
-    def _learn(self, force: float) -> None:
-        """Welford's running mean and variance of the readings out of contact."""
-        self._n += 1
-        d = force - self._mean
-        self._mean += d / self._n
-        self._m2 += d * (force - self._mean)
-
     def update(self, force: float, believed: bool) -> float:
         """The brake's weight this cycle, from this cycle's raw reading ``force`` [N] and
         whether the force law believes its K̂_e."""
@@ -165,7 +158,7 @@ class ContactReflex:
                 self.phase, self.weight, self.fired_at = _BRAKING, 1.0, k
                 return 1.0
             # Welford's running mean and variance of the readings out of contact, and the
-            # threshold from them (_learn and _noise_threshold, written out: the 1 kHz path)
+            # threshold from them (_noise_threshold written out: the 1 kHz path)
             n = self._n + 1
             d = force - self._mean
             mean = self._mean + d / n
