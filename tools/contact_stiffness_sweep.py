@@ -123,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
             f"--mount-x {mount_x:g}: the tip at X0_ref (x = 0.45 m, radius {base.tip_radius:g} m) is "
             "through the face; accepted: a face in front of it"
         )
-    rows = plan(args, robot, cfg, base, counts, controllers)
+    v_a = ProposedController(robot, cfg.with_force(law="adaptive")).derived_approach_speed(q0)
+    rows = plan(args, robot, cfg, base, counts, controllers, v_a)
 
     try:
         engine = Engine(EngineSpec(args.jobs or default_jobs(), args.cluster))
@@ -135,7 +136,6 @@ def main(argv: list[str] | None = None) -> int:
         f"force control until {args.seconds:g} s after the earliest touch; "
         "losses: the raw force below 0.05 N for 20 ms or more after the first touch (metrics.py)"
     )
-    v_a = ProposedController(robot, cfg.with_force(law="adaptive")).derived_approach_speed(q0)
     print(
         f"adaptive law: max_contact_stiffness {cfg.force.max_contact_stiffness:g} N/m, impact_force "
         f"{cfg.force.impact_force:g} N: approach at {v_a * 1e3:.2f} mm/s; band: within ±5 % of F^ref "
@@ -157,13 +157,13 @@ def main(argv: list[str] | None = None) -> int:
     return EXIT_OK
 
 
-def plan(args: argparse.Namespace, robot, cfg, base, counts: tuple[float, ...], controllers: list) -> list:
+def plan(
+    args: argparse.Namespace, robot, cfg, base, counts: tuple[float, ...], controllers: list, v_a: float
+) -> list:
     """The table's rows in order, each (its first five cells, :func:`run_case`'s
-    arguments): per case (joints, stiffness, damping, F_x^ref) each chosen controller."""
+    arguments): per case (joints, stiffness, damping, F_x^ref) each chosen controller; an
+    adaptive run lasts the gap / ``v_a`` (its derived approach speed) longer."""
     gap = approach_distance(base)
-    v_a = ProposedController(robot, cfg.with_force(law="adaptive")).derived_approach_speed(
-        base.reference_pose
-    )
     rows: list[tuple[tuple, tuple]] = []
     cases = [("rigid", k) for k in args.rigid] + [("flexible", k) for k in args.flexible]
     for joints, k in cases:

@@ -54,11 +54,17 @@ class ReflexParams:
     threshold_sigma: float  #: n_σ: the touch threshold in σ of the cell's noise
     noise_sigma: float  #: σ_decl: the cell's declared noise [N]
     threshold_min: float  #: F_min: the threshold is never below this above the offset [N]
-    brake_rate: float  #: b: the brake's q̈^ref = -b q̇̂ [1/s]
+    brake_rate: float  #: b: the brake's q̈^ref = -b q̇, q̇ from the encoders [1/s]
     hold_time: float  #: the brake at full weight at least this long [s]
     hold_time_max: float  #: ... and at most this long, believed K̂_e or not [s]
     release_time: float  #: the brake's weight ramps from 1 to 0 over this [s]
     rearm_time: float  #: below the threshold this long in TRACKING: the contact is gone [s]
+
+    @property
+    def declared_threshold(self) -> float:
+        """F_th before any reading: the offset taken as 0 (a tared cell) and σ as declared,
+        max(n_σ σ_decl, F_min) [N] (what the impact model and the config's check use)."""
+        return max(self.threshold_sigma * self.noise_sigma, self.threshold_min)
 
     @classmethod
     def of(cls, settings: object) -> ReflexParams:
@@ -94,6 +100,7 @@ class ContactReflex:
         "_n",
         "_rearm",
         "_release",
+        "_released_at",
         "fired_at",
         "p",
         "phase",
@@ -122,15 +129,8 @@ class ContactReflex:
         self._n = 0  # readings in the offset / noise statistics
         self._mean = 0.0
         self._m2 = 0.0
-        #: TRACKING: consecutive readings below the threshold; RELEASING: its first cycle
-        self._below = 0
-
-    def _noise_threshold(self) -> float:
-        p = self.p
-        sigma = p.noise_sigma
-        if self._n >= NOISE_SAMPLES_MIN:
-            sigma = max(sigma, math.sqrt(self._m2 / (self._n - 1)))
-        return self._mean + max(p.threshold_sigma * sigma, p.threshold_min)
+        self._below = 0  # TRACKING: consecutive readings below the threshold
+        self._released_at = 0  # RELEASING: the cycle it began in
 
     def update(self, force: float, believed: bool) -> float:
         """The brake's weight this cycle, from this cycle's raw reading ``force`` [N] and
@@ -150,7 +150,7 @@ class ContactReflex:
             if k == 0:
                 # the first reading: the offset prior is 0 (a tared cell); a start in
                 # contact (above the declared threshold already) is no impact to brake
-                self.threshold = self._noise_threshold()
+                self.threshold = self.p.declared_threshold
                 if force > self.threshold:
                     self.phase, self.weight = _TRACKING, 0.0
                     return 0.0
@@ -158,7 +158,7 @@ class ContactReflex:
                 self.phase, self.weight, self.fired_at = _BRAKING, 1.0, k
                 return 1.0
             # Welford's running mean and variance of the readings out of contact, and the
-            # threshold from them (_noise_threshold written out: the 1 kHz path)
+            # threshold from them, written out (the 1 kHz path)
             n = self._n + 1
             d = force - self._mean
             mean = self._mean + d / n
@@ -176,13 +176,12 @@ class ContactReflex:
         if phase is _BRAKING:
             held = k - self.fired_at
             if held >= self._hold_max or (held >= self._hold and believed):
-                self.phase = _RELEASING
-                self._below = k  # the cycle the release began
+                self.phase, self._released_at = _RELEASING, k
             return 1.0 if self.phase is _BRAKING else self._release_weight(k)
         return self._release_weight(k)  # RELEASING
 
     def _release_weight(self, k: int) -> float:
-        done = k - self._below + 1
+        done = k - self._released_at + 1
         if done >= self._release:
             self.phase, self.weight, self._below = _TRACKING, 0.0, 0
             return 0.0

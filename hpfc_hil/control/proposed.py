@@ -75,11 +75,12 @@ class ProposedController(IdobAccelerationController):
         self.reflex: ContactReflex | None = None
         #: the friction feed-forward in contact (with the reflex; None when its share is 0)
         self.friction: FrictionCompensation | None = None
+        self._reflex_params = ReflexParams.of(f.reflex)
         if self.gain_law is not None:
-            self.reflex = ContactReflex(ReflexParams.of(f.reflex), self.Ts)
+            self.reflex = ContactReflex(self._reflex_params, self.Ts)
             if f.friction_compensation > 0:
                 self.friction = FrictionCompensation(f.friction_compensation, f.friction_sign_acceleration)
-        self._brake_rate = f.reflex.brake_rate
+        self._brake_rate = self._reflex_params.brake_rate
         # the last three readings, newest first (None before there are three)
         self._q1: Vec3 | None = None
         self._q2: Vec3 | None = None
@@ -151,10 +152,10 @@ class ProposedController(IdobAccelerationController):
         """The impact model (:mod:`hpfc_hil.control.approach`) at pose ``q``: the declared
         stiffest contact, the reflex's threshold before any reading, the brake's delay, and
         the drives' stop for an arm of ``impact_inertia`` × J_n."""
-        f, r = self._fcfg, self._fcfg.reflex
+        f = self._fcfg
         return ImpactModel(
             stiffness=f.max_contact_stiffness,
-            threshold=max(r.threshold_sigma * r.noise_sigma, r.threshold_min),
+            threshold=self._reflex_params.declared_threshold,
             delay=brake_delay(self.Ts),
             stop_time_per_speed=f.impact_inertia * stop_time_per_speed(self.arm, self.j_n, self.tau_limit, q),
         )
