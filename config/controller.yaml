@@ -41,8 +41,7 @@ force:
     noise_sigma: 0.01             # ... its declared noise [N] (the measured one if larger)
     threshold_min: 0.1            # ... and at least this [N]
     brake_rate: 100.0             # brake: ddq_ref -= brake_rate * dq, dq from the encoders [1/s]
-    hold_time: 0.2                # full brake at least [s] ...
-    hold_time_max: 0.5            # ... until K_e_hat is believed, at most [s]
+    hold_time: 0.5                # full brake for [s] (the impact: no sample of K_e_hat)
     release_time: 0.2             # then the brake ramps out over [s]
     rearm_time: 0.05              # contact gone this long: armed again [s]
   # In contact, this share of each joint's friction as the IDOB measured it during the

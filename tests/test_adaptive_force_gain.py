@@ -373,8 +373,11 @@ def test_the_controller_uses_the_law_in_force_mode_and_resets_it_after(robot, ct
     v_a = ctrl.approach_speed
     assert v_a == ctrl.derived_approach_speed(q0) and law.approach_speed == v_a
     assert ctrl.k_f == pytest.approx(27.29690981954165 * 2.0 / (12.012012012023876 * v_a), rel=1e-9)
-    for f in (0.5, 2.0, 5.0):  # pressing harder with the arm held: no deflection seen
-        force_cycles(ctrl, q0, 50, f)
+    # pressing harder with the arm held: no deflection seen; the reflex brakes for the
+    # first hold_time (no sample of K̂_e), the readings after it enter the fit
+    hold = round(ctrl_cfg.force.reflex.hold_time / robot.sample_time)
+    for f, n in ((0.5, hold + 10), (2.0, 50), (5.0, 50)):
+        force_cycles(ctrl, q0, n, f)
     assert law.k_e_hat > 0.0 and law.k_f > 0.0
     X = tuple(ctrl.arm.fk(q0))
     ctrl.update(Measurement(q0, 5.0), References(leave, q=q0, X=X, fx=2.0))

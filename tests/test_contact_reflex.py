@@ -38,11 +38,11 @@ def test_it_fires_on_a_step_of_the_raw_force_in_that_cycle_and_not_on_the_noise(
     rng = np.random.default_rng(7)
     r = ContactReflex(params, TS)
     noise = 0.05 + rng.normal(0.0, params.noise_sigma, 5000)
-    assert all(r.update(float(f), False) == 0.0 for f in noise)
+    assert all(r.update(float(f)) == 0.0 for f in noise)
     assert r.phase == ReflexPhase.ARMED and r.fired_at == -1
     want = 0.05 + max(params.threshold_sigma * params.noise_sigma, params.threshold_min)
     assert r.threshold == pytest.approx(want, abs=3e-3)
-    assert r.update(0.55, False) == 1.0
+    assert r.update(0.55) == 1.0
     assert r.phase == ReflexPhase.BRAKING and r.fired_at == 5000
 
 
@@ -50,17 +50,17 @@ def test_a_noisier_cell_than_declared_raises_the_threshold_with_it(params):
     rng = np.random.default_rng(3)
     r = ContactReflex(params, TS)
     sigma = 2.5 * params.noise_sigma  # the first readings are judged by the declared σ
-    assert all(r.update(float(f), False) == 0.0 for f in rng.normal(0.0, sigma, 3000))
+    assert all(r.update(float(f)) == 0.0 for f in rng.normal(0.0, sigma, 3000))
     assert r.threshold == pytest.approx(params.threshold_sigma * sigma, rel=0.1)
 
 
 def test_the_brake_holds_then_hands_over_without_a_step(params):
-    """Full weight for hold_time (K̂_e believed), then the weight falls by 1/release
-    cycles per cycle to 0: never a step larger than that, and TRACKING after."""
+    """Full weight for hold_time, then the weight falls by 1/release cycles per cycle to
+    0: never a step larger than that, and TRACKING after."""
     r = ContactReflex(params, TS)
     for _ in range(100):
-        r.update(0.0, False)
-    weights = [r.update(3.0, True) for _ in range(2000)]
+        r.update(0.0)
+    weights = [r.update(3.0) for _ in range(2000)]
     hold, release = round(params.hold_time / TS), round(params.release_time / TS)
     assert weights[:hold] == [1.0] * hold
     steps = np.abs(np.diff(weights))
@@ -69,20 +69,13 @@ def test_the_brake_holds_then_hands_over_without_a_step(params):
     assert r.phase == ReflexPhase.TRACKING
 
 
-def test_without_a_believed_stiffness_the_hold_ends_at_its_longest(params):
-    r = ContactReflex(params, TS)
-    r.update(0.0, False)
-    weights = [r.update(3.0, False) for _ in range(round(params.hold_time_max / TS) + 5)]
-    assert weights[round(params.hold_time_max / TS) - 1] == 1.0 and weights[-1] < 1.0
-
-
 def test_a_start_in_contact_is_no_impact_and_a_lost_contact_re_arms(params):
     r = ContactReflex(params, TS)
-    assert r.update(2.0, False) == 0.0 and r.phase == ReflexPhase.TRACKING
+    assert r.update(2.0) == 0.0 and r.phase == ReflexPhase.TRACKING
     for _ in range(round(params.rearm_time / TS)):
-        r.update(0.0, True)
+        r.update(0.0)
     assert r.phase == ReflexPhase.ARMED
-    assert r.update(1.0, True) == 1.0
+    assert r.update(1.0) == 1.0
 
 
 def _controller(robot, ctrl_cfg) -> tuple[ProposedController, tuple[float, float, float]]:
@@ -115,6 +108,23 @@ def test_the_controller_brakes_in_the_cycle_the_touch_is_read_and_re_arms_on_res
     assert b.reflex.phase == ReflexPhase.ARMED and b.reflex.fired_at == -1
     b.update(Measurement(q, 0.0), force)
     assert b.reflex.phase == ReflexPhase.ARMED
+
+
+def test_the_impact_is_no_sample_of_the_contact_stiffness(robot, ctrl_cfg):
+    """While the reflex brakes, the force law's K̂_e fit takes no sample: a 5 N impact
+    read while x̂ moves leaves K̂_e at 0; the first reading after the hold enters it."""
+    ctrl, q0 = _controller(robot, ctrl_cfg)
+    force = References(RefMode.FORCE, X=X0_REF, fx=2.0)
+    for k in range(100):
+        ctrl.update(Measurement(tuple(v + 1e-5 * k for v in q0), 0.0), force)
+    hold = round(ctrl_cfg.force.reflex.hold_time / TS)
+    for k in range(hold):
+        ctrl.update(Measurement(tuple(v + 1e-5 * (100 + k) for v in q0), 5.0), force)
+        assert ctrl.reflex.phase == ReflexPhase.BRAKING
+    assert ctrl.gain_law.k_e_hat == 0.0 and math.isnan(ctrl.gain_law.x_touch)
+    ctrl.update(Measurement(tuple(v + 1e-5 * (100 + hold) for v in q0), 5.0), force)
+    assert ctrl.reflex.phase == ReflexPhase.RELEASING
+    assert not math.isnan(ctrl.gain_law.x_touch)
 
 
 def test_the_derived_approach_speed_falls_as_the_declared_stiffness_rises(robot, ctrl_cfg):
@@ -160,7 +170,7 @@ def test_the_steel_mount_through_the_can_stack_touches_fast_softly_and_settles(r
     0.3 × J_n), the face 4.5 cm from X0_ref, the shipped controller.yaml, through frames:
     the touch within 5 s of force on, no contact loss after it (as metrics.py counts
     them), a raw peak ≤ 15 N, and the low-passed force within ±5 % of F_x^ref from 5 s
-    after the touch to the end (measured: 1.988-2.008 N and 5.022-5.232 N)."""
+    after the touch to the end (measured: 2.054-2.060 N and 5.008-5.014 N)."""
     cfg = load_bus()
     q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
     t_pos, t_force = 3.0, 11.0

@@ -69,19 +69,9 @@ class ReflexConfig:
         ge=0.0, le=10.0, default=0.1, doc="touch threshold at least [N] above the offset"
     )
     brake_rate: float = number(gt=0.0, le=2000.0, default=100.0, doc="brake q̈^ref = -b q̇ (encoders) [1/s]")
-    hold_time: float = number(gt=0.0, le=10.0, default=0.2, doc="brake at full weight at least [s]")
-    hold_time_max: float = number(gt=0.0, le=10.0, default=0.5, doc="... and at most [s]")
+    hold_time: float = number(gt=0.0, le=10.0, default=0.5, doc="brake at full weight for [s]")
     release_time: float = number(gt=0.0, le=10.0, default=0.2, doc="brake weight 1 → 0 over [s]")
     rearm_time: float = number(gt=0.0, le=10.0, default=0.05, doc="below threshold this long: re-armed [s]")
-
-    def __post_init__(self) -> None:
-        if self.hold_time_max < self.hold_time:
-            raise ConfigError(
-                "hold_time_max",
-                self.hold_time_max,
-                f"a number >= hold_time ({self.hold_time:g})",
-                "is too small",
-            )
 
 
 @dataclass(frozen=True)

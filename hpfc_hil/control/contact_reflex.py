@@ -17,8 +17,9 @@ damping, then hand over to the force regulator):
   the brake on: q̈^ref −= b q̇̂ on every joint (b = ``brake_rate``), on top of the law's
   own q̈^ref, so that the torque the drives have stops the approach in
   m_r v / F_b (the tip's effective mass over its braking force, ~2 ms at 10 mm/s); the
-  brake stays at full weight for ``hold_time`` and until the force law's contact
-  stiffness estimate K̂_e is believed (at most ``hold_time_max``).
+  brake stays at full weight for ``hold_time``. The force law's contact-stiffness fit
+  takes no sample in this phase (the impact's force against x̂ measures the rotors'
+  momentum and the observer's lag, not the contact), so the hold cannot wait for it.
 * RELEASING: the brake's weight falls linearly from 1 to 0 over ``release_time``: the
   law's own q̈^ref is continuous through the handover and the brake's share goes to 0
   without a step (bumpless).
@@ -55,8 +56,7 @@ class ReflexParams:
     noise_sigma: float  #: σ_decl: the cell's declared noise [N]
     threshold_min: float  #: F_min: the threshold is never below this above the offset [N]
     brake_rate: float  #: b: the brake's q̈^ref = -b q̇, q̇ from the encoders [1/s]
-    hold_time: float  #: the brake at full weight at least this long [s]
-    hold_time_max: float  #: ... and at most this long, believed K̂_e or not [s]
+    hold_time: float  #: the brake at full weight this long [s]
     release_time: float  #: the brake's weight ramps from 1 to 0 over this [s]
     rearm_time: float  #: below the threshold this long in TRACKING: the contact is gone [s]
 
@@ -88,13 +88,12 @@ _ARMED, _BRAKING, _RELEASING, _TRACKING = (
 
 class ContactReflex:
     """The reflex's state machine (see the module text). Per cycle: :meth:`update` with
-    the raw force and whether K̂_e is believed gives the brake's weight w ∈ [0, 1]."""
+    the raw force gives the brake's weight w ∈ [0, 1]."""
 
     __slots__ = (
         "_below",
         "_cycles",
         "_hold",
-        "_hold_max",
         "_m2",
         "_mean",
         "_n",
@@ -113,7 +112,6 @@ class ContactReflex:
             raise ValueError(f"T_s = {Ts!r}; accepted: > 0")
         self.p = params
         self._hold = max(1, round(params.hold_time / Ts))
-        self._hold_max = max(self._hold, round(params.hold_time_max / Ts))
         self._release = max(1, round(params.release_time / Ts))
         self._rearm = max(1, round(params.rearm_time / Ts))
         self.reset()
@@ -132,9 +130,8 @@ class ContactReflex:
         self._below = 0  # TRACKING: consecutive readings below the threshold
         self._released_at = 0  # RELEASING: the cycle it began in
 
-    def update(self, force: float, believed: bool) -> float:
-        """The brake's weight this cycle, from this cycle's raw reading ``force`` [N] and
-        whether the force law believes its K̂_e."""
+    def update(self, force: float) -> float:
+        """The brake's weight this cycle, from this cycle's raw reading ``force`` [N]."""
         k = self._cycles
         self._cycles = k + 1
         phase = self.phase
@@ -174,8 +171,7 @@ class ContactReflex:
             self.threshold = mean + (band if band > p.threshold_min else p.threshold_min)
             return 0.0
         if phase is _BRAKING:
-            held = k - self.fired_at
-            if held >= self._hold_max or (held >= self._hold and believed):
+            if k - self.fired_at >= self._hold:
                 self.phase, self._released_at = _RELEASING, k
             return 1.0 if self.phase is _BRAKING else self._release_weight(k)
         return self._release_weight(k)  # RELEASING

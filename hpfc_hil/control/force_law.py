@@ -256,11 +256,16 @@ class AdaptiveForceGain:
         free = self.free_space_gain(fx_ref)
         return min(max(free, self.contact_gain(self.k_e_hat)), max(self.p.gain_max, free))
 
-    def update(self, fx_ref: float, f_filt: float, x_hat: float, force: float | None = None) -> float:
+    def update(
+        self, fx_ref: float, f_filt: float, x_hat: float, force: float | None = None, fit: bool = True
+    ) -> float:
         """K_f for this cycle. ``force``: the load cell's reading this cycle (default:
-        ``f_filt``, for a caller that has only one force)."""
+        ``f_filt``, for a caller that has only one force); ``fit``: False for a sample
+        of an impact (the contact reflex's brake), whose force against x̂ measures the
+        rotors' momentum, the gears' windup and the observer's lag, not the contact: it
+        enters neither the slope nor the secant."""
         f = f_filt if force is None else force
-        if f >= self.p.contact_fraction * abs(fx_ref):
+        if fit and f >= self.p.contact_fraction * abs(fx_ref):
             self._estimate(f, x_hat)
         target = self.target(fx_ref)
         k = self.k_f

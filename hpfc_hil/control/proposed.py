@@ -45,7 +45,7 @@ def brake_delay(Ts: float) -> float:
 
 
 _FORCE = RefMode.FORCE
-_ARMED, _TRACKING = ReflexPhase.ARMED, ReflexPhase.TRACKING
+_ARMED, _BRAKING, _TRACKING = ReflexPhase.ARMED, ReflexPhase.BRAKING, ReflexPhase.TRACKING
 
 
 class ProposedController(IdobAccelerationController):
@@ -188,11 +188,11 @@ class ProposedController(IdobAccelerationController):
         law.set_approach_speed(max(v, 1e-6))
 
     def _force_x_reference(
-        self, x_hat: float, refs: References, f_filt: float, force: float | None = None
+        self, x_hat: float, refs: References, f_filt: float, force: float | None = None, fit: bool = True
     ) -> float:
         law = self.gain_law
         self.k_f = k_f = (
-            self.force_gain(refs.fx) if law is None else law.update(refs.fx, f_filt, x_hat, force)
+            self.force_gain(refs.fx) if law is None else law.update(refs.fx, f_filt, x_hat, force, fit)
         )
         return implicit_x_reference(x_hat, refs.fx, f_filt, k_f)
 
@@ -201,6 +201,7 @@ class ProposedController(IdobAccelerationController):
         X_hat = self.arm.fk(est.q)
         mode = refs.mode
         brake = 0.0
+        fit = True  # this cycle's force and x̂ may enter the K̂_e fit
         if mode != _FORCE:
             if self._force_on:
                 self._end_force()
@@ -209,14 +210,20 @@ class ProposedController(IdobAccelerationController):
                 self._start_force(est.q)
             reflex = self.reflex
             if reflex is not None:
-                brake = reflex.update(meas.force, self.gain_law.believed)  # type: ignore[union-attr]
+                brake = reflex.update(meas.force)
+                # the impact is no sample of the contact's stiffness (contact_reflex)
+                fit = reflex.phase is not _BRAKING
         if mode == RefMode.JOINT:
             s = refs.q
             self.ik.reset(s)
             X_ref = self._fk_of_reference(s)
         else:
             if mode == RefMode.FORCE:
-                X_ref = (self._force_x_reference(X_hat[0], refs, f_filt, meas.force), refs.X[1], refs.X[2])
+                X_ref = (
+                    self._force_x_reference(X_hat[0], refs, f_filt, meas.force, fit),
+                    refs.X[1],
+                    refs.X[2],
+                )
             else:
                 X_ref = refs.X
             s = self.ik.step(X_ref, est.q if self.anchor_estimate else None)
