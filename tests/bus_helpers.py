@@ -11,10 +11,10 @@ import numpy as np
 from drivers.arm_io import ArmIO
 from drivers.bus_config import load_bus
 from hpfc_hil.control import RefMode, make_controller
-from hpfc_hil.demo import X0_REF, q0_reference
-from hpfc_hil.rt_loop import ControlLoop, LockstepClock
+from hpfc_hil.loop.control_loop import ControlLoop, LockstepClock
+from hpfc_hil.loop.supervisor import Request, Supervisor, SupervisorLimits
+from hpfc_hil.paper import X0_REF, q0_reference
 from hpfc_hil.service.telemetry import TelemetryQueue
-from hpfc_hil.supervisor import Request, Supervisor, SupervisorLimits
 from sim_bus.emulator import ArmEmulator
 from sim_bus.in_process import bring_up_in_process
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
@@ -124,9 +124,9 @@ def short_run_csv(robot, ctrl_cfg, csv_path):
     """A 1 s closed loop on the nominal plant (0.5 s holding q0_ref, then force control on
     2 N against the wall put in place at 0.5 s) written as a reproduction CSV; its trace."""
     from hpfc_hil.control import References  # noqa: PLC0415
-    from hpfc_hil.demo import run_closed_loop  # noqa: PLC0415
+    from hpfc_hil.experiments.demo import run_closed_loop  # noqa: PLC0415
     from hpfc_hil.experiments.reproduce import write_csv  # noqa: PLC0415
-    from hpfc_hil.trace import Phase  # noqa: PLC0415
+    from hpfc_hil.loop.trace import Phase  # noqa: PLC0415
 
     q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
     plant = RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_from=0.5))

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 from processes import wait_until
 
-from hpfc_hil.loopback import free_port
+from hpfc_hil.service.loopback import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 START = 90  #: seconds a daemon may take to load PyBullet and bring the bus up on a loaded machine

@@ -22,7 +22,7 @@ from hpfc_hil.control.force_law import (
     loop_gain_for_damping,
 )
 from hpfc_hil.control.pfc import design_pfc
-from hpfc_hil.demo import q0_reference
+from hpfc_hil.paper import q0_reference
 
 T_F = 0.05  #: controller.yaml force.lowpass_time_constant [s]
 ZETA = 0.7  #: controller.yaml force.damping_ratio

@@ -24,8 +24,8 @@ from hpfc_base.schema import parse_yaml
 from hpfc_hil.config import ConfigError, ControllerConfig, RobotConfig, build, default_config_dir
 from hpfc_hil.config.service import ServiceConfig
 from hpfc_hil.control.pfc import design_pfc
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
+from hpfc_hil.loop.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
+from hpfc_hil.paper import q0_reference
 from sim_bus.devices import EmulatedDrive
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 

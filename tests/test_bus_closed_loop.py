@@ -11,10 +11,10 @@ from bus_helpers import assert_reached_x0_then_held, bring_up, buses, emulator
 from drivers import cia402 as ds
 from drivers.arm_io import ArmIO
 from drivers.bus_config import load_bus
-from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.control import Measurement, References, RefMode, make_controller
-from hpfc_hil.demo import q0_reference, standard_phases
-from hpfc_hil.trace import Phase
+from hpfc_hil.loop.lockstep import run_over_bus
+from hpfc_hil.loop.trace import Phase
+from hpfc_hil.paper import q0_reference, standard_phases
 from sim_bus.devices import EMCY_INJECTED
 from sim_bus.faults import DriveFault, FaultPlan, NodeWindow, Window
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant

@@ -10,8 +10,8 @@ import pytest
 from bus_helpers import channel, emulator
 
 from drivers.bus_config import load_bus
-from hpfc_hil import bus_cli
 from hpfc_hil.cli import build_parser, main
+from hpfc_hil.cli import bus as bus_cli
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 

@@ -33,7 +33,7 @@ from processes import wait_until
 
 from drivers.bus_config import SDO_RX_BASE, load_bus
 from drivers.bus_open import UDP_GROUP, UDP_PORT, BusTap, only_loopback, produced_ids
-from hpfc_hil.exit_codes import EXIT_BUS_TAKEN
+from hpfc_hil.errors import EXIT_BUS_TAKEN
 from hpfc_hil.service.ownership import (
     BusId,
     BusTakenError,

@@ -17,7 +17,7 @@ from bus_helpers import bring_up, buses, channel, emulator
 
 from drivers.bus_config import load_bus
 from drivers.bus_scan import NO_HEARTBEAT, BusScanner, NodeRecord, format_scan, scan_as_json, scan_bus
-from hpfc_hil import bus_cli
+from hpfc_hil.cli import bus as bus_cli
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 #: node ids of the emulated arm: three drives and the load cell (bus.yaml)

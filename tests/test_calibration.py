@@ -17,7 +17,7 @@ from drivers.bus_config import load_bus
 from hpfc_hil.calibration.evaluate import Configs, run_task
 from hpfc_hil.calibration.spec import load_spec
 from hpfc_hil.cli import main
-from hpfc_hil.exit_codes import EXIT_CLUSTER, EXIT_CONFIG, EXIT_OK, EXIT_USAGE
+from hpfc_hil.errors import EXIT_CLUSTER, EXIT_CONFIG, EXIT_OK, EXIT_USAGE
 from hpfc_hil.experiments.paper import PAPER
 from hpfc_hil.experiments.scenario import load_experiment
 from sim_bus.plant_profiles import load_profile, with_values

@@ -17,9 +17,9 @@ from bus_helpers import buses, supervised_lockstep
 
 from hpfc_hil import cli
 from hpfc_hil.cli import build_parser, main
-from hpfc_hil.demo import q0_reference
+from hpfc_hil.loop.supervisor import Mode, Request, Supervisor
+from hpfc_hil.paper import q0_reference
 from hpfc_hil.service.telemetry import SAMPLE, TelemetryQueue, decode
-from hpfc_hil.supervisor import Mode, Request, Supervisor
 
 
 def _help(capsys, argv: list[str]) -> str:

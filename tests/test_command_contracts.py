@@ -19,10 +19,10 @@ import pytest
 from bus_helpers import buses, supervised_lockstep
 
 from hpfc_hil.control import make_controller
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.rt_loop import LoopStats
+from hpfc_hil.loop.control_loop import LoopStats
+from hpfc_hil.loop.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
+from hpfc_hil.paper import q0_reference
 from hpfc_hil.service import commands
-from hpfc_hil.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
 
 #: the command names of the module docstring's table, in its order
 COMMANDS = ("status", "position", "ref", "ref_joint", "force_on", "force_off", "tref", "stop", "fault_reset")

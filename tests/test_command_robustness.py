@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from bus_helpers import buses, supervised_lockstep
 
+from hpfc_hil.loop.supervisor import Mode, Request
 from hpfc_hil.service import commands
-from hpfc_hil.supervisor import Mode, Request
 from sim_bus.faults import DriveFault, FaultPlan
 
 #: CPU time of the handling thread, not wall time: the same on a loaded machine

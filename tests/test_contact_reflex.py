@@ -14,13 +14,13 @@ from bus_helpers import bring_up, buses, emulator
 
 from drivers.arm_io import ArmIO
 from drivers.bus_config import load_bus
-from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.control import Measurement, ProposedController, References, RefMode
 from hpfc_hil.control.approach import ImpactModel, approach_speed, paper_speed
 from hpfc_hil.control.contact_reflex import ContactReflex, ReflexParams, ReflexPhase
 from hpfc_hil.control.friction import FrictionCompensation
-from hpfc_hil.demo import X0_REF, q0_reference, standard_phases
 from hpfc_hil.experiments.metrics import CONTACT_THRESHOLD_N, contact_losses
+from hpfc_hil.loop.lockstep import run_over_bus
+from hpfc_hil.paper import X0_REF, q0_reference, standard_phases
 from sim_bus.plant_profiles import load_profile, plant_options
 from sim_bus.pybullet_arm import PybulletArmPlant
 

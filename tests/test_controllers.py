@@ -17,7 +17,8 @@ import pytest
 
 from hpfc_hil.control import Measurement, ProposedController, References, RefMode, make_controller
 from hpfc_hil.control.pfc import design_pfc
-from hpfc_hil.demo import X0_REF, Phase, q0_reference, run_closed_loop, standard_phases
+from hpfc_hil.experiments.demo import Phase, run_closed_loop
+from hpfc_hil.paper import X0_REF, q0_reference, standard_phases
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 T_POS, T_FORCE = 3.0, 10.0  # the adaptive K_f approaches the soft wall 3 cm away at 10 mm/s

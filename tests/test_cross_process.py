@@ -15,9 +15,9 @@ from drivers.bring_up import Master
 from drivers.bus_config import load_bus
 from drivers.bus_open import UnsafeNetworkError, only_loopback, open_bus
 from hpfc_base.kinematics import PlanarArm3
-from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.control import make_controller
-from hpfc_hil.demo import q0_reference, standard_phases
+from hpfc_hil.loop.lockstep import run_over_bus
+from hpfc_hil.paper import q0_reference, standard_phases
 
 in_private_netns = pytest.mark.skipif(
     not only_loopback()[0],

@@ -250,7 +250,7 @@ def test_decode_many_matches_the_single_sample_decoder():
 
 def test_rerun_is_never_imported_by_the_control_process():
     code = (
-        "import sys; import hpfc_hil.service.daemon, hpfc_hil.rt_loop, hpfc_hil.cli; "
+        "import sys; import hpfc_hil.service.daemon, hpfc_hil.loop.control_loop, hpfc_hil.cli; "
         "print('rerun' in sys.modules)"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)

@@ -19,7 +19,7 @@ from hpfc_hil.dashboard.browser import HeadlessChromium, find_chromium, wait_unt
 from hpfc_hil.dashboard.columns import ARM_BLUE, ORANGE, TelemetryLogger
 from hpfc_hil.dashboard.layout import blueprint
 from hpfc_hil.dashboard.sinks import open_sink
-from hpfc_hil.loopback import free_port
+from hpfc_hil.service.loopback import free_port
 from hpfc_hil.service.telemetry import decode_many
 
 pytestmark = [

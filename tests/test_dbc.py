@@ -18,10 +18,10 @@ from drivers.bus_open import IN_PROCESS_LOG_CHANNEL, produced_ids
 from drivers.cia301 import NMT_STATE_NAMES
 from drivers.dbc import CELL_STATUS_NAMES, dbc_text, write_dbc
 from drivers.pdo import CELL_FROZEN, CELL_OVERLOAD, encode_torques, layouts_for
-from hpfc_hil import bus_cli
-from hpfc_hil.bus_lockstep import run_over_bus
+from hpfc_hil.cli import bus as bus_cli
 from hpfc_hil.control import make_controller
-from hpfc_hil.demo import q0_reference, standard_phases
+from hpfc_hil.loop.lockstep import run_over_bus
+from hpfc_hil.paper import q0_reference, standard_phases
 from sim_bus.in_process import in_process_arm
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 

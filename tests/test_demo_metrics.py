@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from hpfc_hil.control import RefMode
-from hpfc_hil.demo import CONTACT_THRESHOLD_N, contact_index, demo, run_demo_over_bus, summarize
+from hpfc_hil.experiments.demo import CONTACT_THRESHOLD_N, contact_index, demo, run_demo_over_bus, summarize
 
 T_POSITION, T_FORCE = 2.0, 2.0
 
@@ -49,7 +49,7 @@ def test_time_to_contact_over_the_bus_is_the_first_cycle_above_the_threshold(bus
 
 def test_demo_over_the_bus_reports_the_same_figures(bus_run, robot, ctrl_cfg):
     """demo_over_bus is run_demo_over_bus and summarize (the run is deterministic)."""
-    from hpfc_hil.demo import demo_over_bus  # noqa: PLC0415
+    from hpfc_hil.experiments.demo import demo_over_bus  # noqa: PLC0415
 
     figures = demo_over_bus(robot, ctrl_cfg, "drac", 2.0, T_POSITION, T_FORCE, progress_mode="off")
     assert figures["time_to_contact_ms"] == _expected_contact_ms(bus_run.run.trace)
@@ -64,14 +64,14 @@ def test_no_contact_is_nan(robot, ctrl_cfg):
 
 
 def test_progress_goes_to_stderr_and_changes_no_figure(robot, ctrl_cfg, capsys, monkeypatch):
-    import hpfc_hil.demo  # noqa: PLC0415
-    from hpfc_hil.progress import Progress  # noqa: PLC0415
+    import hpfc_hil.experiments.demo  # noqa: PLC0415
+    from hpfc_hil.experiments.progress import Progress  # noqa: PLC0415
 
     quiet = demo(robot, ctrl_cfg, "drac", 2.0, T_POSITION, T_FORCE, progress_mode="off")
     capsys.readouterr()
     # lines from the first step on (no delay: this run takes less than the default's 2 s)
     monkeypatch.setattr(
-        hpfc_hil.demo,
+        hpfc_hil.experiments.demo,
         "_demo_progress",
         lambda tp, tf, mode: Progress(tp + tf, "hpfc demo", "s simulated", decimals=1, mode=mode, delay=0.0),
     )

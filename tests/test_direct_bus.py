@@ -14,9 +14,9 @@ import pytest
 from drivers.bus_config import load_bus
 from drivers.bus_open import BusTap, OutgoingFrames
 from drivers.direct_bus import DirectBus, direct_pair
-from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.control import make_controller
-from hpfc_hil.demo import q0_reference, standard_phases
+from hpfc_hil.loop.lockstep import run_over_bus
+from hpfc_hil.paper import q0_reference, standard_phases
 from sim_bus.in_process import in_process_arm
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 

@@ -30,7 +30,7 @@ from command_channel import auth_init, runtime_dir, runtime_env, service_file, s
 from processes import wait_until
 
 from drivers.bus_open import only_loopback
-from hpfc_hil.loopback import free_port
+from hpfc_hil.service.loopback import free_port
 
 pytestmark = pytest.mark.skipif(
     not only_loopback()[0],

@@ -39,9 +39,10 @@ def test_the_daemon_and_the_clients_import_nothing_of_the_extras():
     commands import, then no extra's module may be loaded."""
     code = (
         "import sys\n"
-        "import hpfc_hil.cli, hpfc_hil.rt_loop, hpfc_hil.service.daemon, hpfc_hil.service.zenoh_io\n"
+        "import hpfc_hil.cli, hpfc_hil.loop.control_loop, hpfc_hil.service.daemon\n"
+        "import hpfc_hil.service.zenoh_io\n"
         "import hpfc_hil.service.commands\n"
-        "import hpfc_hil.bus_lockstep, drivers.arm_io, drivers.bring_up, drivers.direct_bus\n"
+        "import hpfc_hil.loop.lockstep, drivers.arm_io, drivers.bring_up, drivers.direct_bus\n"
         "import hpfc_hil.service.shm_mailbox\n"
         f"loaded = sorted(m for m in {sorted(m for ms in EXTRA_MODULES.values() for m in ms)!r} "
         "if m in sys.modules)\n"

@@ -336,7 +336,7 @@ def test_a_negative_load_cell_reading_faults_the_supervisor_and_disables_the_dri
     import numpy as np  # noqa: PLC0415
     from bus_helpers import supervised_lockstep  # noqa: PLC0415
 
-    from hpfc_hil.supervisor import Mode, Request  # noqa: PLC0415
+    from hpfc_hil.loop.supervisor import Mode, Request  # noqa: PLC0415
     from sim_bus.faults import CellOffset  # noqa: PLC0415
 
     plan = FaultPlan(offset_load_cell=(CellOffset(Window(400, None), -3.0),))

@@ -26,7 +26,7 @@ from hpfc_hil.experiments.figures import (
 )
 from hpfc_hil.experiments.reproduce import RunResult
 from hpfc_hil.experiments.scenario import ExperimentCfg, RunCfg, TimingCfg
-from hpfc_hil.trace import Trace
+from hpfc_hil.loop.trace import Trace
 from sim_bus.scenario import PushCfg
 
 TS = 0.004
@@ -138,7 +138,7 @@ def test_write_figures_makes_one_figure_per_force_reference_titled_with_the_cont
 
 
 def test_the_positional_call_of_the_cli_still_works(tmp_path: Path):
-    # hpfc_hil/cli.py: write_figures(exp, results, args.out, args.short), no contact string
+    # hpfc_hil/cli/__init__.py: write_figures(exp, results, args.out, args.short), no contact string
     r = make_result("proposed-5N", 5.0, 2.4, 1.0, (4.0, 4.0, 2.0))
     exp = ExperimentCfg(name="iv_x", timing=TIMING, short=TIMING, runs=(r.run,))
     path = tmp_path / "sub" / "iv_x-5N.png"

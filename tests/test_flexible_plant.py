@@ -13,10 +13,10 @@ from bus_helpers import bring_up, buses, emulator
 
 from drivers.arm_io import ArmIO
 from drivers.bus_config import load_bus
-from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.control import RefMode, make_controller
-from hpfc_hil.demo import q0_reference, standard_phases
 from hpfc_hil.experiments.scenario import PlantCfg
+from hpfc_hil.loop.lockstep import run_over_bus
+from hpfc_hil.paper import q0_reference, standard_phases
 from sim_bus.flexible_joints import gear_damping, modal_frequencies, substeps_for
 from sim_bus.plant_profiles import plant_options, profile_names
 from sim_bus.pybullet_arm import PybulletArmPlant, PybulletOptions

@@ -14,13 +14,11 @@ import math
 
 import pytest
 
-from hpfc_hil import identify_cli
+from hpfc_hil.calibration.identify import ExcitationPlan, JointEstimate, JointFit, refusal
+from hpfc_hil.cli import identify as identify_cli
 from hpfc_hil.cli import main as cli_main
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.exit_codes import EXIT_ABORTED, EXIT_BUS_TAKEN, EXIT_OK, EXIT_REFUSED, EXIT_USAGE
-from hpfc_hil.identify import ExcitationPlan, JointEstimate, JointFit, refusal
-from hpfc_hil.service.ownership import bus_id, take_bus_lock
-from hpfc_hil.supervisor import (
+from hpfc_hil.errors import EXIT_ABORTED, EXIT_BUS_TAKEN, EXIT_OK, EXIT_REFUSED, EXIT_USAGE
+from hpfc_hil.loop.supervisor import (
     EXCITE_MAX_SPEED,
     CycleInput,
     Excitation,
@@ -28,6 +26,8 @@ from hpfc_hil.supervisor import (
     Request,
     Supervisor,
 )
+from hpfc_hil.paper import q0_reference
+from hpfc_hil.service.ownership import bus_id, take_bus_lock
 from sim_bus.faults import DriveFault, FaultPlan
 
 FRESH = (True, True, True, True)

@@ -15,7 +15,7 @@ from drivers.bus_config import load_bus
 from hpfc_hil.control import Measurement, References, RefMode, make_controller
 from hpfc_hil.control.inertia_margin import joint_loop_matrix, smallest_inertia_ratio, spectral_radius
 from hpfc_hil.control.pfc import design_pfc
-from hpfc_hil.demo import q0_reference
+from hpfc_hil.paper import q0_reference
 from sim_bus.plant_profiles import plant_options
 from sim_bus.pybullet_arm import PybulletArmPlant
 

@@ -16,9 +16,9 @@ from processes import wait_until
 
 from drivers.bus_open import only_loopback
 from hpfc_base.paths import default_config_dir
-from hpfc_hil.loopback import free_port
 from hpfc_hil.service import access
 from hpfc_hil.service.lab_certs import issue, make_ca
+from hpfc_hil.service.loopback import free_port
 from hpfc_hil.service.zenoh_io import NoDaemonError, command, session_config
 
 pytestmark = pytest.mark.skipif(

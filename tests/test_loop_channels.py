@@ -15,6 +15,7 @@ import time
 import pytest
 from bus_helpers import buses, supervised_lockstep
 
+from hpfc_hil.loop.supervisor import Mode
 from hpfc_hil.service import commands
 from hpfc_hil.service.loop_channels import LoopChannels
 from hpfc_hil.service.service_process import MailboxTarget
@@ -22,7 +23,6 @@ from hpfc_hil.service.shm_mailbox import MailboxClient
 from hpfc_hil.service.shm_ring import ShmRing
 from hpfc_hil.service.status_block import StatusReader
 from hpfc_hil.service.telemetry import decode
-from hpfc_hil.supervisor import Mode
 
 
 @pytest.fixture

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hpfc_hil.experiments.metrics import compute, contact_losses
-from hpfc_hil.trace import Trace
+from hpfc_hil.loop.trace import Trace
 
 TS = 1e-3
 

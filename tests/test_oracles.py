@@ -27,8 +27,8 @@ from drivers.pdo import layouts_for
 from hpfc_hil.control import Measurement, References, RefMode, make_controller
 from hpfc_hil.control.force_law import ForceLowPass
 from hpfc_hil.control.pfc import coincidence_points, design_pfc, forced_response
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.supervisor import Mode, Request
+from hpfc_hil.loop.supervisor import Mode, Request
+from hpfc_hil.paper import q0_reference
 from sim_bus import devices
 from sim_bus.devices import EmulatedDrive
 from sim_bus.ds402_device import Ds402Device
@@ -234,7 +234,7 @@ def test_the_master_decodes_an_emcy_frame_code_lsb_first_and_the_error_register(
 def test_an_emcy_error_reset_0x0000_from_an_enabled_drive_does_not_fault_the_loop(robot, ctrl_cfg):
     """CiA 301: EMCY error code 0x0000 means 'error reset or no error' — the end of an
     error, not a fault. The loop used to fault on it with 'drive 1 in fault' (every EMCY
-    counted as a drive fault in hpfc_hil/rt_loop.py); found by this test, fixed."""
+    counted as a drive fault in hpfc_hil/loop/control_loop.py); found by this test, fixed."""
     with buses(3) as (mbus, ebus, dev):
         loop, sup, _ = supervised_lockstep(robot, ctrl_cfg, mbus, ebus)
         loop.run(5)

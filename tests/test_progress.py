@@ -1,4 +1,4 @@
-"""``hpfc_hil.progress``: lines on a non-terminal, nothing on stdout ever, and a user's
+"""``hpfc_hil.experiments.progress``: lines on a non-terminal, nothing on stdout ever, and a user's
 mistake in $HPFC_PROGRESS is a warning, not a traceback."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from hpfc_hil.progress import Progress, resolve_mode
+from hpfc_hil.experiments.progress import Progress, resolve_mode
 
 
 def test_lines_every_tenth_and_the_last_one():
@@ -33,7 +33,7 @@ def test_a_job_of_nothing_shows_nothing():
 
 def test_a_bad_env_value_is_a_warning_and_auto(monkeypatch, caplog):
     monkeypatch.setenv("HPFC_PROGRESS", "loud")
-    with caplog.at_level(logging.WARNING, logger="hpfc_hil.progress"):
+    with caplog.at_level(logging.WARNING, logger="hpfc_hil.experiments.progress"):
         assert resolve_mode(None, io.StringIO()) == "lines"  # auto on a non-terminal
     assert "HPFC_PROGRESS = 'loud'; accepted: auto, bar, lines, off (auto is used)" in caplog.text
     with pytest.raises(ValueError, match="accepted: auto, bar, lines, off"):
@@ -44,7 +44,7 @@ def test_a_closed_stderr_means_no_progress_and_nothing_on_stdout():
     """`hpfc demo --json 2>&-`: stdout holds the JSON alone."""
     code = (
         "import sys; sys.stderr = None\n"
-        "from hpfc_hil.progress import Progress\n"
+        "from hpfc_hil.experiments.progress import Progress\n"
         "with Progress(10, 'job', mode='lines', delay=0.0) as p:\n"
         "    p.advance(10)\n"
         "print('result')\n"

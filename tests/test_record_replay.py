@@ -12,9 +12,9 @@ from bus_helpers import bring_up, buses, channel, emulator
 from drivers.arm_io import ArmIO
 from drivers.bus_config import load_bus
 from drivers.bus_open import IN_PROCESS_LOG_CHANNEL, BusTap, open_bus, produced_ids
-from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.control import make_controller
-from hpfc_hil.demo import q0_reference, standard_phases
+from hpfc_hil.loop.lockstep import run_over_bus
+from hpfc_hil.paper import q0_reference, standard_phases
 from sim_bus.replay import RecordedDevices, frames_by_cycle
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 

@@ -16,11 +16,11 @@ from drivers.arm_io import ArmIO
 from drivers.bring_up import Master
 from drivers.bus_config import load_bus
 from hpfc_hil.control import make_controller
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.rt_loop import ControlLoop, LockstepClock
+from hpfc_hil.loop.control_loop import ControlLoop, LockstepClock
+from hpfc_hil.loop.supervisor import Mode, Request, Supervisor, SupervisorLimits
+from hpfc_hil.paper import q0_reference
 from hpfc_hil.service import commands
 from hpfc_hil.service.recovery import FaultResetSlot, needs_bus_recovery, recover
-from hpfc_hil.supervisor import Mode, Request, Supervisor, SupervisorLimits
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 

@@ -55,7 +55,7 @@ def test_the_adaptive_law_caps_the_approach_speed(results, robot, ctrl_cfg):
     over 50 ms), so the touch cannot come before gap / v_a; the paper's constant K_f
     arrives within 0.7 s."""
     from hpfc_hil.control import ProposedController  # noqa: PLC0415
-    from hpfc_hil.demo import q0_reference  # noqa: PLC0415
+    from hpfc_hil.experiments.demo import q0_reference  # noqa: PLC0415
     from hpfc_hil.experiments.scenario import load_experiment  # noqa: PLC0415
     from sim_bus.plant_profiles import load_profile  # noqa: PLC0415
 

@@ -14,11 +14,11 @@ from bus_helpers import bring_up, buses, emulator, supervised_lockstep
 
 from drivers.arm_io import ArmIO
 from drivers.bus_config import load_bus
-from hpfc_hil import rt_loop
 from hpfc_hil.control import make_controller
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, RealtimeSettings, apply_realtime
-from hpfc_hil.supervisor import Mode, Request, Supervisor, SupervisorLimits
+from hpfc_hil.loop import control_loop as rt_loop
+from hpfc_hil.loop.control_loop import ControlLoop, RealTimeClock, RealtimeSettings, apply_realtime
+from hpfc_hil.loop.supervisor import Mode, Request, Supervisor, SupervisorLimits
+from hpfc_hil.paper import q0_reference
 from sim_bus.faults import DriveFault, FaultPlan
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 

@@ -28,9 +28,9 @@ import pytest
 from processes import wait_until
 
 from hpfc_hil.config import load_controller, load_robot
-from hpfc_hil.demo import q0_reference
+from hpfc_hil.loop.supervisor import MOTION, CycleInput, Mode, Request, Supervisor, Verdict
+from hpfc_hil.paper import q0_reference
 from hpfc_hil.service.shm_mailbox import MailboxClient, MailboxServer, create_mailbox
-from hpfc_hil.supervisor import MOTION, CycleInput, Mode, Request, Supervisor, Verdict
 
 START = 90  #: s a daemon may take to load PyBullet and bring the bus up on a loaded machine
 STOPPED = "stopped: send resume first"

@@ -8,8 +8,8 @@ import threading
 import pytest
 
 from hpfc_hil.control import RefMode
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
+from hpfc_hil.loop.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
+from hpfc_hil.paper import q0_reference
 
 OK = (True, True, True, True)
 

@@ -16,8 +16,8 @@ import threading
 import pytest
 
 from hpfc_hil.control import References, RefMode
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits, Verdict
+from hpfc_hil.loop.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits, Verdict
+from hpfc_hil.paper import q0_reference
 
 OK = (True, True, True, True)
 ZERO = (0.0, 0.0, 0.0)
@@ -543,7 +543,7 @@ def test_each_dropped_request_is_counted_and_logged_with_its_reason(robot, ctrl_
     assert s.submit(Request("force_on", (2.0,))).ok
     assert s.submit(Request("joint", Q2)).ok  # valid now (position), not once in force mode
     start = s.cycle
-    with caplog.at_level("WARNING", logger="hpfc_hil.supervisor"):
+    with caplog.at_level("WARNING", logger="hpfc_hil.loop.supervisor"):
         s.begin_cycle()
         assert s.mode == Mode.FORCE
         s.begin_cycle()
@@ -706,7 +706,7 @@ def _recovery_setup(robot):
     """A supervisor in POSITION; ``at(y)`` is one cycle with the tip at (0.1, y, 1.2), so it
     leaves the box along +y (y limit 0.40 m from robot.yaml; x = 0.61 is beyond the reach)."""
     from hpfc_base.kinematics import PlanarArm3  # noqa: PLC0415
-    from hpfc_hil.supervisor import CycleInput, Request, Supervisor  # noqa: PLC0415
+    from hpfc_hil.loop.supervisor import CycleInput, Request, Supervisor  # noqa: PLC0415
 
     arm = PlanarArm3.from_lengths(robot.links.lengths)
     x_hi = robot.workspace_limits.y[1]
@@ -760,7 +760,7 @@ def test_the_recovery_ends_inside_the_box_and_the_normal_check_is_back(robot):
 
 
 def test_no_recovery_when_another_cause_is_present_too(robot):
-    from hpfc_hil.supervisor import CycleInput  # noqa: PLC0415
+    from hpfc_hil.loop.supervisor import CycleInput  # noqa: PLC0415
 
     sup, at, x_hi, Request = _recovery_setup(robot)
     at(x_hi + 0.002)
@@ -775,7 +775,7 @@ def test_no_recovery_when_another_cause_is_present_too(robot):
 def test_a_request_accepted_after_a_fault_is_not_flushed_with_those_queued_before_it(robot):
     """The fault flushes the queue at the next boundary; a fault_reset accepted between the
     fault and that boundary was once flushed with them (accepted, then lost)."""
-    from hpfc_hil.supervisor import CycleInput  # noqa: PLC0415
+    from hpfc_hil.loop.supervisor import CycleInput  # noqa: PLC0415
 
     sup, at, x_hi, Request = _recovery_setup(robot)
     at(x_hi - 0.1)  # inside the box, position mode
@@ -798,7 +798,7 @@ def test_a_request_accepted_after_a_fault_is_not_flushed_with_those_queued_befor
 def _cell_sup(robot, **limits):
     from hpfc_base.kinematics import PlanarArm3  # noqa: PLC0415
     from hpfc_hil.config.service import SupervisorLimits  # noqa: PLC0415
-    from hpfc_hil.supervisor import CycleInput, Supervisor  # noqa: PLC0415
+    from hpfc_hil.loop.supervisor import CycleInput, Supervisor  # noqa: PLC0415
 
     arm = PlanarArm3.from_lengths(robot.links.lengths)
     q = arm.ik_closed_form((0.45, 0.0, 0.0), "up")
@@ -879,7 +879,7 @@ def test_tension_beyond_the_collision_force_is_a_collision(robot):
 def test_the_recovery_bound_holds_on_the_lower_side_of_the_box_too(robot):
     """The tip below y = -0.40 m (mirror of the +y case): the excess is lo - y there."""
     from hpfc_base.kinematics import PlanarArm3  # noqa: PLC0415
-    from hpfc_hil.supervisor import CycleInput, Request, Supervisor  # noqa: PLC0415
+    from hpfc_hil.loop.supervisor import CycleInput, Request, Supervisor  # noqa: PLC0415
 
     arm = PlanarArm3.from_lengths(robot.links.lengths)
     sup = Supervisor(robot, arm.ik_closed_form((0.45, 0.0, 0.0), "up"))

@@ -18,14 +18,14 @@ import pytest
 
 from drivers.bus_config import load_bus
 from hpfc_hil.config import load_controller, load_robot
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.exit_codes import EXIT_CLUSTER, EXIT_OK
+from hpfc_hil.errors import EXIT_CLUSTER, EXIT_OK
 from hpfc_hil.experiments.contact_sweep import Outcome, run_case, table_row
 from hpfc_hil.experiments.engine import Engine, EngineError, EngineSpec
 from hpfc_hil.experiments.metrics import RunMetrics
+from hpfc_hil.experiments.progress import Progress
 from hpfc_hil.experiments.reproduce import RunResult, run_one_task
 from hpfc_hil.experiments.scenario import load_experiment
-from hpfc_hil.progress import Progress
+from hpfc_hil.paper import q0_reference
 from sim_bus.plant_profiles import load_profile, plant_options
 
 TOOLS = Path(__file__).resolve().parents[1] / "tools"

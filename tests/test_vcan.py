@@ -11,9 +11,9 @@ from bus_helpers import assert_reached_x0_then_held
 from drivers.arm_io import ArmIO
 from drivers.bus_config import load_bus
 from drivers.bus_open import open_bus
-from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.control import make_controller
-from hpfc_hil.demo import q0_reference, standard_phases
+from hpfc_hil.loop.lockstep import run_over_bus
+from hpfc_hil.paper import q0_reference, standard_phases
 from sim_bus.emulator import ArmEmulator
 from sim_bus.in_process import bring_up_in_process
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant

@@ -11,10 +11,10 @@ import zenoh
 from bus_helpers import buses, supervised_lockstep
 from processes import wait_until
 
+from hpfc_hil.loop.supervisor import Mode
 from hpfc_hil.service.commands import InProcessTarget
 from hpfc_hil.service.telemetry import SAMPLE, PublisherThread, TelemetryQueue, decode
 from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, CommandServer, NoDaemonError, command, session_config
-from hpfc_hil.supervisor import Mode
 
 
 def _answers(client) -> bool:

@@ -26,8 +26,8 @@ from hpfc_hil.config import load_controller, load_robot
 from hpfc_hil.control import CONTROLLER_NAMES, Measurement, References, RefMode, make_controller
 from hpfc_hil.control.inverse_kinematics import LevenbergMarquardtIK, lm_step_numpy
 from hpfc_hil.control.pfc import JointPfc
-from hpfc_hil.demo import X0_REF, q0_reference
-from hpfc_hil.progress import Progress
+from hpfc_hil.experiments.progress import Progress
+from hpfc_hil.paper import X0_REF, q0_reference
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 

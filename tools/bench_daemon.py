@@ -54,7 +54,7 @@ sys.path.insert(0, str(ROOT))
 from harness import PY, cli, reexec_in_netns  # noqa: E402 - tools/harness.py
 
 from drivers.bus_open import only_loopback  # noqa: E402
-from hpfc_hil.progress import Progress  # noqa: E402
+from hpfc_hil.experiments.progress import Progress  # noqa: E402
 from hpfc_hil.service.telemetry import decode  # noqa: E402
 
 PCT = (50.0, 99.0, 99.9)

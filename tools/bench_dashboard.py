@@ -63,7 +63,7 @@ def publisher(endpoint: str, seconds: float, out: Path) -> int:
 
 def wait_publisher(pub: subprocess.Popen, seconds: float) -> None:
     """Until the publisher has ended (``seconds`` + 60 s at most), its seconds shown on stderr."""
-    from hpfc_hil.progress import Progress  # noqa: PLC0415
+    from hpfc_hil.experiments.progress import Progress  # noqa: PLC0415
 
     t0 = time.monotonic()
     with Progress(seconds, "bench_dashboard", "s published", delay=0.0) as pr:
@@ -95,7 +95,7 @@ def main() -> int:
     from hpfc_hil.dashboard.columns import TelemetryLogger  # noqa: PLC0415
     from hpfc_hil.dashboard.layout import FORCE, blueprint  # noqa: PLC0415
     from hpfc_hil.dashboard.sinks import open_sink  # noqa: PLC0415
-    from hpfc_hil.loopback import free_port  # noqa: PLC0415
+    from hpfc_hil.service.loopback import free_port  # noqa: PLC0415
     from hpfc_hil.service.zenoh_io import session_config  # noqa: PLC0415
 
     robot = load_robot()

@@ -35,11 +35,11 @@ from drivers.arm_io import ArmIO
 from drivers.bus_config import load_bus
 from drivers.bus_load import frame_bits, worst_case_frame_bits
 from drivers.direct_bus import direct_pair
-from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.config import load_controller, load_robot
 from hpfc_hil.control import make_controller
-from hpfc_hil.demo import q0_reference, standard_phases
-from hpfc_hil.progress import Progress
+from hpfc_hil.experiments.progress import Progress
+from hpfc_hil.loop.lockstep import run_over_bus
+from hpfc_hil.paper import q0_reference, standard_phases
 from sim_bus.emulator import ArmEmulator
 from sim_bus.in_process import bring_up_in_process
 from sim_bus.plant_profiles import plant_options, profile_names

@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from hpfc_hil.control import pfc
-from hpfc_hil.progress import Progress
+from hpfc_hil.experiments.progress import Progress
 
 
 def _summed(h: int, Ts: float, n: int) -> np.ndarray:

@@ -39,11 +39,11 @@ import time
 from drivers.bus_config import load_bus
 from hpfc_hil.config import load_controller, load_robot
 from hpfc_hil.control import ProposedController
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.exit_codes import EXIT_CLUSTER, EXIT_OK
+from hpfc_hil.errors import EXIT_CLUSTER, EXIT_OK
 from hpfc_hil.experiments.contact_sweep import CONTROLLERS, Outcome, approach_distance, run_case, table_row
 from hpfc_hil.experiments.engine import Engine, EngineError, EngineSpec, add_engine_arguments, default_jobs
-from hpfc_hil.progress import Progress
+from hpfc_hil.experiments.progress import Progress
+from hpfc_hil.paper import q0_reference
 from sim_bus.plant_profiles import DEFAULT_PROFILE, load_profile, plant_options, profile_argument
 
 TOOL = "contact_stiffness_sweep"

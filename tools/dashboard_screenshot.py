@@ -48,8 +48,8 @@ from hpfc_hil.dashboard.browser import (  # noqa: E402
     wait_until_drawing,
 )
 from hpfc_hil.dashboard.columns import ARM_BLUE, ORANGE  # noqa: E402
-from hpfc_hil.loopback import free_port  # noqa: E402
-from hpfc_hil.progress import Progress  # noqa: E402
+from hpfc_hil.experiments.progress import Progress  # noqa: E402
+from hpfc_hil.service.loopback import free_port  # noqa: E402
 
 STEPS = (
     "emulator ready",

@@ -94,7 +94,7 @@ from harness import PY, reexec_in_netns  # noqa: E402 - tools/harness.py
 
 from drivers.bus_open import only_loopback  # noqa: E402
 from hpfc_hil.config.service import SupervisorLimits, load_service  # noqa: E402
-from hpfc_hil.progress import Progress  # noqa: E402
+from hpfc_hil.experiments.progress import Progress  # noqa: E402
 from hpfc_hil.service.telemetry import TelemetrySample, decode  # noqa: E402
 
 log = logging.getLogger("fault_campaign")

@@ -1,5 +1,5 @@
 """How long this machine stops a process that only sleeps: the loop's own clock
-(:class:`hpfc_hil.rt_loop.RealTimeClock`, 1 ms deadlines) with no work at all, for
+(:class:`hpfc_hil.loop.control_loop.RealTimeClock`, 1 ms deadlines) with no work at all, for
 ``--seconds``; prints every stall of more than ``--report`` missed deadlines and a summary.
 What it shows is the host's, not the code's: on the VMs this project runs on, gaps of
 0.1-1.2 s every few seconds to minutes (the hypervisor's steal time).
@@ -13,7 +13,7 @@ import argparse
 import sys
 import time
 
-from hpfc_hil.rt_loop import RealTimeClock
+from hpfc_hil.loop.control_loop import RealTimeClock
 
 
 def main() -> int:

@@ -26,12 +26,12 @@ import sys
 from drivers.bus_config import load_bus
 from hpfc_base.schema import ConfigError
 from hpfc_hil.config import load_controller, load_robot
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.exit_codes import EXIT_CLUSTER, EXIT_CONFIG, EXIT_OK
+from hpfc_hil.errors import EXIT_CLUSTER, EXIT_CONFIG, EXIT_OK
 from hpfc_hil.experiments.engine import Engine, EngineError, EngineSpec, add_engine_arguments, default_jobs
+from hpfc_hil.experiments.progress import Progress
 from hpfc_hil.experiments.reproduce import RunResult, run_one_task
 from hpfc_hil.experiments.scenario import ExperimentCfg, load_experiment
-from hpfc_hil.progress import Progress
+from hpfc_hil.paper import q0_reference
 from sim_bus.plant_profiles import profile_argument
 from sim_bus.rigid_arm import reflected_inertia
 

@@ -84,7 +84,7 @@ MODULES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
         _t("control_contracts", "ik"),
     ),
     "supervisor": (
-        ("hpfc_hil/supervisor.py",),
+        ("hpfc_hil/loop/supervisor.py",),
         _t("supervisor_contracts", "supervisor", "boundaries", "oracles", "command_robustness"),
     ),
     "commands": (

@@ -24,9 +24,9 @@ import numpy as np
 from drivers.bus_config import load_bus
 from hpfc_hil.config import load_controller, load_robot
 from hpfc_hil.experiments.metrics import contact_losses
+from hpfc_hil.experiments.progress import Progress
 from hpfc_hil.experiments.reproduce import run_one
 from hpfc_hil.experiments.scenario import load_experiment
-from hpfc_hil.progress import Progress
 
 VARIATIONS = {
     "nominal": {},

@@ -1040,7 +1040,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         ap.error(f"--stop-after {args.stop_after} is beyond --requests {args.requests}")
     args.source = args.source.resolve()
     if not (args.source / "hpfc_hil" / "cli.py").is_file():
-        ap.error(f"--source {args.source}: no hpfc_hil/cli.py there")
+        ap.error(f"--source {args.source}: no hpfc_hil/cli/__init__.py there")
     if args.out is not None and args.out.exists() and not args.out.is_dir():
         ap.error(f"--out {args.out}: not a directory")
     return args

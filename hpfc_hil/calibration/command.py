@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from hpfc_base.schema import ConfigError
-from hpfc_hil.exit_codes import EXIT_CLUSTER, EXIT_CONFIG, EXIT_OK, EXIT_USAGE
+from hpfc_hil.errors import EXIT_CLUSTER, EXIT_CONFIG, EXIT_OK, EXIT_USAGE
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +94,7 @@ def run(args: argparse.Namespace, robot, cfg, bus_path: Path | None) -> int:
     )
     from hpfc_hil.calibration.spec import load_spec  # noqa: PLC0415
     from hpfc_hil.experiments.engine import Engine, EngineError, EngineSpec  # noqa: PLC0415
-    from hpfc_hil.progress import Progress  # noqa: PLC0415
+    from hpfc_hil.experiments.progress import Progress  # noqa: PLC0415
     from sim_bus.plant_profiles import profile_dirs  # noqa: PLC0415
 
     try:

@@ -8,7 +8,7 @@ Two loops (``simulation.loop``):
   torque (rounded, clamped at 0x6072) latched one cycle late (at the next SYNC), and the
   load cell's counts. About twice as fast as the bus; ``tests/test_calibration.py``
   checks that it gives the bus's figures;
-* ``bus``: the whole CAN stack in lockstep (:func:`hpfc_hil.bus_lockstep.run_over_bus`),
+* ``bus``: the whole CAN stack in lockstep (:func:`hpfc_hil.loop.lockstep.run_over_bus`),
   as ``hpfc reproduce`` runs it.
 
 The figures are :mod:`hpfc_hil.experiments.metrics`' (max low-passed force, time to first
@@ -25,14 +25,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.bus_config import BusConfig
-from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.config import ControllerConfig, RobotConfig
 from hpfc_hil.control import Measurement, References, RefMode, make_controller
-from hpfc_hil.demo import X0_REF, q0_reference
 from hpfc_hil.experiments.metrics import compute
 from hpfc_hil.experiments.reproduce import configs_for
 from hpfc_hil.experiments.scenario import RunCfg
-from hpfc_hil.trace import Phase, Trace, TraceRecorder
+from hpfc_hil.loop.lockstep import run_over_bus
+from hpfc_hil.loop.trace import Phase, Trace, TraceRecorder
+from hpfc_hil.paper import X0_REF, q0_reference
 from sim_bus.in_process import in_process_arm
 from sim_bus.plant_profiles import PlantProfile, plant_options
 from sim_bus.pybullet_arm import PybulletArmPlant

@@ -18,7 +18,7 @@ from typing import Any
 
 from hpfc_base.json_schema import SCHEMA_SUFFIX, dataclass_schema, write_schema_files
 from hpfc_base.paths import default_config_dir
-from hpfc_hil.exit_codes import EXIT_CONFIG, EXIT_OK
+from hpfc_hil.errors import EXIT_CONFIG, EXIT_OK
 
 log = logging.getLogger(__name__)
 

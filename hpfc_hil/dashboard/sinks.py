@@ -28,7 +28,7 @@ from urllib.parse import quote
 import rerun as rr
 import rerun.blueprint as rrb
 
-from hpfc_hil.loopback import free_port
+from hpfc_hil.service.loopback import free_port
 
 APP_ID = "hpfc-hil"
 

@@ -20,8 +20,8 @@ import numpy as np
 
 from hpfc_hil.config import ControllerConfig, RobotConfig
 from hpfc_hil.control import Measurement, References, RefMode, make_controller
-from hpfc_hil.demo import X0_REF
 from hpfc_hil.experiments.metrics import CONTACT_THRESHOLD_N, contact_losses
+from hpfc_hil.paper import X0_REF
 from sim_bus.pybullet_arm import PybulletArmPlant, PybulletOptions
 
 #: (table label, controller, force law) of each controller the sweep runs; the law is

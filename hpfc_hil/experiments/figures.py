@@ -29,7 +29,7 @@ from matplotlib.patches import Patch
 from hpfc_hil.control import RefMode
 from hpfc_hil.experiments.reproduce import RunResult
 from hpfc_hil.experiments.scenario import ExperimentCfg
-from hpfc_hil.trace import Trace
+from hpfc_hil.loop.trace import Trace
 
 _TAU_COLORS = ("tab:blue", "tab:orange", "tab:green")
 

@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from hpfc_hil.control import RefMode
-from hpfc_hil.trace import Trace
+from hpfc_hil.loop.trace import Trace
 
 #: raw load-cell force [N] above which the tip touches: above the load cell's noise (σ 0.01 N)
 CONTACT_THRESHOLD_N = 0.05

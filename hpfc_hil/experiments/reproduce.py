@@ -22,15 +22,15 @@ from pathlib import Path
 import numpy as np
 
 from drivers.bus_config import BusConfig
-from hpfc_hil.bus_lockstep import run_over_bus
 from hpfc_hil.config import ControllerConfig, RobotConfig
 from hpfc_hil.control import References, RefMode, make_controller
-from hpfc_hil.demo import X0_REF, q0_reference
 from hpfc_hil.experiments.engine import Engine, EngineSpec
 from hpfc_hil.experiments.metrics import PushMetrics, RunMetrics, compute, push_metrics
+from hpfc_hil.experiments.progress import Progress
 from hpfc_hil.experiments.scenario import ExperimentCfg, RunCfg, TimingCfg
-from hpfc_hil.progress import Progress
-from hpfc_hil.trace import Phase, Trace
+from hpfc_hil.loop.lockstep import run_over_bus
+from hpfc_hil.loop.trace import Phase, Trace
+from hpfc_hil.paper import X0_REF, q0_reference
 from sim_bus.in_process import in_process_arm
 from sim_bus.pybullet_arm import PybulletArmPlant
 from sim_bus.scenario import pushes_of
@@ -188,7 +188,7 @@ def run_many(
     position in ``runs`` from 1).
 
     The runs done of the total, with the label of the one just finished, are shown on
-    stderr as they finish (:class:`hpfc_hil.progress.Progress`; ``progress_mode``:
+    stderr as they finish (:class:`hpfc_hil.experiments.progress.Progress`; ``progress_mode``:
     ``"off"`` for none, None for ``$HPFC_PROGRESS`` or the default). EngineError: the
     cluster cannot be reached."""
     tasks = [(exp, run, robot, ctrl_cfg, bus, short, out_dir) for exp, run in runs]

@@ -35,9 +35,9 @@ from collections.abc import Callable
 from typing import Any
 
 from hpfc_hil.config.controller import T_REF_MAX, T_REF_MIN
+from hpfc_hil.loop.supervisor import Request
 from hpfc_hil.service.recovery import needs_bus_recovery
 from hpfc_hil.service.shm_mailbox import CANCELLED
-from hpfc_hil.supervisor import Request
 
 log = logging.getLogger(__name__)
 

@@ -89,12 +89,10 @@ from drivers.bus_config import BusConfig
 from drivers.bus_open import UnsafeNetworkError, open_bus
 from drivers.shutdown import POWER_OFF_STATES, disable_drives
 from hpfc_base.schema import ConfigError
-from hpfc_hil.bus_hints import open_failure, silent_bus
 from hpfc_hil.config import ControllerConfig, RobotConfig, default_config_dir
 from hpfc_hil.config.service import ServiceConfig
 from hpfc_hil.control import make_controller
-from hpfc_hil.demo import q0_reference
-from hpfc_hil.exit_codes import (
+from hpfc_hil.errors import (
     EXIT_BUS,
     EXIT_BUS_TAKEN,
     EXIT_CONFIG,
@@ -102,8 +100,11 @@ from hpfc_hil.exit_codes import (
     EXIT_OK,
     EXIT_ZENOH,
 )
-from hpfc_hil.rt_loop import ControlLoop, RealTimeClock, apply_realtime
+from hpfc_hil.loop.control_loop import ControlLoop, RealTimeClock, apply_realtime
+from hpfc_hil.loop.supervisor import Supervisor
+from hpfc_hil.paper import q0_reference
 from hpfc_hil.service import access, endpoints
+from hpfc_hil.service.bus_hints import open_failure, silent_bus
 from hpfc_hil.service.fault_dumps import FaultDirError, check_writable
 from hpfc_hil.service.loop_channels import LoopChannels
 from hpfc_hil.service.ownership import (
@@ -121,7 +122,6 @@ from hpfc_hil.service.recovery import recover
 from hpfc_hil.service.sd_notify import Notifier
 from hpfc_hil.service.service_spawner import ServiceProcess, ServiceStartError
 from hpfc_hil.service.zenoh_io import error_text, session_config
-from hpfc_hil.supervisor import Supervisor
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """Fault dumps: the ring of the last cycles, written to disk off the loop's thread.
 
-On a fault the loop hands a *copy* of its ring (:meth:`hpfc_hil.rt_loop.FaultRing.snapshot`)
+On a fault the loop hands a *copy* of its ring (:meth:`hpfc_hil.loop.control_loop.FaultRing.snapshot`)
 to :class:`FaultDumpWriter` and goes on; a writer thread saves it as
 ``fault-<UTC time>-cycle<N>.npz`` (unique across restarts: the time has microseconds and
 the cycle is the loop's), then deletes the oldest dumps beyond ``keep``. Each dump is

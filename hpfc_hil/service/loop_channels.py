@@ -6,7 +6,7 @@ process and removes them when it ends), so a service process that dies and is st
 again attaches to the same telemetry ring, status block and mailbox and carries on.
 
 At every cycle boundary (:meth:`LoopChannels.boundary`, called by
-:meth:`hpfc_hil.rt_loop.ControlLoop.step` before the supervisor's ``begin_cycle``):
+:meth:`hpfc_hil.loop.control_loop.ControlLoop.step` before the supervisor's ``begin_cycle``):
 
 1. the stop word: a stop the service asked for since the last boundary goes to the
    supervisor first, ahead of anything queued (and latches there until ``resume``);
@@ -35,6 +35,7 @@ import logging
 import threading
 from dataclasses import dataclass
 
+from hpfc_hil.loop.supervisor import Request
 from hpfc_hil.service.commands import t_ref_of
 from hpfc_hil.service.recovery import needs_bus_recovery
 from hpfc_hil.service.sched_other import become_sched_other
@@ -42,7 +43,6 @@ from hpfc_hil.service.shm_mailbox import MailboxNames, MailboxServer, WireReques
 from hpfc_hil.service.shm_ring import ShmRing
 from hpfc_hil.service.status_block import StatusWriter
 from hpfc_hil.service.telemetry import SAMPLE
-from hpfc_hil.supervisor import Request
 
 log = logging.getLogger(__name__)
 

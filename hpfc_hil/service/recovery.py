@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 
 from drivers import cia402 as ds
 from drivers.bring_up import BringUpError, Master, fault_reset
-from hpfc_hil.rt_loop import ControlLoop
-from hpfc_hil.supervisor import BUS_FAULTS, Mode, Request
+from hpfc_hil.loop.control_loop import ControlLoop
+from hpfc_hil.loop.supervisor import BUS_FAULTS, Mode, Request
 
 log = logging.getLogger(__name__)
 

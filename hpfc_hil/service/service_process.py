@@ -42,7 +42,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from hpfc_hil.exit_codes import EXIT_CONFIG, EXIT_LOOP_GONE, EXIT_OK, EXIT_ZENOH
+from hpfc_hil.errors import EXIT_CONFIG, EXIT_LOOP_GONE, EXIT_OK, EXIT_ZENOH
 from hpfc_hil.service import access, commands, endpoints
 from hpfc_hil.service.loop_channels import ChannelNames
 from hpfc_hil.service.shm_mailbox import MailboxClient

@@ -1,7 +1,7 @@
 """The closed loop through the CAN stack in lockstep: SYNC → TPDOs → controller → RPDO.
 
 One loop for everything: :func:`run_over_bus` runs the daemon's own cycle code
-(:class:`hpfc_hil.rt_loop.ControlLoop`) on the lockstep clock, with
+(:class:`hpfc_hil.loop.control_loop.ControlLoop`) on the lockstep clock, with
 :class:`ScriptedSupervisor` in the supervisor's seat. The loop owns time: here simulated
 time, the next SYNC as soon as the plant has answered. With the emulator in the same
 process, ``pump`` hands it the frames just sent (single-threaded and deterministic); with
@@ -13,7 +13,7 @@ it, the driver clamps it at 0x6072), and nothing faults. That is what the paper'
 experiments need — the baselines are run as the paper ran them, past the daemon's
 collision threshold (DRAC peaks above 100 N on the stiff mount) — and what the bus
 tests assert against. The daemon's supervisor (modes, requests, faults) is tested on the
-same loop with the real :class:`~hpfc_hil.supervisor.Supervisor` (tests/test_rt_loop.py).
+same loop with the real :class:`~hpfc_hil.loop.supervisor.Supervisor` (tests/test_rt_loop.py).
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ import numpy as np
 from drivers.arm_io import ArmIO, ArmReading
 from hpfc_base.kinematics import PlanarArm3, Vec3
 from hpfc_hil.control import Controller, References, RefMode
-from hpfc_hil.rt_loop import ControlLoop, LockstepClock
-from hpfc_hil.supervisor import CycleInput, Mode
-from hpfc_hil.trace import Phase, Rows, Trace, TraceRecorder, cycles, references_per_cycle
+from hpfc_hil.loop.control_loop import ControlLoop, LockstepClock
+from hpfc_hil.loop.supervisor import CycleInput, Mode
+from hpfc_hil.loop.trace import Phase, Rows, Trace, TraceRecorder, cycles, references_per_cycle
 
 
 @dataclass(frozen=True)

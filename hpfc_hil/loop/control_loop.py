@@ -59,10 +59,10 @@ from drivers import cia402 as ds
 from drivers.arm_io import ArmIO, ArmReading
 from hpfc_hil.config.service import RealtimeSettings
 from hpfc_hil.control import Command, Controller, Measurement, References
+from hpfc_hil.loop.supervisor import CycleInput, Mode, Supervisor
+from hpfc_hil.loop.trace import column_views
 from hpfc_hil.service.fault_dumps import FaultDumpWriter, Snapshot, now_utc
 from hpfc_hil.service.telemetry import TelemetryQueue, TelemetrySample, encode
-from hpfc_hil.supervisor import CycleInput, Mode, Supervisor
-from hpfc_hil.trace import column_views
 
 log = logging.getLogger(__name__)
 

@@ -5,8 +5,8 @@ The commissioning step docs/method.md asks for: J_n must be identified, not gues
 below about 0.2 × J_n). docs/identify.md says how to run it.
 
 **The excitation goes through the supervisor.** :func:`run_identification` drives a
-:class:`~hpfc_hil.rt_loop.ControlLoop` whose supervisor is the daemon's own
-:class:`~hpfc_hil.supervisor.Supervisor`: it refuses to start unless the supervisor is
+:class:`~hpfc_hil.loop.control_loop.ControlLoop` whose supervisor is the daemon's own
+:class:`~hpfc_hil.loop.supervisor.Supervisor`: it refuses to start unless the supervisor is
 ``idle``, not in fault, no stop latched and the torque limits set (:func:`refusal`); then
 it sends ``position`` (the move to q0_ref), waits until settled, and per joint sends one
 ``excite`` request (joint, amplitude, band, duration), which the supervisor validates
@@ -15,7 +15,7 @@ joint offset by a faded chirp, the other joints held at q0_ref by the controller
 check of the supervisor stays armed meanwhile (workspace, torque saturation, a speed
 limit, TPDOs, …); a stop or a fault ends the excitation at its cycle boundary and the run
 with :class:`IdentifyAbortedError`. The same code runs in lockstep on the emulator and on real
-deadlines on a bus (:mod:`hpfc_hil.identify_cli`).
+deadlines on a bus (:mod:`hpfc_hil.cli.identify`).
 
 **What is recorded.** Per cycle m: the encoder angles q(m) as read from the TPDOs
 (``ArmReading.q``, not the observer's estimate) and the torque sent in the RPDO, u(m) =
@@ -64,9 +64,15 @@ import numpy as np
 from hpfc_hil.config import ControllerConfig, RobotConfig
 from hpfc_hil.control.inertia_margin import largest_inertia_ratio, smallest_inertia_ratio
 from hpfc_hil.control.pfc import design_pfc
-from hpfc_hil.exit_codes import EXIT_ABORTED, EXIT_REFUSED
-from hpfc_hil.rt_loop import ControlLoop
-from hpfc_hil.supervisor import EXCITE_DURATION, EXCITE_MAX_AMPLITUDE, EXCITE_MAX_FREQUENCY, Mode, Request
+from hpfc_hil.errors import EXIT_ABORTED, EXIT_REFUSED
+from hpfc_hil.loop.control_loop import ControlLoop
+from hpfc_hil.loop.supervisor import (
+    EXCITE_DURATION,
+    EXCITE_MAX_AMPLITUDE,
+    EXCITE_MAX_FREQUENCY,
+    Mode,
+    Request,
+)
 
 log = logging.getLogger(__name__)
 

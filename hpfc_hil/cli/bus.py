@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.bus_config import INTERFACES
-from hpfc_hil.exit_codes import EXIT_BUS, EXIT_CONFIG, EXIT_OK, EXIT_REFUSED, EXIT_USAGE
+from hpfc_hil.errors import EXIT_BUS, EXIT_CONFIG, EXIT_OK, EXIT_REFUSED, EXIT_USAGE
 
 log = logging.getLogger(__name__)
 
@@ -142,7 +142,7 @@ def _info(args: argparse.Namespace, cfg: Any) -> int:
 
     from drivers.bus_info import format_info, read_back  # noqa: PLC0415
     from hpfc_base.schema import ConfigError  # noqa: PLC0415
-    from hpfc_hil.bus_hints import silent_bus  # noqa: PLC0415
+    from hpfc_hil.service.bus_hints import silent_bus  # noqa: PLC0415
 
     known = [d.node_id for d in cfg.drives] + [cfg.load_cell.node_id]
     if args.node not in known:
@@ -192,7 +192,7 @@ def _open(verb: str, args: argparse.Namespace, cfg: Any) -> tuple[str, str, Any]
     import can  # noqa: PLC0415
 
     from drivers.bus_open import UnsafeNetworkError, open_bus  # noqa: PLC0415
-    from hpfc_hil.bus_hints import open_failure  # noqa: PLC0415
+    from hpfc_hil.service.bus_hints import open_failure  # noqa: PLC0415
 
     interface = args.interface or cfg.interface
     channel = args.channel or cfg.channel
@@ -208,7 +208,7 @@ def _scan(args: argparse.Namespace, cfg: Any) -> int:
     import can  # noqa: PLC0415
 
     from drivers.bus_scan import format_scan, scan_bus, scan_json_text  # noqa: PLC0415
-    from hpfc_hil.bus_hints import silent_bus  # noqa: PLC0415
+    from hpfc_hil.service.bus_hints import silent_bus  # noqa: PLC0415
 
     interface, channel, bus = _open("scan", args, cfg)
     if isinstance(bus, int):

@@ -15,36 +15,23 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hpfc_base.kinematics import PlanarArm3, Vec3
+from hpfc_base.kinematics import Vec3
 from hpfc_hil.config import ControllerConfig, RobotConfig
-from hpfc_hil.control import Controller, Measurement, References, RefMode, make_controller
+from hpfc_hil.control import Controller, Measurement, RefMode, make_controller
 from hpfc_hil.experiments.metrics import CONTACT_THRESHOLD_N, contact_index
-from hpfc_hil.progress import Progress
-from hpfc_hil.trace import Phase, Trace, TraceRecorder, cycles, references_per_cycle
+from hpfc_hil.experiments.progress import Progress
+from hpfc_hil.loop.trace import Phase, Trace, TraceRecorder, cycles, references_per_cycle
+from hpfc_hil.paper import q0_reference, standard_phases
 from sim_bus.rigid_arm import PlantOptions, RigidArmPlant
 
 if TYPE_CHECKING:
-    from hpfc_hil.bus_lockstep import BusRun
+    from hpfc_hil.loop.lockstep import BusRun
 
 log = logging.getLogger(__name__)
 
-X0_REF: Vec3 = (0.45, 0.0, 0.0)
 
 #: cycles between two progress updates (0.1 s simulated at 1 kHz)
 PROGRESS_EVERY = 100
-
-
-def q0_reference(robot: RobotConfig, elbow: str, X0: Vec3 = X0_REF) -> Vec3:
-    """q0_ref computed offline (Section IV-B) by closed-form planar IK."""
-    return PlanarArm3.from_lengths(robot.links.lengths).ik_closed_form(X0, elbow)
-
-
-def standard_phases(q0_ref: Vec3, fx_ref: float, t_position: float, t_force: float) -> list[Phase]:
-    """Joint move to q0_ref, then force control on x with y = 0, φ = 0 held."""
-    return [
-        Phase(t_position, References(RefMode.JOINT, q=q0_ref)),
-        Phase(t_force, References(RefMode.FORCE, X=(X0_REF[0], X0_REF[1], X0_REF[2]), fx=fx_ref)),
-    ]
 
 
 def run_closed_loop(
@@ -85,7 +72,7 @@ def demo(
     progress_mode: str | None = None,
 ) -> dict[str, float]:
     """Run the short IV-B sequence and return a few figures. ``progress_mode``: see
-    :func:`hpfc_hil.progress.resolve_mode` (``"off"``: none)."""
+    :func:`hpfc_hil.experiments.progress.resolve_mode` (``"off"``: none)."""
     q0 = q0_reference(robot, cfg.ik.elbow)
     gain_set = "5N" if fx_ref >= 3.5 else "2N"
     ctrl = make_controller(controller_name, robot, cfg, gain_set)
@@ -148,7 +135,7 @@ def run_demo_over_bus(
     ``progress_mode``: as for :func:`demo`; ``bus_yaml``: the bus config (default: the
     config dir's)."""
     from drivers.bus_config import load_bus  # noqa: PLC0415 - PyBullet loads only for --bus
-    from hpfc_hil.bus_lockstep import run_over_bus  # noqa: PLC0415
+    from hpfc_hil.loop.lockstep import run_over_bus  # noqa: PLC0415
     from sim_bus.in_process import in_process_arm  # noqa: PLC0415
     from sim_bus.pybullet_arm import PybulletArmPlant, PybulletOptions  # noqa: PLC0415
 

@@ -23,14 +23,14 @@ from pathlib import Path
 
 from drivers.bus_config import INTERFACES
 from hpfc_base.schema import ENDPOINT_FORMS, NO_VALUE, Bounds, endpoint_problem, field_bounds, read_text
-from hpfc_hil.bus_cli import add_bus_parser, run_bus
 from hpfc_hil.calibration.command import add_parser as add_calibrate_parser
 from hpfc_hil.calibration.command import run as run_calibrate
+from hpfc_hil.cli.bus import add_bus_parser, run_bus
+from hpfc_hil.cli.identify import add_identify_parser, run_identify
 from hpfc_hil.config import ConfigError, default_config_dir, load_controller, load_robot
 from hpfc_hil.config.controller import PfcConfig
 from hpfc_hil.control import CONTROLLER_NAMES
-from hpfc_hil.demo import demo, demo_over_bus
-from hpfc_hil.exit_codes import (
+from hpfc_hil.errors import (
     EXIT_ABORTED,
     EXIT_BUS,
     EXIT_BUS_TAKEN,
@@ -43,7 +43,7 @@ from hpfc_hil.exit_codes import (
     EXIT_USAGE,
     EXIT_ZENOH,
 )
-from hpfc_hil.identify_cli import add_identify_parser, run_identify
+from hpfc_hil.experiments.demo import demo, demo_over_bus
 from sim_bus.plant_profiles import DEFAULT_PROFILE, profile_argument
 
 PROFILE_HELP = (
@@ -1303,7 +1303,7 @@ def _sim(args: argparse.Namespace, robot) -> int:
     )
     import can  # noqa: PLC0415
 
-    from hpfc_hil.bus_hints import open_failure  # noqa: PLC0415
+    from hpfc_hil.service.bus_hints import open_failure  # noqa: PLC0415
 
     try:
         run_emulator(robot, bus, opts)  # a ConfigError (an EDS it cannot serve): _guard_stdout
@@ -1315,7 +1315,3 @@ def _sim(args: argparse.Namespace, robot) -> int:
         print(f"hpfc sim: {open_failure(interface, channel, e)}", file=sys.stderr)
         return EXIT_BUS
     return EXIT_OK
-
-
-if __name__ == "__main__":
-    sys.exit(main())

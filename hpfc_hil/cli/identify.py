@@ -1,4 +1,4 @@
-"""``hpfc identify``: the verb around :mod:`hpfc_hil.identify` (docs/identify.md).
+"""``hpfc identify``: the verb around :mod:`hpfc_hil.calibration.identify` (docs/identify.md).
 
 * ``--sim``: the emulated arm (PyBullet behind the emulated CiA 402 drives and load cell)
   in this process on python-can's ``virtual`` bus, brought up over SDO like any bus, the
@@ -13,8 +13,8 @@
   bring-up, the loop on real deadlines (service.yaml's ``realtime``), and at the end
   zero torque, drives disabled and read back, NMT stop.
 
-Both run the same :func:`~hpfc_hil.identify.run_identification` on a
-:class:`~hpfc_hil.rt_loop.ControlLoop` with the daemon's supervisor (service.yaml's
+Both run the same :func:`~hpfc_hil.calibration.identify.run_identification` on a
+:class:`~hpfc_hil.loop.control_loop.ControlLoop` with the daemon's supervisor (service.yaml's
 ``supervisor`` limits) and controller (service.yaml's ``controller``). SIGINT/SIGTERM
 send ``stop``: the excitation ends at the next cycle boundary.
 
@@ -41,9 +41,16 @@ from pathlib import Path
 from typing import TextIO
 
 from hpfc_base.schema import ConfigError
+from hpfc_hil.calibration.identify import (
+    ExcitationPlan,
+    Identification,
+    IdentifyError,
+    format_report,
+    run_identification,
+)
 from hpfc_hil.config import ControllerConfig, RobotConfig, load_controller, load_robot
 from hpfc_hil.config.service import ServiceConfig, load_service
-from hpfc_hil.exit_codes import (
+from hpfc_hil.errors import (
     EXIT_ABORTED,
     EXIT_BUS,
     EXIT_BUS_TAKEN,
@@ -52,15 +59,8 @@ from hpfc_hil.exit_codes import (
     EXIT_REFUSED,
     EXIT_USAGE,
 )
-from hpfc_hil.identify import (
-    ExcitationPlan,
-    Identification,
-    IdentifyError,
-    format_report,
-    run_identification,
-)
-from hpfc_hil.rt_loop import ControlLoop
-from hpfc_hil.supervisor import EXCITE_DURATION, EXCITE_MAX_AMPLITUDE, EXCITE_MAX_FREQUENCY
+from hpfc_hil.loop.control_loop import ControlLoop
+from hpfc_hil.loop.supervisor import EXCITE_DURATION, EXCITE_MAX_AMPLITUDE, EXCITE_MAX_FREQUENCY
 
 log = logging.getLogger(__name__)
 
@@ -182,8 +182,8 @@ class _Configs:
 
 def _loop(cfgs: _Configs, io, clock) -> ControlLoop:
     from hpfc_hil.control import make_controller  # noqa: PLC0415
-    from hpfc_hil.demo import q0_reference  # noqa: PLC0415
-    from hpfc_hil.supervisor import Supervisor  # noqa: PLC0415
+    from hpfc_hil.experiments.demo import q0_reference  # noqa: PLC0415
+    from hpfc_hil.loop.supervisor import Supervisor  # noqa: PLC0415
 
     svc = cfgs.service
     q0 = q0_reference(cfgs.robot, cfgs.ctrl.ik.elbow)
@@ -194,7 +194,7 @@ def _loop(cfgs: _Configs, io, clock) -> ControlLoop:
 
 def sim_options(cfgs: _Configs, args: argparse.Namespace):
     """The emulator's :class:`~sim_bus.pybullet_arm.PybulletOptions` of the flags."""
-    from hpfc_hil.demo import q0_reference  # noqa: PLC0415
+    from hpfc_hil.experiments.demo import q0_reference  # noqa: PLC0415
     from sim_bus.plant_profiles import plant_options  # noqa: PLC0415
 
     over: dict[str, object] = {
@@ -215,7 +215,7 @@ def sim_session(cfgs: _Configs, options, faults=None, start=None) -> Iterator[Co
     """The emulated arm on a virtual bus, brought up, and a started lockstep loop on it.
     ``start``: the arm's pose at power-on (default: the emulator's, stretched along x);
     ``faults``: a :class:`~sim_bus.faults.FaultPlan` (tests)."""
-    from hpfc_hil.rt_loop import LockstepClock  # noqa: PLC0415
+    from hpfc_hil.loop.control_loop import LockstepClock  # noqa: PLC0415
     from sim_bus.in_process import in_process_arm  # noqa: PLC0415
     from sim_bus.pybullet_arm import PybulletArmPlant  # noqa: PLC0415
 
@@ -244,8 +244,8 @@ def bus_session(cfgs: _Configs, interface: str | None, channel: str | None) -> I
     from drivers.bring_up import BringUpError, Master  # noqa: PLC0415
     from drivers.bus_open import UnsafeNetworkError, open_bus  # noqa: PLC0415
     from drivers.shutdown import POWER_OFF_STATES, disable_drives  # noqa: PLC0415
-    from hpfc_hil.bus_hints import open_failure  # noqa: PLC0415
-    from hpfc_hil.rt_loop import RealTimeClock, apply_realtime  # noqa: PLC0415
+    from hpfc_hil.loop.control_loop import RealTimeClock, apply_realtime  # noqa: PLC0415
+    from hpfc_hil.service.bus_hints import open_failure  # noqa: PLC0415
     from hpfc_hil.service.ownership import (  # noqa: PLC0415
         LISTEN_WINDOW,
         BusLockError,
