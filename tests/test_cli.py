@@ -13,21 +13,21 @@ from pathlib import Path
 import pytest
 
 from hpfc_base.schema import endpoint_problem, field_bounds
-from hpfc_hil.cli import (
+from hpfc_hil.cli import TIMEOUT_MAX, build_parser, main
+from hpfc_hil.config import default_config_dir
+from hpfc_hil.config.controller import PfcConfig
+from hpfc_hil.errors import (
     EXIT_BUS,
-    EXIT_CODES,
     EXIT_CONFIG,
     EXIT_INTERNAL,
     EXIT_NO_DAEMON,
     EXIT_OK,
+    EXIT_TABLE,
     EXIT_USAGE,
     EXIT_ZENOH,
-    TIMEOUT_MAX,
-    build_parser,
-    main,
+    exit_codes_of,
+    exit_table_markdown,
 )
-from hpfc_hil.config import default_config_dir
-from hpfc_hil.config.controller import PfcConfig
 
 
 def test_demo_prints_json_figures(capsys):
@@ -381,11 +381,31 @@ def test_help_lists_every_exit_code(capsys):
         main(["--help"])
     assert ei.value.code == 0
     out = capsys.readouterr().out
-    # 8 is the service process's own (the loop's process is gone: nobody runs it by hand)
-    assert [c for c, _ in EXIT_CODES] == [0, 1, 2, 3, 4, 5, 6, 7, 9, 10, 11]
-    for code, text in EXIT_CODES:
-        assert f"  {code}  {text.split()[0]}" in out
-    assert "not UTF-8" in out and "fail-safe shutdown" in out
+    assert [e.code for e in EXIT_TABLE] == list(range(12))
+    for e in EXIT_TABLE:
+        assert f"  {e.code.value:<2d}  {e.meaning.split()[0]}" in out
+    assert "not UTF-8" in out and "drives disabled and read back" in out
+
+
+def test_docs_cli_shows_the_exit_table_as_it_is():
+    text = (Path(__file__).resolve().parents[1] / "docs" / "cli.md").read_text(encoding="utf-8")
+    assert exit_table_markdown() in text, (
+        "docs/cli.md's exit-code table differs from hpfc_hil.errors.EXIT_TABLE"
+    )
+
+
+@pytest.mark.parametrize(
+    "module, who",
+    [("hpfc_hil.service.daemon", "daemon"), ("hpfc_hil.service.service_process", "service process")],
+)
+def test_the_daemons_and_the_service_process_docstrings_name_their_codes_from_the_table(module, who):
+    import importlib  # noqa: PLC0415
+    import re  # noqa: PLC0415
+
+    doc = importlib.import_module(module).__doc__
+    m = re.search(r"Exit codes \(hpfc_hil\.errors\.EXIT_TABLE\): ([0-9, ]+)\.", doc)
+    assert m, f"{module}'s docstring does not list its exit codes"
+    assert tuple(int(c) for c in m.group(1).split(", ")) == exit_codes_of(who)
 
 
 @pytest.mark.parametrize(

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from hpfc_hil.cli import EXIT_CONFIG, EXTRA_MODULES, build_parser, extras_needed, main
+from hpfc_hil.cli import EXTRA_MODULES, build_parser, extras_needed, main
+from hpfc_hil.errors import EXIT_CONFIG
 
 ROOT = Path(__file__).resolve().parents[1]
 

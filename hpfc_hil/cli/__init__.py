@@ -1,7 +1,7 @@
 """The ``hpfc`` command line: demo, emulator, experiments, the control daemon and its clients.
 
 Bad input ends with one message naming the value and the accepted range, and a documented
-exit code (:data:`EXIT_CODES`, also in ``hpfc --help``), never a traceback: flags and
+exit code (:data:`hpfc_hil.errors.EXIT_TABLE`, also in ``hpfc --help``), never a traceback: flags and
 arguments are checked by argparse ``type=`` validators (exit 2), config and scenario files
 by :mod:`hpfc_hil.config` (exit 3).
 """
@@ -31,17 +31,15 @@ from hpfc_hil.config import ConfigError, default_config_dir, load_controller, lo
 from hpfc_hil.config.controller import PfcConfig
 from hpfc_hil.control import CONTROLLER_NAMES
 from hpfc_hil.errors import (
-    EXIT_ABORTED,
     EXIT_BUS,
-    EXIT_BUS_TAKEN,
     EXIT_CLUSTER,
     EXIT_CONFIG,
-    EXIT_INTERNAL,
     EXIT_NO_DAEMON,
     EXIT_OK,
     EXIT_REFUSED,
+    EXIT_TABLE,
     EXIT_USAGE,
-    EXIT_ZENOH,
+    HpfcError,
 )
 from hpfc_hil.experiments.demo import demo, demo_over_bus
 from sim_bus.plant_profiles import DEFAULT_PROFILE, profile_argument
@@ -54,36 +52,6 @@ PROFILE_HELP = (
 
 log = logging.getLogger("hpfc")
 
-#: every exit code of ``hpfc``, clients and daemon (the epilog of ``hpfc --help``)
-EXIT_CODES = (
-    (EXIT_OK, "ok; the daemon: a clean stop (SIGTERM, SIGINT, --seconds)"),
-    (EXIT_REFUSED, "refused: the daemon answered and refused the command; dashboard: no viewer"),
-    (EXIT_USAGE, "usage: a bad flag or argument (the message names it and the accepted range)"),
-    (
-        EXIT_CONFIG,
-        "config: a config or scenario file is missing, unreadable, not UTF-8, not YAML or has a bad "
-        "value; the daemon also: the Zenoh config file, an endpoint that would take commands without "
-        "authentication, a fault dir that is not writable, the bus lock file cannot be made or opened; "
-        "any command: the optional extra it needs is not installed; bus dbc, config schema: the output "
-        "cannot be written",
-    ),
-    (EXIT_NO_DAEMON, "no daemon: none answered on --connect, or no Zenoh session could be opened"),
-    (
-        EXIT_BUS,
-        "daemon: bus or bring-up (no CAN interface, empty bus, a drive in fault); sim: no bus; "
-        "bus scan: the bus cannot be opened or used, or no node answered",
-    ),
-    (EXIT_ZENOH, "daemon: the Zenoh session cannot open (port taken, bad endpoint)"),
-    (EXIT_INTERNAL, "daemon: internal error, after a fail-safe shutdown (torque off)"),
-    (
-        EXIT_BUS_TAKEN,
-        "daemon: the bus has a master already (another daemon holds its lock, named by pid, or another "
-        "master's frames were heard); no frame was sent",
-    ),
-    (EXIT_CLUSTER, "calibrate, reproduce --cluster: the Dask scheduler cannot be reached or has no workers"),
-    (EXIT_ABORTED, "identify: the excitation was cut short once started (a stop, a fault, out of range)"),
-)
-
 NO_PROGRESS_HELP = (
     "no progress on stderr (default: a bar on a terminal, a line per 10 %% elsewhere; "
     "$HPFC_PROGRESS=auto|bar|lines|off)"
@@ -91,15 +59,6 @@ NO_PROGRESS_HELP = (
 
 #: accepted ``--timeout`` of the client commands [s]
 TIMEOUT_MAX = 3600.0
-
-
-class _ExitError(Exception):
-    """Ends the command with ``code`` after printing ``message`` to stderr."""
-
-    def __init__(self, code: int, message: str):
-        super().__init__(message)
-        self.code = code
-        self.message = message
 
 
 def _number(name: str, lo: float, hi: float, lo_open: bool = True, hi_open: bool = False, unit: str = ""):
@@ -177,12 +136,17 @@ def _positive(name: str, hi: float, unit: str = ""):
 
 
 def _epilog() -> str:
-    """The table of exit codes for ``hpfc --help``."""
+    """The table of exit codes for ``hpfc --help`` (:data:`hpfc_hil.errors.EXIT_TABLE`)."""
     rows = "\n".join(
-        textwrap.fill(text, 96, initial_indent=f"  {code}  ", subsequent_indent="     ")
-        for code, text in EXIT_CODES
+        textwrap.fill(
+            f"{e.meaning} [{e.verbs}]",
+            96,
+            initial_indent=f"  {e.code.value:<2d}  ",
+            subsequent_indent="      ",
+        )
+        for e in EXIT_TABLE
     )
-    return f"exit codes (clients: status ... watch, dashboard; daemon: hpfc daemon):\n{rows}"
+    return f"exit codes (clients: status ... watch):\n{rows}"
 
 
 def _version() -> str:
@@ -611,12 +575,12 @@ def _client_args(c: argparse.ArgumentParser, timeout: float = 5.0) -> None:
 def _client_zenoh_file() -> Path:
     """``zenoh.json5`` of the config dir, the base of every client session (what
     :func:`hpfc_hil.service.zenoh_io.session_config` reads by default), once it is known to be
-    readable UTF-8; else :class:`_ExitError` with :data:`EXIT_CONFIG`."""
+    readable UTF-8; else :class:`HpfcError` with :data:`EXIT_CONFIG`."""
     zfile = default_config_dir() / "zenoh.json5"
     try:
         read_text(zfile, "a Zenoh JSON5 config file")
     except ConfigError as e:
-        raise _ExitError(EXIT_CONFIG, f"hpfc: config error: {e}") from None
+        raise HpfcError(EXIT_CONFIG, f"hpfc: config error: {e}") from None
     return zfile
 
 
@@ -624,7 +588,7 @@ def _open_session(verb: str, endpoint: str, user_password: tuple[str, str | dict
     """A Zenoh client session to the daemon at ``endpoint`` (already checked by
     :func:`_endpoint`), with ``config/zenoh.json5`` as its base.
 
-    Raises :class:`_ExitError`: :data:`EXIT_CONFIG` when that file cannot be read, is not
+    Raises :class:`HpfcError`: :data:`EXIT_CONFIG` when that file cannot be read, is not
     UTF-8 or is refused by Zenoh; :data:`EXIT_NO_DAEMON` when the session cannot open.
     """
     import zenoh  # noqa: PLC0415 - only the client commands need it
@@ -641,11 +605,11 @@ def _open_session(verb: str, endpoint: str, user_password: tuple[str, str | dict
     except zenoh.ZError as e:
         problem = f"is refused by Zenoh ({error_text(e)})"
         err = ConfigError(str(zfile), NO_VALUE, "a Zenoh JSON5 config file", problem)
-        raise _ExitError(EXIT_CONFIG, f"hpfc: config error: {err}") from None
+        raise HpfcError(EXIT_CONFIG, f"hpfc: config error: {err}") from None
     try:
         return zenoh.open(cfg)
     except zenoh.ZError as e:
-        raise _ExitError(
+        raise HpfcError(
             EXIT_NO_DAEMON,
             f"hpfc {verb}: no Zenoh session to reach the daemon at {endpoint} could be opened: "
             f"{error_text(e)}",
@@ -768,7 +732,7 @@ def _auth(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run ``hpfc`` with ``argv``; return the exit code (:data:`EXIT_CODES`). A usage
+    """Run ``hpfc`` with ``argv``; return the exit code (:data:`hpfc_hil.errors.EXIT_TABLE`). A usage
     error raises ``SystemExit(2)`` from argparse after printing its message."""
     args = build_parser().parse_args(argv)
     logging.basicConfig(
@@ -808,13 +772,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def _guard_stdout(run) -> int:
     """``run()``'s exit code, its output flushed here; the errors every verb may meet on
-    the way: :class:`_ExitError`, a config error found late (a bus.yaml or EDS that only
+    the way: :class:`HpfcError`, a config error found late (a bus.yaml or EDS that only
     this verb reads), and a reader that closed stdout (`hpfc watch --json | head`)."""
     try:
         code = run()
         sys.stdout.flush()  # here, not at exit: a reader that is gone is met below
         return code
-    except _ExitError as e:
+    except HpfcError as e:
         print(e.message, file=sys.stderr)
         return e.code
     except ConfigError as e:
@@ -1032,7 +996,7 @@ def _daemon(args: argparse.Namespace, robot, cfg) -> int:
 
 
 def _daemon_answers(endpoint: str, timeout: float = 2.0, user_password=None) -> bool:
-    """Whether a daemon answers ``status`` at ``endpoint``; :class:`_ExitError` as
+    """Whether a daemon answers ``status`` at ``endpoint``; :class:`HpfcError` as
     :func:`_open_session`."""
     from hpfc_hil.service.zenoh_io import NoDaemonError, command  # noqa: PLC0415
 

@@ -8,7 +8,7 @@
 * ``hpfc bus dbc [-o FILE]``: a DBC of bus.yaml's cyclic traffic in SI units
   (:mod:`drivers.dbc`), for candump logs in DBC tools; stdout unless ``-o``.
 
-Exit codes (the same numbers as :data:`hpfc_hil.cli.EXIT_CODES`): 0 nodes found / DBC
+Exit codes (the same numbers as :data:`hpfc_hil.errors.EXIT_TABLE`): 0 nodes found / DBC
 written; 2 a bad option, or udp_multicast outside a private network namespace; 3
 bus.yaml or robot.yaml unreadable or invalid, or the DBC file cannot be written; 5 the bus
 cannot be opened or used (no such interface, a CAN error), or no node answered the scan.

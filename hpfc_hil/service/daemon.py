@@ -49,19 +49,8 @@ line with the state each drive was left in. A restarted daemon never moves the a
 itself: it comes up in ``idle`` (zero torque); drives found in fault from a previous run
 are handled by the bring-up (communication faults reset, others refused with the code).
 
-Exit codes (also in ``hpfc --help``):
-
-| code | meaning |
-|---|---|
-| 0 | stopped by SIGTERM/SIGINT or ``--seconds``; drives disabled |
-| 3 | configuration: a config value, the Zenoh config file, the fault directory not writable, |
-|   | no shared memory (/dev/shm) for the channels to the service process, the bus lock |
-|   | file cannot be made, opened or locked (no /run/lock, /var/lock or ``$HPFC_LOCK_DIR``) |
-| 5 | bus or bring-up: no such CAN interface, nobody on the bus, a drive refused (in fault) |
-| 6 | Zenoh: the session cannot open (port taken, endpoint refused) |
-| 7 | internal error after the drives were enabled: they were disabled before the exit |
-| 9 | the bus has a master already: another daemon holds the bus lock (its pid named), or |
-|   | another master's frames were heard; no frame was sent |
+Exit codes (hpfc_hil.errors.EXIT_TABLE): 0, 2, 3, 5, 6, 7, 9. What each means, there
+(``hpfc --help`` and docs/cli.md print it).
 
 * ``fault_reset`` after a bus fault: the loop thread brings the bus up again between two
   cycles (:mod:`hpfc_hil.service.recovery`), so that a power-cycled drive or a restarted emulator

@@ -18,8 +18,8 @@ What it does, in order:
 
 SIGTERM / SIGINT: close the session, exit 0.
 
-Exit codes: 0 stopped; 3 the spec or the segments are not what was expected; 6 Zenoh
-session refused; 8 the loop's process ended.
+Exit codes (hpfc_hil.errors.EXIT_TABLE): 0, 3, 6, 8. What each means, there: 3 the
+spec or the segments are not what was expected, 8 the loop's process ended.
 """
 
 from __future__ import annotations
