@@ -326,14 +326,11 @@ def parse(argv: list[str]) -> argparse.Namespace:
 
 
 def test_the_exit_codes_are_those_of_hpfc():
-    from hpfc_hil import cli  # noqa: PLC0415
+    from hpfc_hil.errors import ExitCode, exit_codes_of  # noqa: PLC0415
 
-    assert (bus_cli.EXIT_OK, bus_cli.EXIT_USAGE, bus_cli.EXIT_CONFIG, bus_cli.EXIT_BUS) == (
-        cli.EXIT_OK,
-        cli.EXIT_USAGE,
-        cli.EXIT_CONFIG,
-        cli.EXIT_BUS,
-    )
+    codes = (bus_cli.EXIT_OK, bus_cli.EXIT_USAGE, bus_cli.EXIT_CONFIG, bus_cli.EXIT_BUS)
+    assert codes == (ExitCode.OK, ExitCode.USAGE, ExitCode.CONFIG, ExitCode.BUS)
+    assert set(codes) <= set(exit_codes_of("bus scan"))
 
 
 def test_hpfc_bus_scan_prints_the_nodes_of_the_emulated_arm(plant, capsys):

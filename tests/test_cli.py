@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from hpfc_base.schema import endpoint_problem, field_bounds
-from hpfc_hil.cli import TIMEOUT_MAX, build_parser, main
+from hpfc_hil.cli import build_parser, main
+from hpfc_hil.cli.args import TIMEOUT_MAX
 from hpfc_hil.config import default_config_dir
 from hpfc_hil.config.controller import PfcConfig
 from hpfc_hil.errors import (

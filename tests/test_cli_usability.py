@@ -15,8 +15,9 @@ import sys
 import pytest
 from bus_helpers import buses, supervised_lockstep
 
-from hpfc_hil import cli
+from hpfc_hil import errors
 from hpfc_hil.cli import build_parser, main
+from hpfc_hil.cli import demo as cli_demo
 from hpfc_hil.loop.supervisor import Mode, Request, Supervisor
 from hpfc_hil.paper import q0_reference
 from hpfc_hil.service.telemetry import SAMPLE, TelemetryQueue, decode
@@ -114,7 +115,7 @@ def test_demo_bus_takes_the_bus_config_of_config_dir(tmp_path, capsys):
     (conf / "bus.yaml").write_text(text.replace("  - node_id: 3\n", "  - node_id: 5\n"))
     log = tmp_path / "run.log"
     argv = ["demo", "--bus", "--json", "--no-progress", "--force-seconds", "0.5", "--record", str(log)]
-    assert main([*argv, "--config-dir", str(conf)]) == cli.EXIT_OK
+    assert main([*argv, "--config-dir", str(conf)]) == errors.EXIT_OK
     figures = json.loads(capsys.readouterr().out)
     assert figures["frames_received"] > 0 and figures["cycles_with_missing_tpdo"] == 0
     assert isinstance(figures["frames_sent"], int)
@@ -123,13 +124,13 @@ def test_demo_bus_takes_the_bus_config_of_config_dir(tmp_path, capsys):
 
 
 def test_counts_print_as_whole_numbers():
-    assert cli._figure("frames_received", 32320.0).strip() == "32320"
-    assert cli._figure("cycles_with_missing_tpdo", 0.0).strip() == "0"
-    assert cli._figure("time_to_contact_ms", 15820.0).strip() == "15820.0000"
+    assert cli_demo.figure_text("frames_received", 32320.0).strip() == "32320"
+    assert cli_demo.figure_text("cycles_with_missing_tpdo", 0.0).strip() == "0"
+    assert cli_demo.figure_text("time_to_contact_ms", 15820.0).strip() == "15820.0000"
 
 
 def test_only_lists_the_run_labels(capsys):
-    assert main(["reproduce", "iv_b", "--only", "foo"]) == cli.EXIT_USAGE
+    assert main(["reproduce", "iv_b", "--only", "foo"]) == errors.EXIT_USAGE
     err = capsys.readouterr().err
     assert "--only foo" in err and "accepted: adaptive-2N, adaptive-5N, drac-2N, drac-5N, hpfc-2N" in err
 

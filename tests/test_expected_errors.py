@@ -13,71 +13,75 @@ import pytest
 from eds_edit import eds_with, eds_without
 
 from hpfc_base.paths import default_config_dir
-from hpfc_hil import cli
+from hpfc_hil import errors
 
 #: (argv, exit code, a phrase the message must hold)
 CASES = {
     "daemon, no such CAN interface": (
         ["daemon", "--interface", "socketcan", "--channel", "nosuch0", "--seconds", "1"],
-        cli.EXIT_BUS,
+        errors.EXIT_BUS,
         "cannot open the bus (socketcan nosuch0)",
     ),
     "daemon, nobody on the bus": (
         ["daemon", "--channel", "hpfc-nobody", "--seconds", "1"],
-        cli.EXIT_BUS,
+        errors.EXIT_BUS,
         "node 1: object 0x1000:00: no SDO response",
     ),
     "sim, no such CAN interface": (
         ["sim", "--interface", "socketcan", "--channel", "nosuch0"],
-        cli.EXIT_BUS,
+        errors.EXIT_BUS,
         "cannot open the bus (socketcan nosuch0)",
     ),
     "bus scan, no such CAN interface": (
         ["bus", "scan", "--interface", "socketcan", "--channel", "nosuch0"],
-        cli.EXIT_BUS,
+        errors.EXIT_BUS,
         "cannot open the bus (socketcan nosuch0)",
     ),
     "bus scan, an empty bus": (
         ["bus", "scan", "--timeout", "0.3"],
-        cli.EXIT_BUS,
+        errors.EXIT_BUS,
         "no node answered within 0.3 s",
     ),
     "bus info, no such CAN interface": (
         ["bus", "info", "1", "--interface", "socketcan", "--channel", "nosuch0"],
-        cli.EXIT_BUS,
+        errors.EXIT_BUS,
         "cannot open the bus (socketcan nosuch0)",
     ),
     "bus dbc, an output that cannot be written": (
         ["bus", "dbc", "-o", "/proc/no/such.dbc"],
-        cli.EXIT_CONFIG,
+        errors.EXIT_CONFIG,
         "cannot write /proc/no/such.dbc",
     ),
     "config schema, an output that cannot be written": (
         ["config", "schema", "--out", "/proc/no/such"],
-        cli.EXIT_CONFIG,
+        errors.EXIT_CONFIG,
         "/proc/no/such",
     ),
-    "demo, an out-of-range flag": (["demo", "--fx", "100"], cli.EXIT_USAGE, "accepted: a number in (0, 50]"),
-    "demo, an unknown flag": (["demo", "--bogus"], cli.EXIT_USAGE, "unrecognized arguments: --bogus"),
-    "reproduce, no such scenario": (["reproduce", "nosuch"], cli.EXIT_CONFIG, "nosuch"),
+    "demo, an out-of-range flag": (
+        ["demo", "--fx", "100"],
+        errors.EXIT_USAGE,
+        "accepted: a number in (0, 50]",
+    ),
+    "demo, an unknown flag": (["demo", "--bogus"], errors.EXIT_USAGE, "unrecognized arguments: --bogus"),
+    "reproduce, no such scenario": (["reproduce", "nosuch"], errors.EXIT_CONFIG, "nosuch"),
     "a config dir that is not there": (
         ["demo", "--config-dir", "/nonexistent/config"],
-        cli.EXIT_CONFIG,
+        errors.EXIT_CONFIG,
         "/nonexistent/config",
     ),
     "status, no daemon": (  # on the default channel: the socket in the test's runtime directory
         ["status", "--timeout", "0.5"],
-        cli.EXIT_NO_DAEMON,
+        errors.EXIT_NO_DAEMON,
         "no daemon",
     ),
     "dashboard live, an .rrd that cannot be written": (
         ["dashboard", "--save", "/etc/hostname/x.rrd"],
-        cli.EXIT_CONFIG,
+        errors.EXIT_CONFIG,
         "--save /etc/hostname/x.rrd: cannot write it (/etc/hostname is not a directory)",
     ),
     "dashboard, a port out of range": (
         ["dashboard", "--serve-web", "--web-port", "0"],
-        cli.EXIT_USAGE,
+        errors.EXIT_USAGE,
         "--web-port = 0; accepted: 1-65535",
     ),
 }
@@ -116,7 +120,7 @@ def test_a_drive_without_cst_is_refused_by_the_daemon_naming_node_and_object(pro
     )  # cyclic synchronous position only
     rc, err = _run(procs, tmp_path, ["daemon", "--sim", "--config-dir", str(conf), "--seconds", "5"])
     assert "Traceback" not in err, err
-    assert rc == cli.EXIT_BUS, err
+    assert rc == errors.EXIT_BUS, err
     assert "node 1: supported drive modes 0x6502: 0x00000080 has no bit 9" in err
     assert (
         "drive states at shutdown: 1: switch on disabled, 2: switch on disabled, 3: switch on disabled" in err
@@ -135,7 +139,7 @@ def test_an_eds_the_emulator_cannot_serve_is_a_config_error(verb, procs, tmp_pat
     eds.write_text(eds_without(eds.read_text(), 0x6077))
     rc, err = _run(procs, tmp_path, [*verb, "--config-dir", str(conf)])
     assert "Traceback" not in err and "not properly shut down" not in err, err
-    assert rc == cli.EXIT_CONFIG, err
+    assert rc == errors.EXIT_CONFIG, err
     assert "hds_servo_144.eds" in err and "lacks 0x6077:00" in err
 
 
@@ -151,7 +155,7 @@ def test_an_mcap_that_cannot_be_written_is_a_config_error(procs, tmp_path):
     raw.write_bytes(encode(sample) * 3)
     rc, err = _run(procs, tmp_path, ["dashboard", "--from", str(raw), "--mcap", "/proc/no/x.mcap"])
     assert "Traceback" not in err, err
-    assert rc == cli.EXIT_CONFIG, err
+    assert rc == errors.EXIT_CONFIG, err
     # root passes the check before the write (it may write /proc's entries), so the write
     # itself fails; a user is stopped by the check: either is one line and exit 3
     assert (
@@ -162,7 +166,7 @@ def test_an_mcap_that_cannot_be_written_is_a_config_error(procs, tmp_path):
     rc, err = _run(
         procs, tmp_path, ["dashboard", "--from", str(raw), "--mcap", str(tmp_path / "new" / "x.mcap")]
     )
-    assert rc == cli.EXIT_OK and (tmp_path / "new" / "x.mcap").stat().st_size > 0, err
+    assert rc == errors.EXIT_OK and (tmp_path / "new" / "x.mcap").stat().st_size > 0, err
 
 
 def test_demo_bus_on_a_config_dir_without_bus_yaml_is_a_config_error(procs, tmp_path):
@@ -172,7 +176,7 @@ def test_demo_bus_on_a_config_dir_without_bus_yaml_is_a_config_error(procs, tmp_
     (conf / "bus.yaml").unlink()
     rc, err = _run(procs, tmp_path, ["demo", "--bus", "--force-seconds", "0.5", "--config-dir", str(conf)])
     assert "Traceback" not in err, err
-    assert rc == cli.EXIT_CONFIG, err
+    assert rc == errors.EXIT_CONFIG, err
     assert "bus.yaml" in err and "config error" in err
 
 
@@ -180,5 +184,5 @@ def test_a_bad_progress_setting_is_a_warning(procs, tmp_path):
     env = {**_env(tmp_path), "HPFC_PROGRESS": "loud"}
     p = procs.hpfc("demo", "--force-seconds", "0.5", env=env, cwd=tmp_path)
     rc = p.wait(120)
-    assert rc == cli.EXIT_OK and "Traceback" not in p.stderr_text
+    assert rc == errors.EXIT_OK and "Traceback" not in p.stderr_text
     assert "HPFC_PROGRESS = 'loud'; accepted: auto, bar, lines, off" in p.stderr_text

@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from hpfc_hil.cli import build_parser, service_config
+from hpfc_hil.cli import build_parser
+from hpfc_hil.cli.daemon import service_config
 from hpfc_hil.config import ConfigError, default_config_dir
 from hpfc_hil.config.service import ServiceConfig, load_service
 
