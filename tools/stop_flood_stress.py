@@ -1039,8 +1039,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.stop_after > args.requests:
         ap.error(f"--stop-after {args.stop_after} is beyond --requests {args.requests}")
     args.source = args.source.resolve()
-    if not (args.source / "hpfc_hil" / "cli.py").is_file():
-        ap.error(f"--source {args.source}: no hpfc_hil/cli/__init__.py there")
+    cli = args.source / "hpfc_hil"
+    if not ((cli / "cli" / "__init__.py").is_file() or (cli / "cli.py").is_file()):  # an older tree: cli.py
+        ap.error(f"--source {args.source}: no hpfc_hil/cli/__init__.py (or hpfc_hil/cli.py) there")
     if args.out is not None and args.out.exists() and not args.out.is_dir():
         ap.error(f"--out {args.out}: not a directory")
     return args
