@@ -46,8 +46,9 @@ EXIT_TABLE: tuple[ExitSpec, ...] = (
     ExitSpec(
         ExitCode.REFUSED,
         "refused: the daemon answered and refused the command (the message says why and what is "
-        "accepted); dashboard: the viewer could not be started; bus info: the node refused some objects",
-        "clients, dashboard, bus info",
+        "accepted); dashboard: the viewer could not be started; bus info: the node refused some objects; "
+        "identify: refused before anything moved",
+        "clients, dashboard, bus info, identify",
     ),
     ExitSpec(
         ExitCode.USAGE,
@@ -76,7 +77,7 @@ EXIT_TABLE: tuple[ExitSpec, ...] = (
         "bus: no such CAN interface, nobody on the bus, a device refused at bring-up (identity, device "
         "type, CST in 0x6502, rated torque, encoder, gear, a fault) - drives left disabled; bus scan, "
         "bus info: the bus cannot be opened, or no node answered",
-        "daemon, sim, bus scan, bus info",
+        "daemon, sim, bus scan, bus info, identify",
     ),
     ExitSpec(
         ExitCode.ZENOH,
@@ -98,7 +99,7 @@ EXIT_TABLE: tuple[ExitSpec, ...] = (
         ExitCode.BUS_TAKEN,
         "the bus has a master already: another daemon holds its lock (named by pid), or another "
         "master's SYNC, RPDO, NMT or SDO frames were heard - no frame was sent",
-        "daemon",
+        "daemon, identify",
     ),
     ExitSpec(
         ExitCode.CLUSTER,

@@ -419,3 +419,10 @@ def test_refusal_is_empty_for_an_idle_supervisor_with_its_limits(robot, ctrl_cfg
         supervisor = Supervisor(robot, q0_reference(robot, ctrl_cfg.ik.elbow))
 
     assert refusal(_Loop()) == ""  # type: ignore[arg-type]
+
+
+def test_identifys_exit_codes_are_the_tables_rows_that_name_it():
+    from hpfc_hil.cli.identify import EXIT_TEXT  # noqa: PLC0415
+    from hpfc_hil.errors import exit_codes_of  # noqa: PLC0415
+
+    assert tuple(c for c, _ in EXIT_TEXT) == exit_codes_of("identify")

@@ -148,12 +148,17 @@ def daemon_answers(endpoint: str, timeout: float = 2.0, user_password=None) -> b
         session.close()
 
 
-def run(args: argparse.Namespace, robot, cfg) -> int:
-    import zenoh  # noqa: PLC0415 - only the client commands need it
-
-    from hpfc_hil.service.zenoh_io import NoDaemonError, command, error_text  # noqa: PLC0415
-
-    name, payload = {
+def request_of(args: argparse.Namespace) -> tuple[str, dict | None]:
+    """The daemon command a client verb sends and its payload; HpfcError for ``force on``
+    without ``--fx``."""
+    if args.command == "ref":
+        v = args.values
+        return ("ref_joint", {"q": v}) if args.joint else ("ref", {"x": v[0], "y": v[1], "phi": v[2]})
+    if args.command == "force":
+        if args.state == "on" and args.fx is None:
+            raise HpfcError(EXIT_USAGE, "hpfc force on: --fx is required (F_x^ref in N)")
+        return ("force_on", {"fx": args.fx}) if args.state == "on" else ("force_off", None)
+    return {
         "status": ("status", None),
         "position": ("position", None),
         "stop": ("stop", None),
@@ -161,17 +166,16 @@ def run(args: argparse.Namespace, robot, cfg) -> int:
         "fault-reset": ("fault_reset", None),
         "tref": ("tref", {"t_ref": getattr(args, "values", None)}),
         "watch": ("status", None),
-    }.get(args.command, (None, None))
-    if args.command == "ref":
-        v = args.values
-        name, payload = (
-            ("ref_joint", {"q": v}) if args.joint else ("ref", {"x": v[0], "y": v[1], "phi": v[2]})
-        )
-    elif args.command == "force":
-        if args.state == "on" and args.fx is None:
-            print("hpfc force on: --fx is required (F_x^ref in N)", file=sys.stderr)
-            return EXIT_USAGE
-        name, payload = ("force_on", {"fx": args.fx}) if args.state == "on" else ("force_off", None)
+    }[args.command]
+
+
+def run(args: argparse.Namespace, robot, cfg) -> int:
+    """A client verb: its command sent, the reply printed (``watch``: again every 0.5 s)."""
+    import zenoh  # noqa: PLC0415 - only the client commands need it
+
+    from hpfc_hil.service.zenoh_io import NoDaemonError, command, error_text  # noqa: PLC0415
+
+    name, payload = request_of(args)
     session = open_session(args.command, args.connect, args.user_password)
     user = args.user_password[0] if args.user_password else None
     latest: list[bytes] = []
@@ -198,20 +202,7 @@ def run(args: argparse.Namespace, robot, cfg) -> int:
                     file=sys.stderr,
                 )
                 return EXIT_NO_DAEMON
-            if args.json:
-                print(json.dumps(reply))
-            elif not reply.get("ok"):
-                pass
-            elif args.command in ("status", "watch"):
-                print(
-                    f"mode {reply['mode']}"
-                    + (f" (fault: {reply['fault']})" if reply["fault"] else "")
-                    + f"  cycles {reply['cycles']}  on time (last 100) {reply['deadline_met_last_100']}%"
-                    + f"  overruns {reply['overruns']}",
-                    flush=True,
-                )
-            else:
-                print("ok")
+            _print_reply(args, reply)
             if args.command == "watch" and latest and not args.json:
                 print("  " + telemetry_line(latest[-1], robot.torque_limits), flush=True)
             if not reply.get("ok"):
@@ -240,3 +231,22 @@ def telemetry_line(data: bytes, lim: tuple[float, ...]) -> str:
         f" ref ({s.X_ref[0]:.4f}, {s.X_ref[1]:+.4f}, {s.X_ref[2]:+.4f})  tau {taus} N m"
         f"  latency {s.latency * 1e6:5.0f} us  compute {s.compute * 1e6:4.0f} us"
     )
+
+
+def _print_reply(args: argparse.Namespace, reply: dict) -> None:
+    """The reply on stdout: JSON with ``--json``, else a status line or "ok" (nothing for
+    a refusal: that goes to stderr)."""
+    if args.json:
+        print(json.dumps(reply))
+    elif not reply.get("ok"):
+        pass
+    elif args.command in ("status", "watch"):
+        print(
+            f"mode {reply['mode']}"
+            + (f" (fault: {reply['fault']})" if reply["fault"] else "")
+            + f"  cycles {reply['cycles']}  on time (last 100) {reply['deadline_met_last_100']}%"
+            + f"  overruns {reply['overruns']}",
+            flush=True,
+        )
+    else:
+        print("ok")

@@ -59,6 +59,11 @@ def add_parser(sub) -> None:
         "without credentials), or e.g. tcp/127.0.0.1:7447 with service.yaml's auth_dir; off loopback tls/ or "
         "quic/ with the lab profile's mTLS",
     )
+    _add_runtime_flags(dm)
+
+
+def _add_runtime_flags(dm: argparse.ArgumentParser) -> None:
+    """The daemon's real-time, supervisor and emulator flags (each overrides service.yaml)."""
     dm.add_argument("--fifo-priority", type=int, default=None, help="SCHED_FIFO priority 1-99 (0: off)")
     dm.add_argument("--cpus", type=int, nargs="*", default=None, help="CPU affinity")
     dm.add_argument("--mlockall", action="store_true", default=None, help="lock the process's memory")

@@ -6,7 +6,6 @@ import argparse
 import logging
 import os
 import signal
-import sys
 import threading
 from pathlib import Path
 
@@ -16,13 +15,7 @@ from hpfc_hil.cli.args import (
     positive,
 )
 from hpfc_hil.cli.client import daemon_answers, zenoh_file
-from hpfc_hil.errors import (
-    EXIT_CONFIG,
-    EXIT_NO_DAEMON,
-    EXIT_OK,
-    EXIT_REFUSED,
-    EXIT_USAGE,
-)
+from hpfc_hil.errors import EXIT_CONFIG, EXIT_NO_DAEMON, EXIT_OK, EXIT_REFUSED, EXIT_USAGE, HpfcError
 
 log = logging.getLogger("hpfc")
 
@@ -115,61 +108,70 @@ def output_error(e: OSError, *paths: Path | None) -> str:
 
 
 def run(args: argparse.Namespace, robot, cfg) -> int:
+    """``hpfc dashboard``: its flags checked, then a recorded run converted (``--from``) or
+    the daemon's telemetry streamed live."""
+    _check_flags(args)
     mount = None if args.no_mount else args.mount_x
+    if args.source is not None:
+        return _convert(args, robot, mount)
+    return _live(args, robot, mount)
+
+
+def _check_flags(args: argparse.Namespace) -> None:
+    """HpfcError for a port out of range or an output that cannot be written, before
+    anything is opened."""
     for flag, port in (("--web-port", args.web_port), ("--grpc-port", args.grpc_port)):
         if not 1 <= port <= 65535:
-            print(f"hpfc dashboard: {flag} = {port}; accepted: 1-65535", file=sys.stderr)
-            return EXIT_USAGE
+            raise HpfcError(EXIT_USAGE, f"hpfc dashboard: {flag} = {port}; accepted: 1-65535")
     for flag, path in (("--save", args.save), ("--mcap", args.mcap), ("--record-raw", args.record_raw)):
         problem = unwritable(path)
         if problem:
-            print(f"hpfc dashboard: {flag} {path}: cannot write it ({problem})", file=sys.stderr)
-            return EXIT_CONFIG
-    if args.source is not None:
-        if (args.save is None and args.mcap is None) or args.spawn or args.viewer or args.serve_web:
-            msg = "hpfc dashboard --from FILE: give --save OUT.rrd and/or --mcap OUT.mcap (and no live sink)"
-            print(msg, file=sys.stderr)
-            return EXIT_USAGE
-        if not args.source.is_file():
-            print(f"hpfc dashboard: --from {args.source}: no such file", file=sys.stderr)
-            return EXIT_USAGE
-        from hpfc_hil.dashboard.offline import convert  # noqa: PLC0415 - Rerun loads only here
+            raise HpfcError(EXIT_CONFIG, f"hpfc dashboard: {flag} {path}: cannot write it ({problem})")
 
-        try:
-            out = convert(
-                args.source, robot, rrd=args.save, mcap=args.mcap, window=args.window, mount_x=mount
-            )
-        except ValueError as e:
-            print(f"hpfc dashboard: {e}", file=sys.stderr)
-            return EXIT_USAGE
-        except OSError as e:
-            problem = output_error(e, args.save, args.mcap)
-            if not problem:
-                raise
-            print(f"hpfc dashboard: {problem}", file=sys.stderr)
-            return EXIT_CONFIG
-        written = " and ".join(str(p) for p in (args.save, args.mcap) if p is not None)
-        print(f"{out.rows} cycles of {args.source} written to {written}")
-        return EXIT_OK
-    if not (args.spawn or args.viewer or args.serve_web or args.save or args.mcap):
-        msg = (
-            "hpfc dashboard: choose --spawn, --viewer URL, --serve-web, --save FILE.rrd "
-            "and/or --mcap FILE.mcap"
+
+def _convert(args: argparse.Namespace, robot, mount: float | None) -> int:
+    """``--from FILE``: a reproduction CSV or a raw telemetry .bin to .rrd and/or .mcap."""
+    if (args.save is None and args.mcap is None) or args.spawn or args.viewer or args.serve_web:
+        raise HpfcError(
+            EXIT_USAGE,
+            "hpfc dashboard --from FILE: give --save OUT.rrd and/or --mcap OUT.mcap (and no live sink)",
         )
-        print(msg, file=sys.stderr)
-        return EXIT_USAGE
+    if not args.source.is_file():
+        raise HpfcError(EXIT_USAGE, f"hpfc dashboard: --from {args.source}: no such file")
+    from hpfc_hil.dashboard.offline import convert  # noqa: PLC0415 - Rerun loads only here
+
+    try:
+        out = convert(args.source, robot, rrd=args.save, mcap=args.mcap, window=args.window, mount_x=mount)
+    except ValueError as e:
+        raise HpfcError(EXIT_USAGE, f"hpfc dashboard: {e}") from None
+    except OSError as e:
+        problem = output_error(e, args.save, args.mcap)
+        if not problem:
+            raise
+        raise HpfcError(EXIT_CONFIG, f"hpfc dashboard: {problem}") from None
+    written = " and ".join(str(p) for p in (args.save, args.mcap) if p is not None)
+    print(f"{out.rows} cycles of {args.source} written to {written}")
+    return EXIT_OK
+
+
+def _live(args: argparse.Namespace, robot, mount: float | None) -> int:
+    """The daemon's telemetry to the sinks chosen, until Ctrl-C, SIGTERM or ``--seconds``."""
+    if not (args.spawn or args.viewer or args.serve_web or args.save or args.mcap):
+        raise HpfcError(
+            EXIT_USAGE,
+            "hpfc dashboard: choose --spawn, --viewer URL, --serve-web, --save FILE.rrd "
+            "and/or --mcap FILE.mcap",
+        )
     if args.spawn and args.serve_web:
-        print("hpfc dashboard: --spawn and --serve-web each start a viewer; choose one", file=sys.stderr)
-        return EXIT_USAGE
+        raise HpfcError(EXIT_USAGE, "hpfc dashboard: --spawn and --serve-web each start a viewer; choose one")
     zenoh_file()  # run_live opens its own session on it
     if not args.wait and not daemon_answers(args.connect, user_password=args.user_password):
-        print(
+        raise HpfcError(
+            EXIT_NO_DAEMON,
             f"hpfc dashboard: no daemon answered on {args.connect}: no daemon there (start `hpfc daemon`, "
             "or pass --wait to wait for it), or this client is not authorised (--credentials: "
             "Zenoh drops a query its access control denies without a reply)",
-            file=sys.stderr,
         )
-        return EXIT_NO_DAEMON
     from hpfc_hil.dashboard.live import LiveOptions, run_live  # noqa: PLC0415 - Rerun loads only here
     from hpfc_hil.dashboard.sinks import ViewerError  # noqa: PLC0415
 
@@ -194,15 +196,12 @@ def run(args: argparse.Namespace, robot, cfg) -> int:
     except OSError as e:
         problem = output_error(e, args.save, args.mcap, args.record_raw)
         if problem:
-            print(f"hpfc dashboard: {problem}", file=sys.stderr)
-            return EXIT_CONFIG
+            raise HpfcError(EXIT_CONFIG, f"hpfc dashboard: {problem}") from None
         if not isinstance(e, FileNotFoundError):
             raise
-        print(f"hpfc dashboard: the Rerun viewer could not be started: {e}", file=sys.stderr)
-        return EXIT_REFUSED
+        raise HpfcError(EXIT_REFUSED, f"hpfc dashboard: the Rerun viewer could not be started: {e}") from None
     except ViewerError as e:
-        print(f"hpfc dashboard: the Rerun viewer could not be started: {e}", file=sys.stderr)
-        return EXIT_REFUSED
+        raise HpfcError(EXIT_REFUSED, f"hpfc dashboard: the Rerun viewer could not be started: {e}") from None
     sinks = [name for name, on in (("Rerun", opts.rerun), (str(args.mcap), args.mcap is not None)) if on]
     print(
         f"{counters.received} samples received, {counters.sent} sent to {' and '.join(sinks)}, "

@@ -68,6 +68,8 @@ PROG = "hpfc identify"
 #: the emulator's profile unless --sim-profile says otherwise: rigid joints
 SIM_PROFILE = "soft"
 
+#: what each of identify's exit codes means for it (the codes: hpfc_hil.errors.EXIT_TABLE's rows
+#: naming identify, tests/test_identify.py)
 EXIT_TEXT = (
     (EXIT_OK, "identified"),
     (EXIT_REFUSED, "refused before anything moved: not idle, in fault, stop latched, torque limits unset"),
@@ -106,14 +108,8 @@ def _ranged(name: str, lo: float, hi: float, unit: str, lo_open: bool = True) ->
     return parse
 
 
-def add_identify_parser(sub) -> argparse.ArgumentParser:
-    """Add ``identify`` to ``sub`` (an ``add_subparsers()`` object); return its parser."""
-    help_ = "identify each joint's inertia about q0_ref and its viscous and Coulomb friction"
-    p = sub.add_parser(
-        "identify",
-        help=help_,
-        description=help_ + " (docs/identify.md); exit codes: " + "; ".join(f"{c} {t}" for c, t in EXIT_TEXT),
-    )
+def _add_sim_flags(p: argparse.ArgumentParser) -> None:
+    """``--sim`` and what it takes: the emulated arm's profile, inertia and friction."""
     p.add_argument("--sim", action="store_true", help="the emulated arm in this process, in lockstep")
     p.add_argument(
         "--sim-profile", default=None, help=f"--sim: the emulator's physics (default {SIM_PROFILE})"
@@ -133,6 +129,17 @@ def add_identify_parser(sub) -> argparse.ArgumentParser:
             metavar=("J1", "J2", "J3"),
             help=f"--sim: the emulated arm's {name[2:]} friction per joint [{unit}]",
         )
+
+
+def add_identify_parser(sub) -> argparse.ArgumentParser:
+    """Add ``identify`` to ``sub`` (an ``add_subparsers()`` object); return its parser."""
+    help_ = "identify each joint's inertia about q0_ref and its viscous and Coulomb friction"
+    p = sub.add_parser(
+        "identify",
+        help=help_,
+        description=help_ + " (docs/identify.md); exit codes: " + "; ".join(f"{c} {t}" for c, t in EXIT_TEXT),
+    )
+    _add_sim_flags(p)
     p.add_argument("--interface", default=None, help="python-can interface (default: bus.yaml)")
     p.add_argument("--channel", default=None, help="bus channel, e.g. can0 (default: bus.yaml)")
     p.add_argument(
@@ -235,16 +242,13 @@ def sim_session(cfgs: _Configs, options, faults=None, start=None) -> Iterator[Co
         plant.close()
 
 
-@contextlib.contextmanager
-def bus_session(cfgs: _Configs, interface: str | None, channel: str | None) -> Iterator[ControlLoop]:
-    """The bus of bus.yaml, owned as the daemon owns it (module text), and a started loop
-    on real deadlines. :class:`_SessionError` for what fails before the loop runs."""
+def _claim_bus(held: contextlib.ExitStack, bus_cfg, interface: str | None, channel: str | None):
+    """The bus opened as the daemon opens it: its lock taken (released by ``held``), then
+    a listen for another master, before any frame is sent (not on the in-process virtual
+    bus); :class:`_SessionError` for each way that fails."""
     import can  # noqa: PLC0415
 
-    from drivers.bring_up import BringUpError, Master  # noqa: PLC0415
     from drivers.bus_open import UnsafeNetworkError, open_bus  # noqa: PLC0415
-    from drivers.shutdown import POWER_OFF_STATES, disable_drives  # noqa: PLC0415
-    from hpfc_hil.loop.control_loop import RealTimeClock, apply_realtime  # noqa: PLC0415
     from hpfc_hil.service.bus_hints import open_failure  # noqa: PLC0415
     from hpfc_hil.service.ownership import (  # noqa: PLC0415
         LISTEN_WINDOW,
@@ -255,42 +259,67 @@ def bus_session(cfgs: _Configs, interface: str | None, channel: str | None) -> I
         take_bus_lock,
     )
 
+    iface, chan = interface or bus_cfg.interface, channel or bus_cfg.channel
+    if iface != "virtual":
+        shared = bus_id(iface, chan)
+        try:
+            lock = take_bus_lock(shared, about={"verb": "identify"})
+        except BusTakenError as e:
+            raise _SessionError(EXIT_BUS_TAKEN, f"{PROG}: bus: {e}; nothing was sent") from None
+        except BusLockError as e:
+            raise _SessionError(EXIT_CONFIG, f"{PROG}: bus: {e}; nothing was sent") from None
+        held.callback(lock.release)
+    try:
+        bus = open_bus(bus_cfg, "master", interface, channel)  # type: ignore[arg-type]
+    except (OSError, can.CanError, UnsafeNetworkError, ValueError) as e:
+        raise _SessionError(EXIT_BUS, f"{PROG}: bus: {open_failure(iface, chan, e)}") from None
+    held.callback(bus.shutdown)
+    if iface != "virtual":
+        try:
+            heard = listen_for_master(bus, bus_cfg)  # type: ignore[arg-type]
+        except (OSError, can.CanError) as e:
+            raise _SessionError(EXIT_BUS, f"{PROG}: bus: cannot listen before bring-up: {e}") from None
+        if heard:
+            raise _SessionError(
+                EXIT_BUS_TAKEN,
+                f"{PROG}: bus: another master: heard {heard} within {LISTEN_WINDOW:g} s; "
+                "stop it first (a daemon?); no frame was sent",
+            )
+    return bus
+
+
+def _bring_up(bus, bus_cfg):
+    """The drives to operation enabled (drivers.bring_up); on failure they are disabled
+    again and :class:`_SessionError` says why."""
+    import can  # noqa: PLC0415
+
+    from drivers.bring_up import BringUpError, Master  # noqa: PLC0415
+    from drivers.shutdown import disable_drives  # noqa: PLC0415
+
+    master = Master(bus, bus_cfg, sdo_timeout=1.0)
+    try:
+        with master:
+            master.bring_up()
+    except (BringUpError, OSError, can.CanError) as e:
+        with contextlib.suppress(Exception), master:
+            disable_drives(master, bus_cfg, retries=1)
+        raise _SessionError(EXIT_BUS, f"{PROG}: bring-up failed: {e}") from None
+    return master
+
+
+@contextlib.contextmanager
+def bus_session(cfgs: _Configs, interface: str | None, channel: str | None) -> Iterator[ControlLoop]:
+    """The bus of bus.yaml, owned as the daemon owns it (module text), and a started loop
+    on real deadlines. :class:`_SessionError` for what fails before the loop runs."""
+    import can  # noqa: PLC0415
+
+    from drivers.shutdown import POWER_OFF_STATES, disable_drives  # noqa: PLC0415
+    from hpfc_hil.loop.control_loop import RealTimeClock, apply_realtime  # noqa: PLC0415
+
     bus_cfg = cfgs.bus
-    iface, chan = interface or bus_cfg.interface, channel or bus_cfg.channel  # type: ignore[attr-defined]
     with contextlib.ExitStack() as held:
-        if iface != "virtual":
-            shared = bus_id(iface, chan)
-            try:
-                lock = take_bus_lock(shared, about={"verb": "identify"})
-            except BusTakenError as e:
-                raise _SessionError(EXIT_BUS_TAKEN, f"{PROG}: bus: {e}; nothing was sent") from None
-            except BusLockError as e:
-                raise _SessionError(EXIT_CONFIG, f"{PROG}: bus: {e}; nothing was sent") from None
-            held.callback(lock.release)
-        try:
-            bus = open_bus(bus_cfg, "master", interface, channel)  # type: ignore[arg-type]
-        except (OSError, can.CanError, UnsafeNetworkError, ValueError) as e:
-            raise _SessionError(EXIT_BUS, f"{PROG}: bus: {open_failure(iface, chan, e)}") from None
-        held.callback(bus.shutdown)
-        if iface != "virtual":
-            try:
-                heard = listen_for_master(bus, bus_cfg)  # type: ignore[arg-type]
-            except (OSError, can.CanError) as e:
-                raise _SessionError(EXIT_BUS, f"{PROG}: bus: cannot listen before bring-up: {e}") from None
-            if heard:
-                raise _SessionError(
-                    EXIT_BUS_TAKEN,
-                    f"{PROG}: bus: another master: heard {heard} within {LISTEN_WINDOW:g} s; "
-                    "stop it first (a daemon?); no frame was sent",
-                )
-        master = Master(bus, bus_cfg, sdo_timeout=1.0)  # type: ignore[arg-type]
-        try:
-            with master:
-                master.bring_up()
-        except (BringUpError, OSError, can.CanError) as e:
-            with contextlib.suppress(Exception), master:
-                disable_drives(master, bus_cfg, retries=1)  # type: ignore[arg-type]
-            raise _SessionError(EXIT_BUS, f"{PROG}: bring-up failed: {e}") from None
+        bus = _claim_bus(held, bus_cfg, interface, channel)
+        master = _bring_up(bus, bus_cfg)
         from drivers.arm_io import ArmIO  # noqa: PLC0415
 
         off = [False]

@@ -14,13 +14,7 @@ from hpfc_hil.cli.args import (
     PROFILE_HELP,
     positive_int,
 )
-from hpfc_hil.config import ConfigError
-from hpfc_hil.errors import (
-    EXIT_CLUSTER,
-    EXIT_CONFIG,
-    EXIT_OK,
-    EXIT_USAGE,
-)
+from hpfc_hil.errors import EXIT_CLUSTER, EXIT_OK, EXIT_USAGE, HpfcError
 from sim_bus.plant_profiles import profile_argument
 
 log = logging.getLogger("hpfc")
@@ -61,53 +55,19 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace, robot, cfg) -> int:
+    """``hpfc reproduce``: the runs chosen, run (in processes of their own or on a cluster),
+    then the table, the figures and the metrics written to ``--out``."""
     from drivers.bus_config import load_bus  # noqa: PLC0415 - PyBullet loads only here
     from hpfc_hil.experiments.engine import EngineError, default_jobs  # noqa: PLC0415
-    from hpfc_hil.experiments.figures import write_figures  # noqa: PLC0415 - matplotlib loads only here
-    from hpfc_hil.experiments.reproduce import (  # noqa: PLC0415
-        format_markdown,
-        format_push_table,
-        format_table,
-        run_many,
-    )
-    from hpfc_hil.experiments.scenario import load_experiment  # noqa: PLC0415
+    from hpfc_hil.experiments.reproduce import run_many  # noqa: PLC0415
 
     if args.out.exists() and not args.out.is_dir():
-        print(f"hpfc reproduce: --out {args.out} is not a directory; accepted: a directory", file=sys.stderr)
-        return EXIT_USAGE
-    try:
-        bus = load_bus(args.config_dir / "bus.yaml" if args.config_dir else None)
-        experiments = [load_experiment(s) for s in args.scenarios]
-        if args.profile:
-            experiments = [
-                dataclasses.replace(e, plant=dataclasses.replace(e.plant, profile=args.profile))
-                for e in experiments
-            ]
-    except ConfigError as e:
-        print(f"hpfc: config error: {e}", file=sys.stderr)
-        return EXIT_CONFIG
-    names = [e.name for e in experiments]
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if twice:  # their runs would write the same files at the same time
-        print(
-            f"hpfc reproduce: scenario {', '.join(repr(n) for n in twice)} given more than once "
-            "(by name or by two files of that name); accepted: each scenario once",
-            file=sys.stderr,
+        raise HpfcError(
+            EXIT_USAGE, f"hpfc reproduce: --out {args.out} is not a directory; accepted: a directory"
         )
-        return EXIT_USAGE
-    labels = sorted({r.label for e in experiments for r in e.runs})
-    unknown = sorted(set(args.only or []) - set(labels))
-    if unknown:
-        print(
-            f"hpfc reproduce: --only {' '.join(unknown)}: no such run in {', '.join(names)}; "
-            f"accepted: {', '.join(labels)}",
-            file=sys.stderr,
-        )
-        return EXIT_USAGE
-    runs = [(e, r) for e in experiments for r in e.runs if not args.only or r.label in args.only]
-    if not runs:
-        print(f"hpfc reproduce: {', '.join(names)} hold no run", file=sys.stderr)
-        return EXIT_USAGE
+    bus = load_bus(args.config_dir / "bus.yaml" if args.config_dir else None)  # ConfigError: exit 3
+    experiments = _experiments(args)
+    runs = _chosen_runs(args, experiments)
     jobs = args.jobs or default_jobs()
     if not args.verbose:  # 17 bring-ups of the same emulated arm: their lines would bury the progress
         logging.getLogger("drivers.bring_up").setLevel(logging.WARNING)
@@ -126,8 +86,58 @@ def run(args: argparse.Namespace, robot, cfg) -> int:
             cluster=args.cluster,
         )
     except EngineError as e:
-        print(f"hpfc reproduce: {e}", file=sys.stderr)
-        return EXIT_CLUSTER
+        raise HpfcError(EXIT_CLUSTER, f"hpfc reproduce: {e}") from None
+    _write_outputs(args, experiments, results)
+    return EXIT_OK
+
+
+def _experiments(args: argparse.Namespace) -> list:
+    """The scenarios named (``--profile``: every one on that plant), each once."""
+    from hpfc_hil.experiments.scenario import load_experiment  # noqa: PLC0415
+
+    experiments = [load_experiment(s) for s in args.scenarios]  # ConfigError: exit 3
+    if args.profile:
+        experiments = [
+            dataclasses.replace(e, plant=dataclasses.replace(e.plant, profile=args.profile))
+            for e in experiments
+        ]
+    names = [e.name for e in experiments]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:  # their runs would write the same files at the same time
+        raise HpfcError(
+            EXIT_USAGE,
+            f"hpfc reproduce: scenario {', '.join(repr(n) for n in twice)} given more than once "
+            "(by name or by two files of that name); accepted: each scenario once",
+        )
+    return experiments
+
+
+def _chosen_runs(args: argparse.Namespace, experiments: list) -> list:
+    """(experiment, run) of every run ``--only`` keeps (all without it)."""
+    names = [e.name for e in experiments]
+    labels = sorted({r.label for e in experiments for r in e.runs})
+    unknown = sorted(set(args.only or []) - set(labels))
+    if unknown:
+        raise HpfcError(
+            EXIT_USAGE,
+            f"hpfc reproduce: --only {' '.join(unknown)}: no such run in {', '.join(names)}; "
+            f"accepted: {', '.join(labels)}",
+        )
+    runs = [(e, r) for e in experiments for r in e.runs if not args.only or r.label in args.only]
+    if not runs:
+        raise HpfcError(EXIT_USAGE, f"hpfc reproduce: {', '.join(names)} hold no run")
+    return runs
+
+
+def _write_outputs(args: argparse.Namespace, experiments: list, results: list) -> None:
+    """table.txt (printed too), results.md, the figures and metrics.json in ``--out``."""
+    from hpfc_hil.experiments.figures import write_figures  # noqa: PLC0415 - matplotlib loads only here
+    from hpfc_hil.experiments.reproduce import (  # noqa: PLC0415
+        format_markdown,
+        format_push_table,
+        format_table,
+    )
+
     table = format_table(results)
     for exp in experiments:
         pushed = [r for r in results if r.experiment == exp.name and r.run.pushes]
@@ -154,4 +164,3 @@ def run(args: argparse.Namespace, robot, cfg) -> int:
         f"to {args.out}/",
         file=sys.stderr,
     )
-    return EXIT_OK
