@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -259,5 +260,7 @@ def test_the_segments_of_a_sigkilled_daemon_are_removed_by_the_next_one(procs, t
     assert b.wait(START) == 0, b.log(tail=30)
     assert _daemon_files(a.pid) == []
     prefix = left[0].rsplit("-", 1)[0].removesuffix(".lock")
-    assert "removed 5 shared-memory segments of ended daemons" in b.stderr_text, b.log(tail=30)
+    # A's five, and those of any other daemon that ended without cleaning up on this machine
+    removed = re.search(r"removed (\d+) shared-memory segments of ended daemons", b.stderr_text)
+    assert removed and int(removed.group(1)) >= 5, b.log(tail=30)
     assert prefix in b.stderr_text, b.log(tail=30)
