@@ -30,7 +30,7 @@ object and the abort code or the timeout):
    writes, each step checked in the statusword. Enabling means no torque yet: torque is
    only commanded later by the loop, whose supervisor starts in *idle* (zero torque).
 
-Drives in fault at bring-up (issue 10). When the master process dies (``kill -9``, a
+Drives in fault at bring-up. When the master process dies (``kill -9``, a
 crash), the drives' watchdogs on the master fire: no more RPDOs (EMCY 0x8250, RPDO
 timeout) and no more master heartbeat (0x8130). A restarted master finds them in *fault*
 through no fault of theirs; refusing them would make ``Restart=on-failure`` loop. So for

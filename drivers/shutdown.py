@@ -1,4 +1,4 @@
-"""A checked shutdown of the drives (issue 10, "fail safe").
+"""A checked shutdown of the drives ("fail safe").
 
 :func:`disable_drives` takes each drive's power stage off and reads back that it is off,
 instead of writing controlword 0 once and hoping: under load an SDO may go unanswered,

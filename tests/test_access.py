@@ -1,4 +1,4 @@
-"""Who can reach the daemon (issue 14, first steps): the default channel is the daemon's
+"""Who can reach the daemon : the default channel is the daemon's
 Unix socket in a directory only its user can write; an impostor on that path stops the
 daemon before any drive is touched; listening off loopback without mTLS and access
 control is refused at start. (The unit's `systemd-analyze security`: tests/test_daemon.py.)

@@ -179,7 +179,7 @@ def test_statusword_decoding(sw, state):
     assert ds.decode_statusword(sw) == state
 
 
-# --- a restarted master meets drives in fault (issue 10) ---------------------------------
+# --- a restarted master meets drives in fault --------------------------------------------
 #: generous: on a loaded machine the emulator's thread may answer late, and canopen's retry
 #: of a timed-out request leaves a second, stale response for the next one to trip over
 SDO_TIMEOUT = 2.0

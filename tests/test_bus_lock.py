@@ -1,4 +1,4 @@
-"""One master per bus (hpfc_hil/service/ownership.py; issue 23, "Two masters on one bus").
+"""One master per bus (hpfc_hil/service/ownership.py): never two masters on one bus.
 
 * The bus lock itself: held by another process it is refused naming the holder's pid; the
   kernel drops it when the holder is SIGKILLed; another network namespace is another bus;

@@ -1,5 +1,5 @@
-"""Every endpoint but the Unix socket is authenticated, loopback included (issue 23, item 5;
-hpfc_hil/service/endpoints.py): loopback TCP or UDP without credentials is refused at
+"""Every endpoint but the Unix socket is authenticated, loopback included
+(hpfc_hil/service/endpoints.py): loopback TCP or UDP without credentials is refused at
 start; with the roles of `hpfc auth init` it is served to their users and to nobody else
 (this user without credentials or with a wrong password, another user, a peer the daemon
 connects to); the Zenoh config's connect endpoints and mode are checked like the listen

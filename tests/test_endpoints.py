@@ -167,7 +167,7 @@ def test_the_configs_listen_endpoints_count_too_per_mode_or_not():
 
 def test_connect_endpoints_off_the_local_socket_need_the_same(auth_dirs, tmp_path):
     """What the session connects to can query it: the connect endpoints pass the same
-    rule as the listen ones (issue 23: `connect: [tcp/127.0.0.1:7460, tcp/192.0.2.1:7447]`
+    rule as the listen ones (`connect: [tcp/127.0.0.1:7460, tcp/192.0.2.1:7447]`
     with `zenoh_listen: [local]`)."""
     unix = f"unixsock-stream/{tmp_path / 'zenoh.sock'}"
     connect = ["tcp/127.0.0.1:7460", "tcp/192.0.2.1:7447"]

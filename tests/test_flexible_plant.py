@@ -1,4 +1,4 @@
-"""The emulator's hardware physics (issue 12): flexible harmonic-drive joints against the
+"""The emulator's hardware physics: flexible harmonic-drive joints against the
 two-mass model, the steel mount that cannot be passed, the load cell's resolution, the
 named profiles, and the adaptive force loop through the CAN stack on a stiff contact."""
 

@@ -1,4 +1,4 @@
-"""Independent oracles (issue 11): expected values that do not come from the code under test.
+"""Independent oracles: expected values that do not come from the code under test.
 
 Every expected value here is a literal taken from a standard (CiA 301 predefined
 connection set and EMCY codes, CiA 402 statusword/controlword tables and object

@@ -1,8 +1,8 @@
 """A wheel install (not editable) carries the embedded default config: pyproject's
 data-files cover every file of config/, and hpfc_base.paths finds the installed copy when
 no checkout lies beside the code. (Building the wheel needs the package index for its
-build backend, which the suite's network namespace does not have; the closing note of
-issue 15 gives the manual build and a run from the installed wheel.)"""
+build backend, which the suite's network namespace does not have: docs/testing.md gives
+the manual build and a run from the installed wheel.)"""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""Shared memory that only its owner removes (hpfc_hil/service/ownership.py; issue 23, "A
-daemon in another PID namespace deletes a live daemon's shared memory").
+"""Shared memory that only its owner removes (hpfc_hil/service/ownership.py), even
+from a daemon in another PID namespace.
 
 * The owner lock: :func:`segment_prefix` leaves ``<prefix>.lock`` in place, held by the
   caller (another process cannot take it), and no temporary file behind; ``release``

@@ -1,5 +1,5 @@
-"""A client slow to read its telemetry never holds up another client's commands (issue 23,
-"a stall of the command worker"; found with tools/stop_flood_stress.py).
+"""A client slow to read its telemetry never holds up another client's commands (the
+cause of a stall of the command worker that tools/stop_flood_stress.py found).
 
 The daemon publishes telemetry at 1 kHz. A client whose telemetry callback is slower than
 that stops reading its link; were telemetry sent at the replies' priority and with
