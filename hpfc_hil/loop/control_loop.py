@@ -52,11 +52,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from drivers import cia402 as ds
 from drivers.arm_io import ArmIO, ArmReading
+from hpfc_base.kinematics import Vec3
 from hpfc_hil.config.service import RealtimeSettings
 from hpfc_hil.control import Command, Controller, Measurement, References
 from hpfc_hil.loop.supervisor import CycleInput, Mode, Supervisor
@@ -238,6 +240,21 @@ class LoopStats:
     last100_met: int = 0  #: of the last 100 cycles, how many met their deadline
 
 
+class CycleResult(NamedTuple):
+    """What one cycle read, computed and sent (:meth:`ControlLoop.step`'s result)."""
+
+    cycle: int  #: cycles run so far, this one included
+    reading: ArmReading
+    measurement: Measurement
+    command: Command  #: the controller's, before the supervisor's gate
+    references: References
+    tau: Vec3  #: the torque sent, after the supervisor's gate [N m]
+    permille: tuple[int, int, int]  #: what the RPDO(s) carried [per mille of rated torque]
+    latency: float  #: wake-up latency [s]
+    compute: float  #: wake-up → RPDO sent [s]
+    overrun: bool
+
+
 class ControlLoop:
     def __init__(
         self,
@@ -326,9 +343,11 @@ class ControlLoop:
                 gc.enable()
         return self.stats
 
-    def step(self) -> None:
+    def step(self) -> CycleResult:
+        """One cycle: the boundary's requests, SYNC, read, control, supervise, write, then
+        the accounting, the fault ring, the telemetry sample and (on a new fault) a dump."""
         latency, late, missed = self.clock.wait()
-        sup, io, s = self.supervisor, self.io, self.stats
+        sup, io = self.supervisor, self.io
         mode_before = sup.mode
         if self.boundary is not None:
             self.boundary(self)
@@ -336,13 +355,7 @@ class ControlLoop:
         designs, self.pending_pfc = self.pending_pfc, None
         if designs is not None:
             self.controller.use_designs(designs)  # type: ignore[attr-defined]  # made by the command
-        too_long = missed >= sup.limits.missed_limit
-        if missed:
-            s.missed += missed
-            s.stalls += 1
-            s.max_missed = max(s.max_missed, missed)
-            if too_long:  # short stalls are only counted: a log line each would add to the load
-                log.warning("stall: %d deadlines missed before cycle %d", missed, s.cycles + 1)
+        too_long = self._count_missed(missed)
         io.sync()
         if self.clock.pump is not None:
             self.clock.pump()
@@ -351,15 +364,6 @@ class ControlLoop:
             self.controller.reset(r.q)
         meas = Measurement(r.q, r.force)
         cmd = self.controller.update(meas, refs)
-        sw = r.statusword
-        if not r.emcy and not (sw[0] | sw[1] | sw[2]) & _FAULT_BIT:
-            drive_fault = _NO_DRIVE_FAULT  # the usual cycle: no EMCY, no statusword in fault
-        else:
-            drive_fault = tuple(
-                ds.decode_statusword(w) in (ds.State.FAULT, ds.State.FAULT_REACTION_ACTIVE)
-                or any(e.node_id == d.node_id and e.code != 0x0000 for e in r.emcy)  # 0: error reset
-                for w, d in zip(sw, io.cfg.drives, strict=True)
-            )
         it = cmd.internals
         # ``late``: the previous cycle's work ran past this cycle's deadline (the lateness
         # of the scheduler itself is in ``latency``, not here)
@@ -368,7 +372,7 @@ class ControlLoop:
             it.dq_hat,
             r.force,
             r.fresh,
-            drive_fault,  # type: ignore[arg-type]
+            self._drive_fault(r),
             late,
             missed,
             cell_counter=r.cell_counter,
@@ -377,11 +381,54 @@ class ControlLoop:
         )
         tau = sup.end_cycle(inp, cmd.tau)
         self.controller.torque_applied(tau)
-        self.last_permille = io.write(tau)
+        permille = self.last_permille = io.write(tau)
         self.last_cycle = (meas, cmd, refs)
         io.heartbeat_if_due(self.period)
         compute = self.clock.done()  # wake-up → RPDO sent: the cycle's work, TPDO wait included
         overrun = late or compute > self.period  # a skip (missed > 0) is always late too
+        self._account(r, overrun, latency, compute)
+        cycle = self.stats.cycles
+        if self.ring is not None:
+            self.ring.record(
+                cycle, sup.mode.value, r.q, it.dq_hat, it.tau_d_hat, it.q_ref, it.X_ref, tau, refs.fx,
+                r.force, latency, compute,
+            )  # fmt: skip
+        if self.telemetry is not None:
+            self.telemetry.push(self._sample(cmd, refs, tau, latency, compute))
+        if sup.mode == Mode.FAULT and mode_before != Mode.FAULT:
+            log.error("fault at cycle %d: %s", cycle, sup.fault_reason)
+            if self.dumps is not None and self.ring is not None:  # a copy to the writer thread
+                self.dumps.submit(Snapshot(cycle, sup.fault_reason, self.ring.snapshot(), now_utc()))
+        return CycleResult(cycle, r, meas, cmd, refs, tau, permille, latency, compute, overrun)
+
+    def _count_missed(self, missed: int) -> bool:
+        """Count a stall of ``missed`` skipped deadlines; whether it is long enough to fault."""
+        if not missed:
+            return False
+        s = self.stats
+        too_long = missed >= self.supervisor.limits.missed_limit
+        s.missed += missed
+        s.stalls += 1
+        s.max_missed = max(s.max_missed, missed)
+        if too_long:  # short stalls are only counted: a log line each would add to the load
+            log.warning("stall: %d deadlines missed before cycle %d", missed, s.cycles + 1)
+        return too_long
+
+    def _drive_fault(self, r: ArmReading) -> tuple[bool, bool, bool]:
+        """Per drive: in fault (its statusword) or an EMCY of its own this cycle."""
+        sw = r.statusword
+        if not r.emcy and not (sw[0] | sw[1] | sw[2]) & _FAULT_BIT:
+            return _NO_DRIVE_FAULT  # the usual cycle: no EMCY, no statusword in fault
+        f = tuple(
+            ds.decode_statusword(w) in (ds.State.FAULT, ds.State.FAULT_REACTION_ACTIVE)
+            or any(e.node_id == d.node_id and e.code != 0x0000 for e in r.emcy)  # 0: error reset
+            for w, d in zip(sw, self.io.cfg.drives, strict=True)
+        )
+        return (f[0], f[1], f[2])
+
+    def _account(self, r: ArmReading, overrun: bool, latency: float, compute: float) -> None:
+        """The cycle in the loop's counters and the last-100 on-time count."""
+        s = self.stats
         s.cycles += 1
         s.overruns += overrun
         s.incomplete_reads += not r.complete
@@ -392,46 +439,28 @@ class ControlLoop:
         self._met_count += met - self._met[i]
         self._met[i] = met
         s.last100_met = self._met_count
-        if self.ring is not None:
-            self.ring.record(
+
+    def _sample(self, cmd: Command, refs: References, tau: Vec3, latency: float, compute: float) -> bytes:
+        """This cycle's telemetry sample, encoded."""
+        s, it, mode = self.stats, cmd.internals, self.supervisor.mode
+        return encode(
+            TelemetrySample(
                 s.cycles,
-                sup.mode.value,
-                r.q,
+                (s.cycles + s.missed) * self.period,
+                mode.value,
+                # idle, stopped, fault send zero torque: no joint is at its limit
+                it.saturated if mode in _CONTROLLER_TORQUE else _NO_SATURATION,
+                it.q_hat,
                 it.dq_hat,
                 it.tau_d_hat,
                 it.q_ref,
+                it.X_hat,
                 it.X_ref,
-                tau,
+                it.force_filtered,
                 refs.fx,
-                r.force,
+                tau,
                 latency,
                 compute,
+                s.missed,
             )
-        if self.telemetry is not None:
-            self.telemetry.push(
-                encode(
-                    TelemetrySample(
-                        s.cycles,
-                        (s.cycles + s.missed) * self.period,
-                        sup.mode.value,
-                        # idle, stopped, fault send zero torque: no joint is at its limit
-                        it.saturated if sup.mode in _CONTROLLER_TORQUE else _NO_SATURATION,
-                        it.q_hat,
-                        it.dq_hat,
-                        it.tau_d_hat,
-                        it.q_ref,
-                        it.X_hat,
-                        it.X_ref,
-                        it.force_filtered,
-                        refs.fx,
-                        tau,
-                        latency,
-                        compute,
-                        s.missed,
-                    )
-                )
-            )
-        if sup.mode == Mode.FAULT and mode_before != Mode.FAULT:
-            log.error("fault at cycle %d: %s", s.cycles, sup.fault_reason)
-            if self.dumps is not None and self.ring is not None:  # a copy to the writer thread
-                self.dumps.submit(Snapshot(s.cycles, sup.fault_reason, self.ring.snapshot(), now_utc()))
+        )

@@ -88,17 +88,14 @@ def run_over_bus(
         period=Ts,
     )
 
-    add_sent, add_trace = sent.add, rec.add
-
-    def record(lp: ControlLoop) -> None:
-        meas, cmd, refs = lp.last_cycle  # type: ignore[misc]
-        add_sent(lp.last_permille)
-        if on_reading is not None:
-            on_reading(lp.last_reading)  # type: ignore[arg-type]
-        add_trace(meas, cmd, refs)
-
+    add_sent, add_trace, step = sent.add, rec.add, loop.step
     loop.start(q_observer0, freeze_gc=False)
-    loop.run(n, on_cycle=record, disable_gc=False)
+    for _ in range(n):
+        res = step()
+        add_sent(res.permille)
+        if on_reading is not None:
+            on_reading(res.reading)
+        add_trace(res.measurement, res.command, res.references)
     permille = np.zeros((n, 3), dtype=np.int32)  # a row per cycle of the run, recorded or not
     done = sent.array()
     permille[: len(done)] = done
