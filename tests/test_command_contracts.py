@@ -19,6 +19,7 @@ import pytest
 from bus_helpers import buses, supervised_lockstep
 
 from hpfc_hil.control import make_controller
+from hpfc_hil.loop import requests
 from hpfc_hil.loop.control_loop import LoopStats
 from hpfc_hil.loop.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
 from hpfc_hil.paper import q0_reference
@@ -293,9 +294,9 @@ def test_tref_values_are_checked_as_a_vector_named_t_ref(lp):
 
 
 def test_integers_are_numbers_and_become_floats():
-    assert commands._number("fx", 2) == 2.0 and type(commands._number("fx", 2)) is float
-    assert commands._number("fx", -0.5) == -0.5
-    v = commands._vector("q", [1, -2, 0.25])
+    assert requests.number("fx", 2) == 2.0 and type(requests.number("fx", 2)) is float
+    assert requests.number("fx", -0.5) == -0.5
+    v = requests.vector("q", [1, -2, 0.25])
     assert v == (1.0, -2.0, 0.25) and all(type(x) is float for x in v)
 
 
@@ -303,21 +304,21 @@ def test_an_integer_too_large_for_a_float_is_refused_as_not_finite():
     with pytest.raises(
         ValueError, match=r"^fx = 1" + "0" * 39 + r"… \(401 characters\); accepted: a finite number$"
     ):
-        commands._number("fx", 10**400)
+        requests.number("fx", 10**400)
     # too long even to print (sys.set_int_max_str_digits): not repeated, not an exception
     with pytest.raises(
         ValueError, match=r"^fx = an integer of more than 40 digits; accepted: a finite number$"
     ):
-        commands._number("fx", 10**5000)
+        requests.number("fx", 10**5000)
 
 
 def test_a_value_is_shown_in_full_up_to_40_characters_and_cut_after():
     exactly = "x" * 38  # repr: 40 characters with the quotes
-    assert commands._show(exactly) == repr(exactly)
+    assert requests.show(exactly) == repr(exactly)
     longer = "x" * 39  # repr: 41 characters
-    assert commands._show(longer) == "'" + "x" * 39 + "… (41 characters)"
-    assert commands._show("ab", limit=3) == "'ab… (4 characters)"
-    assert commands._show("a", limit=3) == "'a'"
+    assert requests.show(longer) == "'" + "x" * 39 + "… (41 characters)"
+    assert requests.show("ab", limit=3) == "'ab… (4 characters)"
+    assert requests.show("a", limit=3) == "'a'"
 
 
 def test_the_value_in_an_error_is_untruncated_at_exactly_the_limit(lp):

@@ -66,12 +66,12 @@ from hpfc_hil.control.inertia_margin import largest_inertia_ratio, smallest_iner
 from hpfc_hil.control.pfc import design_pfc
 from hpfc_hil.errors import EXIT_ABORTED, EXIT_REFUSED
 from hpfc_hil.loop.control_loop import ControlLoop
+from hpfc_hil.loop.requests import Request, RequestKind
 from hpfc_hil.loop.supervisor import (
     EXCITE_DURATION,
     EXCITE_MAX_AMPLITUDE,
     EXCITE_MAX_FREQUENCY,
     Mode,
-    Request,
 )
 
 log = logging.getLogger(__name__)
@@ -352,7 +352,7 @@ class _Runner:
         if self.stop_requested is not None and not self._stop_sent and self.stop_requested():
             # a signal asked for it: submitted here, in the loop's thread, never from the
             # handler (which could interrupt this thread inside the supervisor's lock)
-            lp.supervisor.submit(Request("stop"))
+            lp.supervisor.submit(Request(RequestKind.STOP))
             self._stop_sent = True
         lp.step()
         self.cycles += 1
@@ -385,7 +385,8 @@ class _Runner:
         n = round(plan.seconds / sup.robot.sample_time)
         q = np.zeros((n + 8, 3))
         u = np.zeros((n + 8, 3))
-        self.submit(Request("excite", (joint, plan.amplitude, plan.f_start, plan.f_stop, plan.seconds)))
+        values = (joint, plan.amplitude, plan.f_start, plan.f_stop, plan.seconds)
+        self.submit(Request(RequestKind.EXCITE, values))
         k = 0
         for _ in range(n + 8):
             self.step()
@@ -440,7 +441,7 @@ def run_identification(
         if err:
             raise IdentifyRefusedError(err)
     result = Identification(plan)
-    run.submit(Request("position"))
+    run.submit(Request(RequestKind.POSITION))
     run.settle(plan.settle_timeout, "the move to q0_ref")
     for j in plan.joints:
         log.info(

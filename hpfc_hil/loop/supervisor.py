@@ -18,7 +18,8 @@ The request queue (what a stop must never wait behind):
   fault empties the queue too.
 * A stop **latches** (the restart rule of stop functions, IEC 60204-1 §9.2.5.3: resetting
   a stop must not itself restart motion). From the moment it is accepted every motion
-  request (:data:`MOTION`: a reference, ``force_on``, ``force_off``; the loop refuses
+  request (:data:`~hpfc_hil.loop.requests.MOTION`: a reference, ``force_on``, ``force_off``,
+  ``excite``; the loop refuses
   ``tref`` by the same flag, :attr:`Supervisor.stop_latched`) is refused with "stopped:
   send resume first", and one accepted just before it but not yet applied is dropped at its
   boundary. Only ``resume``, an operator's explicit request, clears the latch; it moves
@@ -27,7 +28,8 @@ The request queue (what a stop must never wait behind):
 * A newer reference replaces a queued one of its kind (``position``/``joint`` are one kind,
   joint references; ``workspace`` the other), and so do ``force_on`` and ``force_off``;
   ``force_off`` cancels a queued ``force_on``, so a stale ``force_on`` can never put the
-  arm back into force mode. ``force_on`` is refused while a reference is still queued.
+  arm back into force mode (:attr:`~hpfc_hil.loop.requests.RequestSpec.replaces`).
+  ``force_on`` is refused while a reference is still queued.
 * One request is applied per cycle, in order; one that is no longer valid when its
   boundary comes (the mode changed) is dropped, logged and counted (``dropped``).
 * The loop side never blocks: it takes the queue's lock with a try (a command thread
@@ -87,32 +89,16 @@ from hpfc_hil.config import RobotConfig
 from hpfc_hil.config.service import SupervisorLimits
 from hpfc_hil.control import References, RefMode
 from hpfc_hil.control.saturation import saturate
+from hpfc_hil.loop.requests import (
+    MOTION,
+    REFERENCES,
+    SUPERVISOR_KINDS,
+    Request,
+    RequestKind,
+    spec_of,
+)
 
 log = logging.getLogger(__name__)
-
-
-#: request kinds that set a reference, and the kinds a newer one replaces in the queue
-REFERENCES = frozenset({"position", "joint", "workspace"})
-#: request kinds that can move the arm: refused while a stop is latched
-MOTION = REFERENCES | {"force_on", "force_off", "excite"}
-#: every request kind the supervisor takes
-KINDS = (
-    "position",
-    "joint",
-    "workspace",
-    "force_on",
-    "force_off",
-    "stop",
-    "resume",
-    "fault_reset",
-    "excite",
-)
-_FAMILY: dict[str, set[str]] = {
-    "position": {"position", "joint"},
-    "joint": {"position", "joint"},
-    "workspace": {"workspace"},
-    "force_on": {"force_on"},
-}
 
 
 #: the safe range of an ``excite`` request (docs/identify.md): the largest joint-reference
@@ -174,14 +160,6 @@ UNTRUSTED_STATE = BUS_FAULTS | {"non_finite"}
 
 
 @dataclass(frozen=True)
-class Request:
-    """An operator request. ``kind``: one of :data:`KINDS`."""
-
-    kind: str
-    values: tuple[float, ...] = ()
-
-
-@dataclass(frozen=True)
 class Verdict:
     ok: bool
     error: str = ""
@@ -225,18 +203,10 @@ def _where(X: Vec3) -> str:
     return f"({X[0]:.3f}, {X[1]:.3f}, {X[2]:.3f})"
 
 
-#: the names of a request's values, for messages
-_VALUE_NAMES = {
-    "joint": ("q1", "q2", "q3"),
-    "workspace": ("x", "y", "phi"),
-    "force_on": ("fx",),
-    "excite": ("joint", "amplitude", "f_start", "f_stop", "duration"),
-}
-
-
 def _named_values(kind: str, v: tuple[float, ...]) -> str:
     """The request's values that are not finite, by name: ``fx = inf``, ``q2 = nan``."""
-    names = _VALUE_NAMES.get(kind, ())
+    spec = spec_of(kind)
+    names = spec.value_names if spec is not None else ()
     if len(names) != len(v):
         names = tuple(f"value {i + 1}" for i in range(len(v)))
     return ", ".join(f"{n} = {x:g}" for n, x in zip(names, v, strict=True) if not math.isfinite(x))
@@ -285,7 +255,8 @@ class Supervisor:
         """Validate ``req`` now; if accepted, it takes effect at the next cycle boundary.
 
         Called from command threads (any number); never from the loop."""
-        if req.kind == "stop":
+        kind = req.kind
+        if kind == RequestKind.STOP:
             self.stop_latched = True  # before the flag: a request validated after this is refused
             self.stops += 1
             self._stop_flag = True  # read first at the next boundary, lock or no lock
@@ -296,21 +267,13 @@ class Supervisor:
             if self._flush:  # a fault the loop has not flushed for yet: what was queued before it
                 self._queue.clear()  # goes now, so that this request (after it) is not lost
                 self._flush = False
-            err = self._validate(req)
-            if not err and req.kind == "excite" and any(r.kind == "excite" for r in self._queue):
-                err = "excite: another excitation is queued; one at a time"
-            if not err and req.kind == "force_on" and any(r.kind in REFERENCES for r in self._queue):
-                err = (
-                    "force_on: a new reference is still queued; force control starts from a settled position"
-                )
+            err = self._validate(req) or self._queue_error(kind)
             if err:
                 return Verdict(False, err)
-            family = _FAMILY.get(req.kind)
             q = self._queue
-            if family is not None or req.kind == "force_off":
-                cancel = {req.kind} | (family or set())
-                if req.kind == "force_off":
-                    cancel.add("force_on")
+            spec = spec_of(kind)  # a kind: _validate refuses any other
+            cancel = spec.replaces if spec is not None else frozenset()
+            if cancel:  # its family: a newer request replaces those queued
                 kept = [r for r in q if r.kind not in cancel]
                 if len(kept) != len(q):
                     q.clear()
@@ -318,10 +281,19 @@ class Supervisor:
             if len(q) >= self.limits.request_queue:
                 n = self.limits.request_queue
                 return Verdict(
-                    False, f"{req.kind}: busy: {n} requests are waiting for a cycle boundary; try again"
+                    False, f"{kind}: busy: {n} requests are waiting for a cycle boundary; try again"
                 )
             q.append(req)
             return Verdict(True)
+
+    def _queue_error(self, kind: RequestKind | str) -> str:
+        """Why a valid request of ``kind`` may not join the queue as it is now ("": it may).
+        Called with the lock held."""
+        if kind == RequestKind.EXCITE and any(r.kind == RequestKind.EXCITE for r in self._queue):
+            return "excite: another excitation is queued; one at a time"
+        if kind == RequestKind.FORCE_ON and any(r.kind in REFERENCES for r in self._queue):
+            return "force_on: a new reference is still queued; force control starts from a settled position"
+        return ""
 
     @property
     def queued(self) -> int:
@@ -348,71 +320,91 @@ class Supervisor:
         return ""
 
     def _validate(self, req: Request) -> str:
-        v = req.values
+        """Why ``req`` may not be applied now ("": it may): its values, then the stop latch
+        and a fault, then the checks of its kind."""
+        v, kind, mode = req.values, req.kind, self.mode
         if any(not math.isfinite(x) for x in v):
-            return f"{req.kind}: {_named_values(req.kind, v)} is not finite; accepted: finite numbers"
-        mode = self.mode
-        if req.kind == "fault_reset":
-            if mode != Mode.FAULT:
-                return f"fault_reset: mode is {mode.value}, not fault"
-            if self.causes and not self._recoverable():
-                return f"fault_reset: the cause is still present ({'; '.join(self.causes)})"
-            if self.braking:
-                return "fault_reset: the quick stop is still braking the arm; wait until it is at rest"
-            return ""
-        if req.kind == "resume":
-            if not self.stop_latched:
-                return "resume: no stop to resume from (resume clears a stop)"
-            if mode == Mode.FAULT:
-                return f"resume: the supervisor is in fault ({self.fault_reason}); send fault_reset first"
-            if self._stop_flag:
-                return "resume: a stop is being applied at this cycle boundary; try again"
-            return ""
-        if req.kind in MOTION and self.stop_latched:
-            return f"{req.kind}: stopped: send resume first"
+            return f"{kind}: {_named_values(kind, v)} is not finite; accepted: finite numbers"
+        if kind == RequestKind.FAULT_RESET:
+            return self._fault_reset_error()
+        if kind == RequestKind.RESUME:
+            return self._resume_error()
+        if kind in MOTION and self.stop_latched:
+            return f"{kind}: stopped: send resume first"
         if mode == Mode.FAULT:
-            return f"{req.kind}: the supervisor is in fault ({self.fault_reason}); send fault_reset first"
-        if req.kind == "position":
+            return f"{kind}: the supervisor is in fault ({self.fault_reason}); send fault_reset first"
+        if kind == RequestKind.POSITION:
             return "" if not v else "position: takes no values"
-        if req.kind == "joint":
-            if len(v) != 3:
-                return f"joint: {len(v)} values; accepted: 3 joint angles [rad]"
-            jl = self.robot.joint_limits
-            for i, x in enumerate(v):
-                if not jl.lower[i] <= x <= jl.upper[i]:
-                    return f"joint: q{i + 1} = {x:g}; accepted: [{jl.lower[i]:g}, {jl.upper[i]:g}] rad"
-            outside = self._outside_limits(self.arm.fk((v[0], v[1], v[2])))
-            if outside:  # the arm would fault on its own at the end of the move
-                return f"joint: the tip would leave the workspace limits there ({outside})"
-            return "" if mode in (Mode.POSITION, Mode.HOLD, Mode.IDLE) else f"joint: not in {mode.value} mode"
-        if req.kind == "workspace":
-            if len(v) != 3:
-                return f"workspace: {len(v)} values; accepted: x, y [m], phi [rad]"
-            err = self._workspace_error(v)  # type: ignore[arg-type]
-            if err:
-                return f"workspace: {err}"
-            if mode not in (Mode.POSITION, Mode.HOLD, Mode.FORCE):
-                return f"workspace: not in {mode.value} mode"
-            return ""
-        if req.kind == "excite":
+        if kind == RequestKind.JOINT:
+            return self._joint_error(v)
+        if kind == RequestKind.WORKSPACE:
+            return self._workspace_request_error(v)
+        if kind == RequestKind.EXCITE:
             return self._excite_error(v)
-        if req.kind == "force_on":
-            if self.excitation is not None:
-                return "force_on: an excitation is running; wait for it to end"
-            if len(v) != 1 or not 0.0 < v[0] <= self.limits.max_force_reference:
-                hi = self.limits.max_force_reference
-                got = ", ".join(f"{x:g}" for x in v) or "nothing"
-                return f"force_on: fx = {got}; accepted: one value in (0, {hi:g}] N"
-            if mode == Mode.FORCE:
-                return ""
-            if mode not in (Mode.POSITION, Mode.HOLD):
-                return f"force_on: mode is {mode.value}; force control starts from a settled position"
-            if self._watch.settled < self.limits.settle_cycles:
-                return "force_on: the position has not settled yet; wait and try again"
-            return ""
-        if req.kind == "force_off":
+        if kind == RequestKind.FORCE_ON:
+            return self._force_on_error(v)
+        if kind == RequestKind.FORCE_OFF:
             return "" if mode == Mode.FORCE else f"force_off: mode is {mode.value}, not force"
-        return f"unknown request {req.kind!r}; accepted: {', '.join(KINDS)}"
+        return f"unknown request {str(kind)!r}; accepted: {', '.join(SUPERVISOR_KINDS)}"
+
+    def _fault_reset_error(self) -> str:
+        mode = self.mode
+        if mode != Mode.FAULT:
+            return f"fault_reset: mode is {mode.value}, not fault"
+        if self.causes and not self._recoverable():
+            return f"fault_reset: the cause is still present ({'; '.join(self.causes)})"
+        if self.braking:
+            return "fault_reset: the quick stop is still braking the arm; wait until it is at rest"
+        return ""
+
+    def _resume_error(self) -> str:
+        if not self.stop_latched:
+            return "resume: no stop to resume from (resume clears a stop)"
+        if self.mode == Mode.FAULT:
+            return f"resume: the supervisor is in fault ({self.fault_reason}); send fault_reset first"
+        if self._stop_flag:
+            return "resume: a stop is being applied at this cycle boundary; try again"
+        return ""
+
+    def _joint_error(self, v: tuple[float, ...]) -> str:
+        mode = self.mode
+        if len(v) != 3:
+            return f"joint: {len(v)} values; accepted: 3 joint angles [rad]"
+        jl = self.robot.joint_limits
+        for i, x in enumerate(v):
+            if not jl.lower[i] <= x <= jl.upper[i]:
+                return f"joint: q{i + 1} = {x:g}; accepted: [{jl.lower[i]:g}, {jl.upper[i]:g}] rad"
+        outside = self._outside_limits(self.arm.fk((v[0], v[1], v[2])))
+        if outside:  # the arm would fault on its own at the end of the move
+            return f"joint: the tip would leave the workspace limits there ({outside})"
+        return "" if mode in (Mode.POSITION, Mode.HOLD, Mode.IDLE) else f"joint: not in {mode.value} mode"
+
+    def _workspace_request_error(self, v: tuple[float, ...]) -> str:
+        mode = self.mode
+        if len(v) != 3:
+            return f"workspace: {len(v)} values; accepted: x, y [m], phi [rad]"
+        err = self._workspace_error(v)  # type: ignore[arg-type]
+        if err:
+            return f"workspace: {err}"
+        if mode not in (Mode.POSITION, Mode.HOLD, Mode.FORCE):
+            return f"workspace: not in {mode.value} mode"
+        return ""
+
+    def _force_on_error(self, v: tuple[float, ...]) -> str:
+        mode = self.mode
+        if self.excitation is not None:
+            return "force_on: an excitation is running; wait for it to end"
+        if len(v) != 1 or not 0.0 < v[0] <= self.limits.max_force_reference:
+            hi = self.limits.max_force_reference
+            got = ", ".join(f"{x:g}" for x in v) or "nothing"
+            return f"force_on: fx = {got}; accepted: one value in (0, {hi:g}] N"
+        if mode == Mode.FORCE:
+            return ""
+        if mode not in (Mode.POSITION, Mode.HOLD):
+            return f"force_on: mode is {mode.value}; force control starts from a settled position"
+        if self._watch.settled < self.limits.settle_cycles:
+            return "force_on: the position has not settled yet; wait and try again"
+        return ""
 
     def _excite_error(self, v: tuple[float, ...]) -> str:
         """The checks of an ``excite`` request (module text), "" if it may run."""
@@ -537,7 +529,7 @@ class Supervisor:
         self.cycle += 1
         if self._stop_flag:
             self._stop_flag = False
-            self._apply(Request("stop"))  # the queue was emptied when the stop was accepted
+            self._apply(Request(RequestKind.STOP))  # the queue was emptied when the stop was accepted
         if (self._queue or self._flush) and self._lock.acquire(blocking=False):
             try:
                 if self._flush:
@@ -569,8 +561,9 @@ class Supervisor:
         return self.refs
 
     def _apply(self, req: Request) -> None:
-        v = req.values
-        if req.kind == "excite":  # validated: holding q0_ref, settled, in the safe range
+        """Apply a validated request: the mode and the references it sets."""
+        v, kind = req.values, req.kind
+        if kind == RequestKind.EXCITE:  # validated: holding q0_ref, settled, in the safe range
             self.excitation = Excitation(
                 int(v[0]), v[1], v[2], v[3], round(v[4] / self.robot.sample_time), self.robot.sample_time
             )
@@ -579,35 +572,35 @@ class Supervisor:
             return
         if self.excitation is not None:  # any other request ends it at once
             ex = self.excitation
-            log.info("excitation of joint %d ended at cycle %d by %s", ex.joint, self.cycle, req.kind)
+            log.info("excitation of joint %d ended at cycle %d by %s", ex.joint, self.cycle, kind)
             self.excitation = None
-        if req.kind == "position":
+        if kind == RequestKind.POSITION:
             self.mode, self.refs = Mode.POSITION, References(RefMode.JOINT, q=self.q0_ref)
             self._watch.settled = 0
-        elif req.kind == "joint":
+        elif kind == RequestKind.JOINT:
             self.mode, self.refs = Mode.POSITION, References(RefMode.JOINT, q=(v[0], v[1], v[2]))
             self._watch.settled = 0
-        elif req.kind == "workspace":
+        elif kind == RequestKind.WORKSPACE:
             X = (v[0], v[1], v[2])
             if self.mode == Mode.FORCE:
                 self.refs = References(RefMode.FORCE, X=X, fx=self.refs.fx)
             else:
                 self.mode, self.refs = Mode.HOLD, References(RefMode.WORKSPACE, X=X)
             self._watch.settled = 0
-        elif req.kind == "force_on":
+        elif kind == RequestKind.FORCE_ON:
             X = self.refs.X if self.refs.mode != RefMode.JOINT else self.arm.fk(self.refs.q)
             self.mode, self.refs = Mode.FORCE, References(RefMode.FORCE, X=X, fx=v[0])
-        elif req.kind == "force_off":
+        elif kind == RequestKind.FORCE_OFF:
             self.mode, self.refs = Mode.HOLD, References(RefMode.WORKSPACE, X=self.refs.X)
             self._watch.settled = 0
-        elif req.kind == "stop":
+        elif kind == RequestKind.STOP:
             self.stop_latched = True  # again: a resume applied since it was accepted must not undo it
             if self.mode != Mode.FAULT:  # a fault stays until reset
                 self.mode = Mode.STOPPED
-        elif req.kind == "resume":  # validated: latched, not in fault; nothing moves
+        elif kind == RequestKind.RESUME:  # validated: latched, not in fault; nothing moves
             self.stop_latched = False
             self.mode = Mode.IDLE
-        elif req.kind == "fault_reset":  # validated: the cause is gone, or a recoverable one
+        elif kind == RequestKind.FAULT_RESET:  # validated: the cause is gone, or a recoverable one
             self.mode, self.fault_reason, self.fault_kinds, self.reaction = Mode.IDLE, "", frozenset(), ""
             if self.cause_kinds == {"workspace"}:
                 self._recovery = list(self._excess)

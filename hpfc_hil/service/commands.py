@@ -14,6 +14,9 @@ changes. Served over Zenoh as ``hpfc/cmd/<name>`` (see :mod:`hpfc_hil.service.ze
 | resume | — | clears a stop; the arm stays at zero torque (idle) until a new ``position`` |
 | fault_reset | — | fault → idle, once the cause is gone (after a bus fault: bring-up again first) |
 
+Every command but ``status`` is a request for the loop: its name, payload fields and how
+they are read are in :data:`hpfc_hil.loop.requests.SPECS`.
+
 A command that is refused changes nothing, and its ``error`` says what was wrong and what
 is accepted. Accepted requests take effect at the next cycle boundary; the reply of a
 request for the supervisor carries ``cycle``, the loop's cycle count when it was accepted.
@@ -30,12 +33,11 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from collections.abc import Callable
 from typing import Any
 
 from hpfc_hil.config.controller import T_REF_MAX, T_REF_MIN
-from hpfc_hil.loop.supervisor import Request
+from hpfc_hil.loop.requests import BY_COMMAND, Request, RequestKind, command_of, vector
 from hpfc_hil.service.recovery import needs_bus_recovery
 from hpfc_hil.service.shm_mailbox import CANCELLED
 
@@ -44,18 +46,13 @@ log = logging.getLogger(__name__)
 #: the largest payload a command is read from [bytes]; the longest valid one is ~100
 MAX_PAYLOAD = 4096
 
-FIELDS: dict[str, tuple[str, ...]] = {
-    "status": (),
-    "position": (),
-    "ref": ("x", "y", "phi"),
-    "ref_joint": ("q",),
-    "force_on": ("fx",),
-    "force_off": (),
-    "tref": ("t_ref",),
-    "stop": (),
-    "resume": (),
-    "fault_reset": (),
-}
+STATUS = "status"  #: the one command that is no request: answered without the loop
+#: every command and the fields of its payload, in the order of the table above
+FIELDS: dict[str, tuple[str, ...]] = {STATUS: (), **{name: s.fields for name, s in BY_COMMAND.items()}}
+#: commands a stop sent before them does not cancel: the stop itself, and status
+NEVER_CANCELLED = frozenset({STATUS, command_of(RequestKind.STOP)})
+#: the commands that are requests for the supervisor, by name
+SUPERVISOR_COMMANDS = {name: s for name, s in BY_COMMAND.items() if s.supervisor}
 
 
 def _err(msg: str) -> dict[str, Any]:
@@ -70,34 +67,6 @@ def guarded(name: str, handler: Callable[[], dict[str, Any]]) -> dict[str, Any]:
     except Exception as e:
         log.exception("command %r: internal error", name)
         return _err(f"{name}: internal error ({type(e).__name__}: {str(e)[:200]}); see the daemon's log")
-
-
-def _number(name: str, v: Any) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ValueError(f"{name} = {_show(v)}; accepted: a finite number")
-    try:
-        x = float(v)
-    except OverflowError:  # an integer too large for a float
-        raise ValueError(f"{name} = {_show(v)}; accepted: a finite number") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name} = {_show(v)}; accepted: a finite number")
-    return x
-
-
-def _show(v: Any, limit: int = 40) -> str:
-    """A value for an error message, cut short (a 400-digit integer is not repeated)."""
-    try:
-        text = repr(v)
-    except ValueError:  # int too large to print (sys.set_int_max_str_digits)
-        return f"an integer of more than {limit} digits"
-    return text if len(text) <= limit else f"{text[:limit]}… ({len(text)} characters)"
-
-
-def _vector(name: str, v: Any) -> tuple[float, float, float]:
-    if not isinstance(v, list) or len(v) != 3:
-        raise ValueError(f"{name} = {_show(v)}; accepted: a list of 3 finite numbers")
-    a, b, c = (_number(f"{name}[{i}]", x) for i, x in enumerate(v))
-    return (a, b, c)
 
 
 def parse(name: str, payload: bytes | str | None) -> dict[str, Any]:
@@ -138,7 +107,7 @@ def handle(loop, name: str, payload: bytes | str | None, stops: int | None = Non
     """Validate and hand one command to the loop's supervisor (or controller); always a
     reply, never an exception. ``stops``: the supervisor's stop count when the command
     arrived; a stop accepted since cancels it."""
-    if stops is not None and stops < loop.supervisor.stops and name not in ("stop", "status"):
+    if stops is not None and stops < loop.supervisor.stops and name not in NEVER_CANCELLED:
         return cancelled(name)
     return guarded(name, lambda: _handle(loop, name, payload))
 
@@ -152,27 +121,16 @@ def request_of(name: str, d: dict[str, Any]) -> Request:
     """The supervisor request of a parsed command other than ``status`` and ``tref``;
     ValueError (naming the field and the accepted range) for a value that is not one.
     Needs no loop state: the service process runs it before anything reaches the loop."""
-    make = {
-        "position": lambda: Request("position"),
-        "ref": lambda: Request(
-            "workspace", (_number("x", d["x"]), _number("y", d["y"]), _number("phi", d["phi"]))
-        ),
-        "ref_joint": lambda: Request("joint", _vector("q", d["q"])),
-        "force_on": lambda: Request("force_on", (_number("fx", d["fx"]),)),
-        "force_off": lambda: Request("force_off"),
-        "stop": lambda: Request("stop"),
-        "resume": lambda: Request("resume"),
-        "fault_reset": lambda: Request("fault_reset"),
-    }
-    if name not in make:
-        raise ValueError(f"{name}: not a supervisor request; accepted: {', '.join(make)}")
-    return make[name]()
+    spec = SUPERVISOR_COMMANDS.get(name)
+    if spec is None:
+        raise ValueError(f"{name}: not a supervisor request; accepted: {', '.join(SUPERVISOR_COMMANDS)}")
+    return Request(spec.kind, spec.read(d))
 
 
 def t_ref_of(controller: str, has_pfc: bool, d: dict[str, Any]) -> tuple[float, float, float]:
     """The three target response times of a parsed ``tref`` command, checked against the
     config's range; ValueError says what was wrong. Needs no loop state."""
-    t = _vector("t_ref", d["t_ref"])
+    t = vector("t_ref", d["t_ref"])
     if not has_pfc:
         raise ValueError(f"tref: the {controller} controller has no PFC; accepted only for proposed")
     for i, ti in enumerate(t):
@@ -185,9 +143,9 @@ def _handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
     try:
         d = parse(name, payload)
         sup = loop.supervisor
-        if name == "status":
+        if name == STATUS:
             return {"ok": True, **status(loop)}
-        if name == "tref":
+        if BY_COMMAND[name].kind == RequestKind.TREF:  # parse took a command of the table
             ctl = loop.controller
             t = t_ref_of(ctl.name, hasattr(ctl, "design_t_ref"), d)
             try:
@@ -200,7 +158,7 @@ def _handle(loop, name: str, payload: bytes | str | None) -> dict[str, Any]:
     except ValueError as e:
         return _err(str(e))
     slot = getattr(loop, "fault_reset_slot", None)
-    if name == "fault_reset" and slot is not None and needs_bus_recovery(loop):
+    if req.kind == RequestKind.FAULT_RESET and slot is not None and needs_bus_recovery(loop):
         return slot.request()  # the loop thread brings the bus up again, then resets
     v = sup.submit(req)
     # the loop's cycle count when the request was accepted: it takes effect at the next

@@ -35,7 +35,7 @@ import logging
 import threading
 from dataclasses import dataclass
 
-from hpfc_hil.loop.supervisor import Request
+from hpfc_hil.loop.requests import MAILBOX_KINDS, SPEC, Request, RequestKind
 from hpfc_hil.service.commands import t_ref_of
 from hpfc_hil.service.recovery import needs_bus_recovery
 from hpfc_hil.service.sched_other import become_sched_other
@@ -46,17 +46,8 @@ from hpfc_hil.service.telemetry import SAMPLE
 
 log = logging.getLogger(__name__)
 
-#: values each request kind carries on the wire
-VALUE_COUNTS = {
-    "position": 0,
-    "joint": 3,
-    "workspace": 3,
-    "force_on": 1,
-    "force_off": 0,
-    "fault_reset": 0,
-    "tref": 3,
-    "resume": 0,
-}
+#: values each request kind carries on the wire (the table: hpfc_hil.loop.requests.SPECS)
+VALUE_COUNTS: dict[RequestKind, int] = {k: SPEC[k].values for k in MAILBOX_KINDS}
 TELEMETRY_CAPACITY = 16384  #: samples the ring holds: 16 s at 1 kHz for a slow service
 
 
@@ -173,7 +164,7 @@ class LoopChannels:
     def boundary(self, loop) -> None:
         mb = self.mailbox
         if mb.stop_requested():
-            loop.supervisor.submit(Request("stop"))
+            loop.supervisor.submit(Request(RequestKind.STOP))
         done = self._designer.done
         if done is not None:
             self._designer.done = None
@@ -186,7 +177,7 @@ class LoopChannels:
         if mb.requests.available:
             taken = mb.take()
             if mb.stop_requested():  # a stop sent while they were taken: it outranks them
-                loop.supervisor.submit(Request("stop"))
+                loop.supervisor.submit(Request(RequestKind.STOP))
             for req in mb.not_overtaken(taken, loop.stats.cycles):
                 self._serve(loop, req)
 
@@ -195,14 +186,14 @@ class LoopChannels:
         want = VALUE_COUNTS.get(req.kind)
         if want is None or len(req.values) != want:
             mb.answer(req.seq, False, f"request {req.seq}: {req.kind} with {len(req.values)} values", k)
-        elif req.kind == "tref":
+        elif req.kind == RequestKind.TREF:
             if loop.supervisor.stop_latched:
                 mb.answer(req.seq, False, "tref: stopped: send resume first", k)
             elif self._designer.busy:
                 mb.answer(req.seq, False, "tref: the previous tref is still being designed; try again", k)
             else:
                 self._designer.submit(req.seq, req.values, mb.stops_seen)
-        elif req.kind == "fault_reset" and needs_bus_recovery(loop):
+        elif req.kind == RequestKind.FAULT_RESET and needs_bus_recovery(loop):
             if self.recovery_seq is not None:
                 mb.answer(req.seq, False, "fault_reset: a bus recovery is already running", k)
             else:

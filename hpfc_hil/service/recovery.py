@@ -32,7 +32,8 @@ from dataclasses import dataclass, field
 from drivers import cia402 as ds
 from drivers.bring_up import BringUpError, Master, fault_reset
 from hpfc_hil.loop.control_loop import ControlLoop
-from hpfc_hil.loop.supervisor import BUS_FAULTS, Mode, Request
+from hpfc_hil.loop.requests import Request, RequestKind
+from hpfc_hil.loop.supervisor import BUS_FAULTS, Mode
 
 log = logging.getLogger(__name__)
 
@@ -130,7 +131,7 @@ def recover(
             "ok": False,
             "error": f"fault_reset: bus brought up, but the cause is still present ({'; '.join(sup.causes)})",
         }
-    v = sup.submit(Request("fault_reset"))
+    v = sup.submit(Request(RequestKind.FAULT_RESET))
     if not v.ok:
         return {"ok": False, "error": v.error}
     loop.step()  # the request takes effect at this cycle boundary

@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from hpfc_hil.errors import EXIT_CONFIG, EXIT_LOOP_GONE, EXIT_OK, EXIT_ZENOH
+from hpfc_hil.loop.requests import BY_COMMAND, RequestKind
 from hpfc_hil.service import access, commands, endpoints
 from hpfc_hil.service.loop_channels import ChannelNames
 from hpfc_hil.service.shm_mailbox import MailboxClient
@@ -110,27 +111,27 @@ class MailboxTarget:
         return self.mailbox.stops_sent
 
     def handle(self, name: str, payload: bytes | str | None, stops: int | None = None) -> dict[str, Any]:
-        if stops is not None and stops < self.mailbox.stops_sent and name not in ("stop", "status"):
+        if stops is not None and stops < self.mailbox.stops_sent and name not in commands.NEVER_CANCELLED:
             return commands.cancelled(name)
         return commands.guarded(name, lambda: self._handle(name, payload, stops))
 
     def _handle(self, name: str, payload: bytes | str | None, stops: int | None) -> dict[str, Any]:
         try:
             d = commands.parse(name, payload)
-            if name == "status":
+            if name == commands.STATUS:
                 return {"ok": True, **self.status()}
-            if name == "tref":
-                kind, values = "tref", commands.t_ref_of(self.controller, self.has_pfc, d)
+            kind: RequestKind = BY_COMMAND[name].kind  # parse took a command of the table
+            if kind == RequestKind.TREF:
+                values = commands.t_ref_of(self.controller, self.has_pfc, d)
             else:
-                req = commands.request_of(name, d)
-                kind, values = req.kind, req.values
+                values = commands.request_of(name, d).values
         except ValueError as e:
             return _err(str(e))
         if self.loop_gone:
             return _err(f"{name}: {self.loop_gone}")
-        if kind == "stop":
+        if kind == RequestKind.STOP:
             return self._stop()
-        timeout = RECOVERY_TIMEOUT if kind == "fault_reset" else VERDICT_TIMEOUT + GRACE
+        timeout = RECOVERY_TIMEOUT if kind == RequestKind.FAULT_RESET else VERDICT_TIMEOUT + GRACE
         with self._request_lock:
             return self._request(name, kind, values, timeout, stops)
 
@@ -159,7 +160,7 @@ class MailboxTarget:
             time.sleep(0.0005)
 
     def _request(
-        self, name: str, kind: str, values: tuple[float, ...], timeout: float, stops: int | None
+        self, name: str, kind: RequestKind, values: tuple[float, ...], timeout: float, stops: int | None
     ) -> dict[str, Any]:
         mb = self.mailbox
         if stops is not None and stops < mb.stops_sent:  # a stop overtook it while it waited for the lock
@@ -173,12 +174,12 @@ class MailboxTarget:
                 if v.seq == seq:
                     if not v.ok:
                         return _err(v.message)
-                    return {"ok": True} if kind == "tref" else {"ok": True, "cycle": v.cycle}
+                    return {"ok": True} if kind == RequestKind.TREF else {"ok": True, "cycle": v.cycle}
                 log.warning("verdict for request %d came after it timed out: %s", v.seq, v.message or "ok")
             if self.loop_gone:
                 return _err(f"{name}: {self.loop_gone}")
             time.sleep(0.0005)
-        if kind == "fault_reset":
+        if kind == RequestKind.FAULT_RESET:
             return _err(f"{name}: the bus recovery gave no verdict within {timeout:g} s; look at status")
         return _err(f"{name}: the loop did not take it within {VERDICT_TIMEOUT:g} s (stalled?); not applied")
 

@@ -4,7 +4,8 @@ never waits behind anything.
 
 * Requests: a lossless :class:`~hpfc_hil.service.shm_ring.ShmRing` the service writes and
   the loop reads at a cycle boundary. Each carries the service's sequence number, the
-  request's kind and up to six numbers (:data:`REQUEST`). A full ring refuses the request
+  request's kind (its code, :attr:`hpfc_hil.loop.requests.RequestSpec.code`) and up to six
+  numbers (:data:`REQUEST`). A full ring refuses the request
   (the service answers "busy"); nothing is dropped.
 * Verdicts: a lossless ring the loop writes, one per request taken, carrying the request's
   sequence number, ok, the loop's cycle count, and the message (UTF-8, at most
@@ -44,10 +45,12 @@ import struct
 import time
 from dataclasses import dataclass
 
+from hpfc_hil.loop.requests import MAILBOX_KINDS, RequestKind, spec_of
 from hpfc_hil.service.shm_ring import ShmBlock, ShmRing
 
-#: request kinds on the wire (index = code); "stop" travels as the control word, not here
-KINDS = ("position", "joint", "workspace", "force_on", "force_off", "fault_reset", "tref", "resume")
+#: request kinds in the ring (index = code; the table: hpfc_hil.loop.requests.SPECS);
+#: "stop" travels as the control word, not here
+KINDS: tuple[RequestKind, ...] = MAILBOX_KINDS
 MAX_VALUES = 6
 #: seq, deadline [ns, CLOCK_MONOTONIC], stops sent when the command arrived, kind code, count, values
 REQUEST = struct.Struct("<QQQBB6x6d")
@@ -61,7 +64,7 @@ CANCELLED = "cancelled by a stop sent after it"  #: the verdict of a request a s
 @dataclass(frozen=True)
 class WireRequest:
     seq: int
-    kind: str
+    kind: RequestKind
     values: tuple[float, ...]
     deadline_ns: int = 0  #: CLOCK_MONOTONIC; 0: none
     stops: int = 0  #: the stops the service had sent when the command arrived
@@ -221,7 +224,7 @@ class MailboxClient:
 
     def submit(
         self,
-        kind: str,
+        kind: RequestKind | str,
         values: tuple[float, ...] = (),
         timeout: float | None = None,
         stops: int | None = None,
@@ -230,15 +233,16 @@ class MailboxClient:
         ``timeout`` [s]: the loop refuses the request ("expired") if it takes it later.
         ``stops``: :attr:`stops_sent` when the command arrived (default: now); the loop
         cancels the request if it has seen more stops than that."""
-        if kind not in KINDS:
-            raise ValueError(f"kind = {kind!r}; accepted: {', '.join(KINDS)}")
+        spec = spec_of(kind)
+        if spec is None or spec.code is None:
+            raise ValueError(f"kind = {str(kind)!r}; accepted: {', '.join(KINDS)}")
         if len(values) > MAX_VALUES:
             raise ValueError(f"{len(values)} values; accepted: at most {MAX_VALUES}")
         seq = self._seq + 1
         padded = (*values, *(0.0,) * (MAX_VALUES - len(values)))
         deadline = time.monotonic_ns() + round(timeout * 1e9) if timeout is not None else 0
         sent = self.stops_sent if stops is None else stops
-        code = KINDS.index(kind)
+        code = spec.code
         if not self.requests.push_packed(REQUEST, seq, deadline, sent, code, len(values), *padded):
             return None
         self._seq = seq
