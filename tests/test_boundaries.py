@@ -24,6 +24,7 @@ from hpfc_base.schema import parse_yaml
 from hpfc_hil.config import ConfigError, ControllerConfig, RobotConfig, build, default_config_dir
 from hpfc_hil.config.service import ServiceConfig
 from hpfc_hil.control.pfc import design_pfc
+from hpfc_hil.loop.faults import FaultKind
 from hpfc_hil.loop.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
 from hpfc_hil.paper import q0_reference
 from sim_bus.devices import EmulatedDrive
@@ -156,7 +157,8 @@ def test_a_tpdo_missing_missing_cycles_in_a_row_faults_and_one_cycle_fewer_does_
     assert s.mode == Mode.IDLE
     cycle(s, 1, fresh=fresh)
     name = "load cell" if node == 3 else f"drive {node + 1}"
-    assert s.mode == Mode.FAULT and f"{name} TPDO missing {n} cycles" in s.fault_reason
+    assert s.mode == Mode.FAULT and s.fault_kinds == {FaultKind.TPDO_MISSING}
+    assert name in s.fault_reason and f"{n} cycles" in s.fault_reason
 
 
 def test_a_tpdo_that_arrives_restarts_the_missing_count(robot, ctrl_cfg):
@@ -177,7 +179,8 @@ def test_overrun_limit_overruns_in_a_row_fault_and_one_fewer_does_not(robot, ctr
     cycle(s, n - 1, overrun=True)
     assert s.mode == Mode.IDLE
     cycle(s, 1, overrun=True)
-    assert s.mode == Mode.FAULT and f"{n} deadline overruns in a row" in s.fault_reason
+    assert s.mode == Mode.FAULT and s.fault_kinds == {FaultKind.OVERRUNS}
+    assert f"{n} deadline overruns" in s.fault_reason
 
 
 def test_an_on_time_cycle_breaks_the_overrun_run(robot, ctrl_cfg):
@@ -201,7 +204,8 @@ def test_a_stall_of_missed_limit_deadlines_faults_and_one_fewer_does_not(robot, 
         cycle(s, 1, missed=n - 1)
         assert s.mode == Mode.IDLE
     cycle(s, 1, missed=n)
-    assert s.mode == Mode.FAULT and f"{n} deadlines missed in one stall" in s.fault_reason
+    assert s.mode == Mode.FAULT and s.fault_kinds == {FaultKind.OVERRUNS}
+    assert f"{n} deadlines missed" in s.fault_reason
 
 
 @pytest.mark.parametrize("c", [1, 10])

@@ -21,6 +21,7 @@ from bus_helpers import buses, supervised_lockstep
 from hpfc_hil.control import make_controller
 from hpfc_hil.loop import requests
 from hpfc_hil.loop.control_loop import LoopStats
+from hpfc_hil.loop.faults import FaultKind
 from hpfc_hil.loop.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
 from hpfc_hil.paper import q0_reference
 from hpfc_hil.service import commands
@@ -503,6 +504,7 @@ def _status_loop(**extra):
         mode=Mode.FAULT,
         fault_reason="drive 2 in fault",
         causes=("drive 2 in fault", "TPDO missing 3 cycles"),
+        fault_kinds=frozenset({FaultKind.TPDO_MISSING, FaultKind.DRIVE_FAULT}),
         reaction="quick stop",
         recovering=True,
         stop_latched=True,
@@ -521,6 +523,7 @@ BASE_STATUS = {
     "mode": "fault",
     "fault": "drive 2 in fault",
     "causes": ["drive 2 in fault", "TPDO missing 3 cycles"],
+    "fault_kinds": ["drive_fault", "tpdo_missing"],  # sorted; plain strings, as JSON has them
     "reaction": "quick stop",
     "recovering": True,
     "stop_latched": True,
@@ -552,6 +555,7 @@ def test_status_has_every_key_with_its_own_counter():
     assert list(st) == list(BASE_STATUS)
     assert _same(st, BASE_STATUS)
     assert type(st["causes"]) is list and all(type(p) is str for p in st["fault_files"])
+    assert all(type(k) is str for k in st["fault_kinds"])
     json.dumps(st)  # serialisable as it is
 
 
@@ -589,6 +593,7 @@ def test_status_of_the_running_loop(robot, ctrl_cfg):
         "mode": "position",
         "fault": "",
         "causes": [],
+        "fault_kinds": [],
         "reaction": "",
         "recovering": False,
         "stop_latched": False,

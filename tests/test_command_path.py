@@ -6,7 +6,7 @@
   pid and generation, the loop keeps its mode and its cycle count, no fault.
 * When it cannot be started again (its Zenoh config file broken after the daemon started,
   so every start exits 6), after ``service_restart_tries`` failed starts the loop faults
-  by itself with "command path lost" — read from the status block in shared memory, since
+  by itself (kind ``command_path``) — read from the status block in shared memory, since
   nothing answers over Zenoh — and the daemon's log says so once. With the file repaired a
   later try starts one, the cause clears, and ``fault_reset`` brings the loop to idle.
 * SIGTERM to the daemon's whole process group (systemd's stop) ends it cleanly, and no
@@ -31,6 +31,7 @@ import zenoh
 from processes import group_members, wait_until
 
 from hpfc_hil.config import default_config_dir
+from hpfc_hil.loop.faults import FaultKind
 from hpfc_hil.service.ownership import SHM_DIR
 from hpfc_hil.service.status_block import StatusReader
 from hpfc_hil.service.zenoh_io import NoDaemonError, command, session_config
@@ -153,12 +154,10 @@ def test_the_loop_stops_by_itself_when_the_service_process_cannot_be_started_aga
         interval=0.2,
         what=f"the loop to fault by itself\n{d.log(tail=20)}",
     )
-    assert (
-        "command path lost: the service process could not be started again (3 tries in a row"
-        in (faulted["fault"])
-    ), faulted
-    assert "exit code 6" in faulted["fault"], faulted
-    assert any("command path lost" in c for c in faulted["causes"]), faulted
+    assert faulted["fault_kinds"] == [FaultKind.COMMAND_PATH], faulted
+    # the reason says why: the tries and the service process's exit code
+    assert "(3 tries in a row" in faulted["fault"] and "exit code 6" in faulted["fault"], faulted
+    assert any("3 tries in a row" in c for c in faulted["causes"]), faulted  # still present
     assert d.wait_for_line("service_spawner: command path lost: ", 10)
     assert d.stderr_text.count("service_spawner: command path lost: ") == 1, d.log(tail=30)
     assert _status(client) is None  # nothing answers meanwhile

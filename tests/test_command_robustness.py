@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from bus_helpers import buses, supervised_lockstep
 
+from hpfc_hil.loop.faults import FaultKind
 from hpfc_hil.loop.supervisor import Mode, Request
 from hpfc_hil.service import commands
 from sim_bus.faults import DriveFault, FaultPlan
@@ -143,7 +144,7 @@ def test_a_fault_dump_that_cannot_be_written_never_stops_the_loop(robot, ctrl_cf
         taus = []
         lp.run(600, on_cycle=lambda x: taus.append(x.ring.last("tau").copy()))
         lp.close()
-        assert sup.mode == Mode.FAULT and "drive 2 in fault" in sup.fault_reason
+        assert sup.mode == Mode.FAULT and FaultKind.DRIVE_FAULT in sup.fault_kinds
         assert lp.stats.cycles == 600  # none lost to the failed write
         first = next(i for i, t in enumerate(taus) if i > 10 and not np.any(t))
         assert all(not np.any(t) for t in taus[first:])

@@ -24,6 +24,7 @@ from processes import wait_until
 
 from drivers.bus_open import only_loopback
 from hpfc_hil.config import default_config_dir
+from hpfc_hil.loop.faults import FaultKind
 
 in_private_netns = pytest.mark.skipif(
     not only_loopback()[0],
@@ -211,7 +212,7 @@ def test_a_stall_faults_the_loop_which_keeps_the_watchdog_fed_and_recovers_by_fa
             30,
             what="the daemon to report the stall as a fault",
         )
-        assert "deadlines missed in one stall" in st["fault"], st
+        assert FaultKind.OVERRUNS in st["fault_kinds"], st
         # a 200 ms stop: at least 190 deadlines skipped (counted), in at least one more stall
         assert st["missed"] - before["missed"] >= 190 and st["stalls"] > before["stalls"], (before, st)
         assert st["longest_stall_cycles"] >= 150, st

@@ -15,6 +15,7 @@ from command_channel import socket_endpoint
 from processes import Proc, hpfc, wait_until
 
 from drivers.bus_open import only_loopback
+from hpfc_hil.loop.faults import FaultKind
 from hpfc_hil.service.telemetry import decode, decode_many
 from hpfc_hil.service.zenoh_io import TELEMETRY_KEY, session_config
 
@@ -195,7 +196,7 @@ def test_emulator_killed_mid_run_the_daemon_faults_stays_up_and_recovers_once_it
         return (rc, st) if st.get("mode") == "fault" else None
 
     rc, st = wait_until(faulted, 60, interval=0.25, what="the daemon to fault once the emulator is gone")
-    assert rc == 0 and st["mode"] == "fault" and "TPDO missing" in st["fault"], st
+    assert rc == 0 and st["mode"] == "fault" and FaultKind.TPDO_MISSING in st["fault_kinds"], st
     assert st["fault_files"], st  # the ring of the last cycles was written
     rc, r = _cli("fault-reset", endpoint=endpoint)
     assert rc == 1 and "the cause is still present" in r["error"]  # the drives are gone

@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from drivers.bus_open import only_loopback
+from hpfc_hil.loop.faults import FaultKind
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 import fault_campaign as fc  # tools/fault_campaign.py
@@ -51,6 +52,51 @@ def test_every_case_of_the_tool_is_covered_here():
     assert set(SHORT) == {c.name for c in fc.CASES}
 
 
+def test_every_case_expects_a_fault_kind():
+    assert all(isinstance(c.expect, FaultKind) for c in fc.CASES)
+    assert {c.name: c.expect for c in fc.CASES} == {
+        "tpdo_lost": FaultKind.TPDO_MISSING,
+        "drive_fault": FaultKind.DRIVE_FAULT,
+        "load_cell_frozen": FaultKind.CELL_STALE,
+        "collision": FaultKind.COLLISION,
+        "stall": FaultKind.OVERRUNS,
+        "sim_killed": FaultKind.TPDO_MISSING,
+    }
+
+
+def _status(kinds: list[str], fault: str = "reworded: nothing reads this sentence") -> dict:
+    return {"mode": "fault", "fault": fault, "causes": [fault], "fault_kinds": kinds}
+
+
+@pytest.mark.parametrize(
+    ("case", "kinds", "expected", "stall_first"),
+    [
+        ("tpdo_lost", ["tpdo_missing"], True, False),
+        ("tpdo_lost", ["drive_fault", "tpdo_missing"], True, False),
+        ("tpdo_lost", ["overruns"], False, True),  # the VM froze first: made again afresh
+        ("tpdo_lost", ["overruns", "tpdo_missing"], True, False),  # the fault under test is there too
+        ("collision", ["cell_tension"], False, False),  # another fault: noted, not made again
+        ("stall", ["overruns"], True, False),  # the stall is the fault under test
+        ("stall", ["tpdo_missing"], False, False),
+        ("load_cell_frozen", ["cell_stale"], True, False),
+        ("load_cell_frozen", [], False, False),
+    ],
+)
+def test_the_fault_is_judged_by_its_kinds_not_its_sentence(case, kinds, expected, stall_first):
+    c = CASES[case]
+    for fault in ("", "deadlines missed in one stall", "drive 2 TPDO missing 3 cycles"):
+        got = fc.status_fault_kinds(_status(kinds, fault))
+        assert got == frozenset(kinds) and all(isinstance(k, FaultKind) for k in got)
+        assert (c.expect in got) is expected
+        assert fc.stall_came_first(c, got) is stall_first
+
+
+def test_a_status_with_a_kind_this_tool_does_not_know_is_an_error_not_a_guess():
+    with pytest.raises(ValueError, match="fault kind 'gremlins'; accepted: tpdo_missing, "):
+        fc.status_fault_kinds(_status(["gremlins"]))
+    assert fc.status_fault_kinds({"mode": "idle"}) == frozenset()  # no fault: no kinds
+
+
 def _run(name: str, procs, tmp_path) -> fc.Result:
     r = fc.run_case(
         CASES[name],
@@ -74,7 +120,7 @@ def _run(name: str, procs, tmp_path) -> fc.Result:
 
 def _detected_and_recovered(r: fc.Result) -> None:
     assert r.fault_cycle is not None, r
-    assert r.expected_cause, r
+    assert r.expected_cause and CASES[r.case].expect in r.fault_kinds, r
     assert r.zero_torque_after is not None and r.zero_torque_after - r.detected_after <= 1, r
     assert r.recovered, r
     assert r.position_after_reset, r
@@ -84,7 +130,8 @@ def _detected_and_recovered(r: fc.Result) -> None:
 def test_a_drives_tpdos_lost(procs, tmp_path):
     r = _run("tpdo_lost", procs, tmp_path)
     _detected_and_recovered(r)
-    assert "drive 2 TPDO missing" in r.fault_text and "drive 1" not in r.fault_text, r
+    assert FaultKind.TPDO_MISSING in r.fault_kinds, r
+    assert "drive 2" in r.fault_text and "drive 1" not in r.fault_text, r  # the reason names the node
     # missing in cycles inj .. inj + N - 1; a frame of the cycle before arriving late
     # counts as this cycle's, hence the margin
     assert MISSING_CYCLES - 1 <= r.detected_after <= MISSING_CYCLES + 10, r
@@ -94,7 +141,7 @@ def test_a_drives_tpdos_lost(procs, tmp_path):
 def test_a_drive_fault(procs, tmp_path):
     r = _run("drive_fault", procs, tmp_path)
     _detected_and_recovered(r)
-    assert "drive 3 in fault" in r.fault_text, r
+    assert FaultKind.DRIVE_FAULT in r.fault_kinds and "drive 3" in r.fault_text, r
     assert r.detected_after <= 3, r  # the EMCY of SYNC inj, read in that cycle or the next
 
 
@@ -102,7 +149,7 @@ def test_a_drive_fault(procs, tmp_path):
 def test_a_frozen_load_cell(procs, tmp_path):
     r = _run("load_cell_frozen", procs, tmp_path)
     _detected_and_recovered(r)
-    assert "load cell frozen" in r.fault_text, r
+    assert FaultKind.CELL_STALE in r.fault_kinds, r
     assert r.detected_after <= 3, r  # the status bit of the first frozen sample, read that cycle or the next
 
 
@@ -118,7 +165,8 @@ def test_a_collision(procs, tmp_path):
 def test_a_stall_of_the_daemon(procs, tmp_path):
     r = _run("stall", procs, tmp_path)
     _detected_and_recovered(r)
-    assert int(r.fault_text.split()[0]) >= 150, r  # "N deadlines missed in one stall": SIGSTOP 200 ms
+    assert FaultKind.OVERRUNS in r.fault_kinds, r
+    assert r.stall_cycles is not None and r.stall_cycles >= 150, r  # SIGSTOP 200 ms: the longest stall
 
 
 @needs_netns

@@ -336,6 +336,7 @@ def test_a_negative_load_cell_reading_faults_the_supervisor_and_disables_the_dri
     import numpy as np  # noqa: PLC0415
     from bus_helpers import supervised_lockstep  # noqa: PLC0415
 
+    from hpfc_hil.loop.faults import FaultKind  # noqa: PLC0415
     from hpfc_hil.loop.supervisor import Mode, Request  # noqa: PLC0415
     from sim_bus.faults import CellOffset  # noqa: PLC0415
 
@@ -359,7 +360,7 @@ def test_a_negative_load_cell_reading_faults_the_supervisor_and_disables_the_dri
     first_negative = next(i for i, f in enumerate(forces) if f < -1.0)
     first_fault = modes.index(Mode.FAULT)
     assert first_fault <= first_negative + 1
-    assert sup.fault_kinds == frozenset({"cell_tension"})
-    assert sup.fault_reason == "load-cell force -3.00 N: pulled, not pressed (limit -1 N)"
+    assert sup.fault_kinds == frozenset({FaultKind.CELL_TENSION})
+    assert "-3.00 N" in sup.fault_reason  # the force it was pulled with
     assert all(not np.any(t) for t in taus[first_fault + 1 :])
     assert applied == [0, 0, 0]  # what the drives apply, not only what was sent

@@ -149,6 +149,17 @@ def test_status_through_shared_memory_is_the_in_process_status(wired):
     assert there["telemetry"]["queued"] == 20 and there["loop_pid"] == os.getpid()
 
 
+def test_the_fault_kinds_through_shared_memory_are_the_supervisors(wired):
+    loop, channels, target = wired
+    _step(loop, channels, 5)
+    loop.supervisor.set_command_path_lost("the service process could not be started again")
+    _step(loop, channels)
+    st = target.status()
+    assert st["mode"] == "fault" and st["fault_kinds"] == ["command_path"]
+    assert commands.fault_kinds(loop.supervisor) == st["fault_kinds"]
+    assert st["fault"] == loop.supervisor.fault_reason  # the sentence too, for people
+
+
 def test_a_status_write_under_way_gives_the_last_status_with_its_true_age_not_starting(wired):
     """The loop's process preempted in the middle of a status write (the sequence left
     odd, as on a loaded machine): the service answers with the last status it read whole,
@@ -221,12 +232,20 @@ def test_status_text_fields_stay_valid_json_within_their_room():
     from hpfc_hil.service.status_block import TEXT_BYTES, _encode_text  # noqa: PLC0415
 
     files = [f"runs/faults/fault-20261217T000000.{i:06d}Z-cycle{i}.npz" for i in range(200)]
-    raw = _encode_text("x" * 5000, ["cause " * 100] * 20, "zero torque", files)
+    kinds = ["collision", "tpdo_missing"]
+    raw = _encode_text("x" * 5000, ["cause " * 100] * 20, "zero torque", files, kinds)
     assert len(raw) <= TEXT_BYTES
     d = json.loads(raw)
     assert d["reaction"] == "zero torque" and d["fault"].startswith("xxx")
+    assert d["fault_kinds"] == kinds  # never shortened: what clients decide on
     small = json.loads(_encode_text("reason", ["a"], "quick stop", files[:3]))
-    assert small == {"fault": "reason", "causes": ["a"], "reaction": "quick stop", "fault_files": files[:3]}
+    assert small == {
+        "fault": "reason",
+        "causes": ["a"],
+        "fault_kinds": [],
+        "reaction": "quick stop",
+        "fault_files": files[:3],
+    }
 
 
 def test_over_zenoh_a_stop_is_answered_while_an_earlier_request_of_the_same_client_waits(wired, tmp_path):

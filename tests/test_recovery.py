@@ -17,6 +17,7 @@ from drivers.bring_up import Master
 from drivers.bus_config import load_bus
 from hpfc_hil.control import make_controller
 from hpfc_hil.loop.control_loop import ControlLoop, LockstepClock
+from hpfc_hil.loop.faults import FaultKind
 from hpfc_hil.loop.supervisor import Mode, Request, Supervisor, SupervisorLimits
 from hpfc_hil.paper import q0_reference
 from hpfc_hil.service import commands
@@ -43,7 +44,7 @@ def test_fault_reset_brings_a_restarted_arm_up_again(robot, ctrl_cfg):
 
         serving["emu"] = None  # the arm is gone: no TPDO answers the SYNC
         loop.run(3)
-        assert sup.mode == Mode.FAULT and "TPDO missing 3 cycles" in sup.fault_reason
+        assert sup.mode == Mode.FAULT and FaultKind.TPDO_MISSING in sup.fault_kinds
         assert needs_bus_recovery(loop)
         r = recover(loop, master)  # nothing on the bus: bring-up fails, still in fault
         assert not r["ok"] and "the cause is still present" in r["error"]

@@ -17,6 +17,7 @@ from drivers.bus_config import load_bus
 from hpfc_hil.control import make_controller
 from hpfc_hil.loop import control_loop as rt_loop
 from hpfc_hil.loop.control_loop import ControlLoop, RealTimeClock, RealtimeSettings, apply_realtime
+from hpfc_hil.loop.faults import FaultKind
 from hpfc_hil.loop.supervisor import Mode, Request, Supervisor, SupervisorLimits
 from hpfc_hil.paper import q0_reference
 from sim_bus.faults import DriveFault, FaultPlan
@@ -58,7 +59,8 @@ def test_drive_fault_cuts_torque_in_the_same_cycle_and_dumps_the_ring(robot, ctr
         loop.run(
             1600, on_cycle=lambda lp: sent.append(lp.ring.vec["tau"][(lp.ring.k - 1) % lp.ring.n].copy())
         )
-        assert sup.mode == Mode.FAULT and "drive 2 in fault" in sup.fault_reason
+        assert sup.mode == Mode.FAULT and FaultKind.DRIVE_FAULT in sup.fault_kinds
+        assert "drive 2" in sup.fault_reason  # the drive the plan faulted
         # the SYNC of cycle 1500 brought the EMCY: that very cycle's RPDO carried zero torque
         assert (
             np.any(sent[1498] != 0.0) and np.all(sent[1499] == 0.0) and np.all(np.array(sent[1499:]) == 0.0)
@@ -132,7 +134,7 @@ def test_a_stalled_loop_skips_the_missed_deadlines_faults_and_recovers(robot, ct
             st = loop.stats
             assert st.stalls >= 1 and st.max_missed >= 190, st
             assert after >= 99 * loop.period, after  # no backlog run back to back
-            assert sup.mode == Mode.FAULT and "deadlines missed in one stall" in sup.fault_reason
+            assert sup.mode == Mode.FAULT and FaultKind.OVERRUNS in sup.fault_kinds
             # bounded: until one cycle was on time again and the reset took; on a loaded
             # machine a new stall may fault the loop again right after the reset (the same
             # cause, met again): that is retried, anything else fails
@@ -141,7 +143,7 @@ def test_a_stalled_loop_skips_the_missed_deadlines_faults_and_recovers(robot, ct
                     loop.run(1)
                     if sup.mode == Mode.IDLE:
                         break
-                    assert "deadlines missed in one stall" in sup.fault_reason, sup.fault_reason
+                    assert FaultKind.OVERRUNS in sup.fault_kinds, sup.fault_reason
                 else:
                     loop.run(1)
             assert sup.mode == Mode.IDLE, sup.fault_reason
@@ -212,7 +214,7 @@ def test_quick_stop_brakes_the_arm_on_the_bus_then_cuts_the_torque(robot, ctrl_c
                 )
             ),
         )
-    assert sup.mode == Mode.FAULT and "above the collision threshold 1 N" in sup.fault_reason
+    assert sup.mode == Mode.FAULT and FaultKind.COLLISION in sup.fault_kinds
     assert sup.reaction == "quick stop"
     k0 = next(i for i, r in enumerate(rec) if r[0] == Mode.FAULT)
     braking = [r for r in rec[k0:] if r[1]]

@@ -28,6 +28,7 @@ import pytest
 from processes import wait_until
 
 from hpfc_hil.config import load_controller, load_robot
+from hpfc_hil.loop.faults import FaultKind
 from hpfc_hil.loop.supervisor import MOTION, CycleInput, Mode, Request, Supervisor, Verdict
 from hpfc_hil.paper import q0_reference
 from hpfc_hil.service.shm_mailbox import MailboxClient, MailboxServer, create_mailbox
@@ -125,8 +126,8 @@ def test_a_lost_command_path_faults_with_the_reaction_and_clears_for_a_reset(sup
     _cycle(sup, 2)
     sup.set_command_path_lost("the service process could not be started 5 times")
     assert _cycle(sup) == (0.0, 0.0, 0.0)
-    assert sup.mode == Mode.FAULT and sup.fault_kinds == {"command_path"}
-    assert sup.fault_reason == "command path lost: the service process could not be started 5 times"
+    assert sup.mode == Mode.FAULT and sup.fault_kinds == {FaultKind.COMMAND_PATH}
+    assert "the service process could not be started 5 times" in sup.fault_reason  # the reason given
     assert sup.submit(Request("fault_reset")).error.startswith("fault_reset: the cause is still present")
     sup.set_command_path_lost("")
     _cycle(sup)

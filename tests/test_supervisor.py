@@ -8,6 +8,7 @@ import threading
 import pytest
 
 from hpfc_hil.control import RefMode
+from hpfc_hil.loop.faults import FaultKind
 from hpfc_hil.loop.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
 from hpfc_hil.paper import q0_reference
 
@@ -210,7 +211,7 @@ def test_a_stall_faults_and_the_cause_clears_after_the_on_time_run(robot, ctrl_c
     run(s, 1, missed=4)  # below the limit: no fault
     assert s.mode == Mode.IDLE
     run(s, 1, missed=5, overrun=True)
-    assert s.mode == Mode.FAULT and "5 deadlines missed in one stall" in s.fault_reason
+    assert s.mode == Mode.FAULT and s.fault_kinds == {FaultKind.OVERRUNS}
     run(s, 29)
     v = s.submit(Request("fault_reset"))
     assert not v.ok and "1 more on-time cycles needed" in v.error, v.error
@@ -221,22 +222,22 @@ def test_a_stall_faults_and_the_cause_clears_after_the_on_time_run(robot, ctrl_c
 
 
 @pytest.mark.parametrize(
-    "kw, tau, reason",
+    "kw, tau, kind",
     [
-        ({"fresh": (True, False, True, True)}, (1.0, -1.0, 0.5), "drive 2 TPDO missing 3 cycles"),
-        ({"drive_fault": (False, False, True)}, (1.0, -1.0, 0.5), "drive 3 in fault"),
-        ({"force": 45.0}, (1.0, -1.0, 0.5), "above the collision threshold 30 N"),
-        ({"force": math.inf}, (1.0, -1.0, 0.5), "load-cell force is not finite"),
-        ({}, (math.nan, 0.0, 0.0), "non-finite value"),
-        ({"overrun": True}, (1.0, -1.0, 0.5), "5 deadline overruns in a row"),
+        ({"fresh": (True, False, True, True)}, (1.0, -1.0, 0.5), FaultKind.TPDO_MISSING),
+        ({"drive_fault": (False, False, True)}, (1.0, -1.0, 0.5), FaultKind.DRIVE_FAULT),
+        ({"force": 45.0}, (1.0, -1.0, 0.5), FaultKind.COLLISION),
+        ({"force": math.inf}, (1.0, -1.0, 0.5), FaultKind.FORCE_NON_FINITE),
+        ({}, (math.nan, 0.0, 0.0), FaultKind.NON_FINITE),
+        ({"overrun": True}, (1.0, -1.0, 0.5), FaultKind.OVERRUNS),
     ],
 )
-def test_faults_cut_the_torque_in_the_same_cycle(sup, kw, tau, reason):
+def test_faults_cut_the_torque_in_the_same_cycle(sup, kw, tau, kind):
     sup.submit(Request("position"))
     run(sup, 1)
     n = 5 if "overrun" in kw else 3 if "fresh" in kw else 1
     outs = [run(sup, 1, tau=tau, **kw) for _ in range(n)]
-    assert sup.mode == Mode.FAULT and reason in sup.fault_reason
+    assert sup.mode == Mode.FAULT and sup.fault_kinds == {kind}
     assert outs[-1] == (0.0, 0.0, 0.0)
     assert all(o == tau for o in outs[:-1])  # the cycles before the k-th still pass the torque
 
@@ -252,11 +253,7 @@ def test_workspace_limit_fault(sup, robot):
     out = sup.end_cycle(
         CycleInput(q=(0.0, 0.0, 2.0), dq=(0.0, 0.0, 0.0), force=0.0, fresh=OK), (1.0, 1.0, 1.0)
     )
-    assert (
-        sup.mode == Mode.FAULT
-        and "outside the workspace limits" in sup.fault_reason
-        and out == (0.0, 0.0, 0.0)
-    )
+    assert sup.mode == Mode.FAULT and sup.fault_kinds == {FaultKind.WORKSPACE} and out == (0.0, 0.0, 0.0)
 
 
 def test_fault_reset_only_once_the_cause_is_gone_and_back_to_idle(sup):

@@ -16,6 +16,7 @@ import threading
 import pytest
 
 from hpfc_hil.control import References, RefMode
+from hpfc_hil.loop.faults import FaultKind
 from hpfc_hil.loop.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits, Verdict
 from hpfc_hil.paper import q0_reference
 
@@ -307,9 +308,8 @@ def test_requests_in_fault_name_the_fault_and_the_way_out(robot, ctrl_cfg):
     s = make(robot, ctrl_cfg)
     apply(s, Request("position"))
     s.end_cycle(meas(s, force=45.0), TAU)
-    assert s.mode == Mode.FAULT
-    reason = "load-cell force 45.0 N above the collision threshold 30 N"
-    assert s.fault_reason == reason
+    assert s.mode == Mode.FAULT and s.fault_kinds == {FaultKind.COLLISION}
+    reason = s.fault_reason
     for kind, values in [("position", ()), ("joint", Q2), ("workspace", X2), ("force_off", ())]:
         v = s.submit(Request(kind, values))
         assert v == Verdict(False, f"{kind}: the supervisor is in fault ({reason}); send fault_reset first")
@@ -421,7 +421,7 @@ def test_fault_reset_clears_reason_kinds_and_reaction(robot, ctrl_cfg):
     s.end_cycle(meas(s, force=-45.0), TAU)  # |F| counts: a pull faults as well
     assert s.mode == Mode.FAULT and s.reaction == "zero torque"
     assert s.fault_kinds == frozenset({"collision"}) and s.cause_kinds == frozenset({"collision"})
-    assert s.causes == ["load-cell force -45.0 N above the collision threshold 30 N"]
+    assert len(s.causes) == 1 and "-45.0 N" in s.causes[0]  # the force as it was, pulling
     cycle(s)
     assert s.causes == [] and s.cause_kinds == frozenset()
     assert s.mode == Mode.FAULT and s.fault_kinds == frozenset({"collision"})  # stays until reset
@@ -433,10 +433,11 @@ def test_a_second_fault_keeps_the_first_reason(robot, ctrl_cfg):
     s = make(robot, ctrl_cfg)
     apply(s, Request("position"))
     s.end_cycle(meas(s, force=45.0), TAU)
+    first = s.fault_reason
     cycle(s, 1, drive_fault=(False, True, False))
-    assert s.fault_reason == "load-cell force 45.0 N above the collision threshold 30 N"
+    assert s.fault_reason == first and "45.0 N" in first
     assert s.fault_kinds == frozenset({"collision"})
-    assert s.causes == ["drive 2 in fault"] and s.cause_kinds == frozenset({"drive_fault"})
+    assert len(s.causes) == 1 and "drive 2" in s.causes[0] and s.cause_kinds == frozenset({"drive_fault"})
 
 
 def test_fault_reset_while_the_cause_is_present_names_it(robot, ctrl_cfg):
@@ -444,11 +445,8 @@ def test_fault_reset_while_the_cause_is_present_names_it(robot, ctrl_cfg):
     apply(s, Request("position"))
     s.end_cycle(meas(s, force=45.0, drive_fault=(True, False, False)), TAU)
     v = s.submit(Request("fault_reset"))
-    assert v == Verdict(
-        False,
-        "fault_reset: the cause is still present "
-        "(drive 1 in fault; load-cell force 45.0 N above the collision threshold 30 N)",
-    )
+    assert v == Verdict(False, f"fault_reset: the cause is still present ({s.causes[0]}; {s.causes[1]})")
+    assert "drive 1" in s.causes[0] and "45.0 N" in s.causes[1]  # in the order they are checked
     assert s.fault_kinds == frozenset({"drive_fault", "collision"}) and s.reaction == "zero torque"
 
 
@@ -593,21 +591,21 @@ def test_a_non_finite_force_is_its_own_kind_and_the_quick_stop_may_brake(robot, 
     s = _fault_once(
         robot, ctrl_cfg, limits={"fault_reaction": "quick_stop"}, force=math.nan, dq=(0.0, 0.0, 1.0)
     )
-    assert s.causes == ["load-cell force is not finite"] and s.fault_reason == "load-cell force is not finite"
-    assert s.cause_kinds == frozenset({"force_non_finite"}) == s.fault_kinds
+    assert len(s.causes) == 1 and s.fault_reason == s.causes[0]
+    assert s.cause_kinds == frozenset({FaultKind.FORCE_NON_FINITE}) == s.fault_kinds
     assert s.reaction == "quick stop" and s.braked is True
 
 
 def test_a_collision_is_kind_collision(robot, ctrl_cfg):
     s = _fault_once(robot, ctrl_cfg, force=30.5)
-    assert s.cause_kinds == frozenset({"collision"})
-    assert s.fault_reason == "load-cell force 30.5 N above the collision threshold 30 N"
+    assert s.cause_kinds == frozenset({FaultKind.COLLISION})
+    assert "30.5 N" in s.fault_reason  # the force, to 0.1 N
 
 
 def test_a_non_finite_torque_is_kind_non_finite_and_no_workspace_check_runs(robot, ctrl_cfg):
     s = _fault_once(robot, ctrl_cfg, tau=(0.0, math.inf, 0.0), q=(0.0, 0.0, 2.0))  # φ = 2 is outside too
-    assert s.causes == ["a non-finite value in the state or the torque"]
-    assert s.cause_kinds == frozenset({"non_finite"})
+    assert len(s.causes) == 1  # one cause: not the workspace's too
+    assert s.cause_kinds == frozenset({FaultKind.NON_FINITE})
 
 
 def test_a_tip_outside_the_box_names_where_it_is(robot, ctrl_cfg):
@@ -615,27 +613,30 @@ def test_a_tip_outside_the_box_names_where_it_is(robot, ctrl_cfg):
     s = _fault_once(robot, ctrl_cfg, q=(0.0, 0.0, 2.0))
     x, y = 0.4 + 0.2 * math.cos(2.0), 0.2 * math.sin(2.0)
     assert (round(x, 3), round(y, 3)) == (0.317, 0.182)
-    assert s.causes == ["tip at (0.317, 0.182, 2.000) outside the workspace limits"]
-    assert s.cause_kinds == frozenset({"workspace"})
+    assert len(s.causes) == 1 and "(0.317, 0.182, 2.000)" in s.causes[0]
+    assert s.cause_kinds == frozenset({FaultKind.WORKSPACE})
 
 
 def test_two_causes_in_one_cycle_are_joined_in_the_fault_reason(robot, ctrl_cfg):
     s = _fault_once(robot, ctrl_cfg, force=45.0, drive_fault=(False, False, True))
-    assert s.fault_reason == "drive 3 in fault; load-cell force 45.0 N above the collision threshold 30 N"
-    assert s.fault_kinds == frozenset({"drive_fault", "collision"})
+    assert len(s.causes) == 2 and s.fault_reason == "; ".join(s.causes)
+    assert "drive 3" in s.causes[0] and "45.0 N" in s.causes[1]
+    assert s.fault_kinds == frozenset({FaultKind.DRIVE_FAULT, FaultKind.COLLISION})
 
 
 def test_every_overrun_cause_is_kind_overruns(robot, ctrl_cfg):
     s = make(robot, ctrl_cfg, overrun_limit=2, missed_limit=3, overrun_clear_cycles=4)
     cycle(s, 1, missed=3)
-    assert s.causes == ["3 deadlines missed in one stall"] and s.cause_kinds == frozenset({"overruns"})
+    assert len(s.causes) == 1 and "3 deadlines" in s.causes[0]  # a stall, named by its length
+    assert s.cause_kinds == frozenset({FaultKind.OVERRUNS})
     cycle(s, 1)
-    assert s.causes == ["loop not yet on time again (3 more on-time cycles needed)"]
-    assert s.cause_kinds == frozenset({"overruns"})
+    assert len(s.causes) == 1 and "3 more on-time cycles" in s.causes[0]  # what it waits for
+    assert s.cause_kinds == frozenset({FaultKind.OVERRUNS})
     cycle(s, 3)
     assert s.causes == [] and s.cause_kinds == frozenset()
     cycle(s, 2, overrun=True)
-    assert s.causes == ["2 deadline overruns in a row"] and s.cause_kinds == frozenset({"overruns"})
+    assert len(s.causes) == 1 and "2 deadline overruns" in s.causes[0]
+    assert s.cause_kinds == frozenset({FaultKind.OVERRUNS})
 
 
 # --- settling in a hold ---------------------------------------------------------------------------
@@ -743,8 +744,8 @@ def test_a_workspace_fault_at_rest_resets_into_a_recovery_that_only_lets_the_tip
     assert at(x_hi + 0.0129) == (1.0, 1.0, 1.0) and sup.mode.value == "position"
     # beyond it: a fault again
     at(x_hi + 0.0131)
-    assert sup.mode.value == "fault" and sup.cause_kinds == {"workspace"}
-    assert "further out of the workspace while recovering" in sup.fault_reason
+    assert sup.mode.value == "fault" and sup.cause_kinds == {FaultKind.WORKSPACE}
+    assert "while recovering" in sup.fault_reason  # the recovery's bound, not the box
 
 
 def test_the_recovery_ends_inside_the_box_and_the_normal_check_is_back(robot):
@@ -756,7 +757,8 @@ def test_the_recovery_ends_inside_the_box_and_the_normal_check_is_back(robot):
     at(x_hi - 0.001)  # inside
     assert not sup.recovering and sup.mode.value == "idle"
     at(x_hi + 0.0005)  # out again by less than the margin: the normal check faults
-    assert sup.mode.value == "fault" and "outside the workspace limits" in sup.fault_reason
+    assert sup.mode.value == "fault" and sup.fault_kinds == {FaultKind.WORKSPACE}
+    assert "while recovering" not in sup.fault_reason  # the box's own check
 
 
 def test_no_recovery_when_another_cause_is_present_too(robot):
@@ -823,7 +825,7 @@ def test_the_cell_counter_unchanged_in_cell_stale_cycles_fresh_tpdos_is_a_frozen
     assert cycle(7) == frozenset()
     assert cycle(7) == frozenset() and cycle(7) == frozenset()  # unchanged twice: inside
     assert cycle(7) == {"cell_stale"}  # the third time: the limit
-    assert sup.mode.value == "fault" and sup.causes == ["load cell frozen (counter unchanged 3 times)"]
+    assert sup.mode.value == "fault" and len(sup.causes) == 1 and "unchanged 3 times" in sup.causes[0]
     assert cycle(8) == frozenset()  # counting again: the cause is gone
 
 
@@ -846,14 +848,14 @@ def test_without_a_counter_only_the_status_says_frozen(robot):
     sup, cycle = _cell_sup(robot, cell_stale_cycles=1)
     for _ in range(5):
         assert cycle(None) == frozenset()
-    assert cycle(None, cell_frozen=True) == {"cell_stale"}
-    assert sup.causes == ["load cell frozen (its status: not updated)"]
+    assert cycle(None, cell_frozen=True) == {FaultKind.CELL_STALE}
+    assert len(sup.causes) == 1 and "its status" in sup.causes[0]  # the status, not the counter
 
 
 def test_the_cell_status_bits_fault_in_the_same_cycle(robot):
     sup, cycle = _cell_sup(robot)
-    assert cycle(1, cell_overload=True) == {"cell_overload"}
-    assert sup.causes == ["load cell overloaded (its status: beyond its range)"]
+    assert cycle(1, cell_overload=True) == {FaultKind.CELL_OVERLOAD}
+    assert len(sup.causes) == 1
     assert cycle(2) == frozenset()
     assert cycle(3, cell_frozen=True) == {"cell_stale"}
 
@@ -868,7 +870,7 @@ def test_a_pulled_cell_below_minus_tension_force_is_a_fault(robot, force, fault)
     sup, cycle = _cell_sup(robot)
     assert cycle(1, force=force) == ({"cell_tension"} if fault else frozenset())
     if fault:
-        assert sup.causes == [f"load-cell force {force:.2f} N: pulled, not pressed (limit -1 N)"]
+        assert len(sup.causes) == 1 and f"{force:.2f} N" in sup.causes[0]
 
 
 def test_tension_beyond_the_collision_force_is_a_collision(robot):
@@ -897,4 +899,5 @@ def test_the_recovery_bound_holds_on_the_lower_side_of_the_box_too(robot):
     at(-0.414)  # 4 mm further out than the 10 mm it was at: inside the margin
     assert sup.mode.value == "idle"
     at(-0.416)  # 6 mm further: a fault
-    assert sup.mode.value == "fault" and "while recovering" in sup.fault_reason
+    assert sup.mode.value == "fault" and sup.fault_kinds == {FaultKind.WORKSPACE}
+    assert "while recovering" in sup.fault_reason

@@ -20,7 +20,9 @@ for the whole case. A case:
    the daemon, SIGKILL to the emulator, or a workspace reference behind the mount's face
    (the collision: the load-cell force above ``collision_force``; a push from the
    scenario file would fling an arm that is not held at that moment);
-3. watches ``--seconds-after`` seconds of cycles and reads the status; then ``hpfc
+3. watches ``--seconds-after`` seconds of cycles and reads the status, whose
+   ``fault_kinds`` says whether the fault is the one injected (:data:`Case.expect`; the
+   ``fault`` sentence is shown, never parsed); then ``hpfc
    fault-reset``, retried (bounded) while the reply says the cause is still present, and
    ``hpfc position`` (a new fault between the two is reset in its turn, and noted); then
    SIGTERM to the daemon and to the emulator, whose last log line says which state each
@@ -95,6 +97,7 @@ from harness import PY, reexec_in_netns  # noqa: E402 - tools/harness.py
 from drivers.bus_open import only_loopback  # noqa: E402
 from hpfc_hil.config.service import SupervisorLimits, load_service  # noqa: E402
 from hpfc_hil.experiments.progress import Progress  # noqa: E402
+from hpfc_hil.loop.faults import FaultKind, fault_kinds_of  # noqa: E402
 from hpfc_hil.service.telemetry import TelemetrySample, decode  # noqa: E402
 
 log = logging.getLogger("fault_campaign")
@@ -107,7 +110,9 @@ FORCE_TOLERANCE = 0.2  #: [N], on the telemetry's low-passed force
 RESEND_CYCLES = 1000  #: cycles before a request that changed nothing is sent again
 BEFORE = 100  #: cycles before the injection that must be in the starting state
 WARMUP = 500  #: cycles of a new subscription before telemetry losses are counted
-STALL = "deadlines missed in one stall"  #: the fault of a stalled loop (supervisor.py)
+#: the fault kind of a stalled loop: with ``--overrun-limit 100000`` only a stall (deadlines
+#: the clock skipped) trips the overrun cause, and it stays until the loop is on time again
+STALL = FaultKind.OVERRUNS
 FRESH_STARTS = 4  #: times a case is made again from the start when a run measured nothing
 NEW_FAULTS = 3  #: new faults between a fault reset and position that are reset in their turn
 RESET_TRIES = 30  #: fault-reset attempts while the cause is still present
@@ -143,7 +148,7 @@ class Case:
     name: str
     fault: str  #: the table's "fault" column
     inject: str
-    expect: str  #: text the daemon's fault is expected to contain
+    expect: FaultKind  #: the kind the daemon's fault is expected to have (status ``fault_kinds``)
     setup: str = "position"  #: starting state: "position" or "force" (at FX)
     inject_at: int = 6000  #: [cycles]
     length: int = 0  #: cycles (ms for sigstop_daemon) the cause lasts
@@ -165,38 +170,60 @@ class Case:
 
 CASES: tuple[Case, ...] = (
     Case(
-        "tpdo_lost", "drive 2's TPDOs lost for 200 cycles", "drop", "drive 2 TPDO missing", node=2, length=200
+        "tpdo_lost",
+        "drive 2's TPDOs lost for 200 cycles",
+        "drop",
+        FaultKind.TPDO_MISSING,
+        node=2,
+        length=200,
     ),
     Case(
         "drive_fault",
         "drive 3 in fault (EMCY), the cause present 100 cycles",
         "drive_fault",
-        "drive 3 in fault",
+        FaultKind.DRIVE_FAULT,
         node=3,
         length=100,
     ),
-    Case("load_cell_frozen", "load cell frozen for 500 cycles", "freeze_load_cell", "load cell", length=500),
+    Case(
+        "load_cell_frozen",
+        "load cell frozen for 500 cycles",
+        "freeze_load_cell",
+        FaultKind.CELL_STALE,
+        length=500,
+    ),
     Case(
         "collision",
         "collision: a workspace reference 7 cm behind the mount's face (x = 0.55 m; the face is at 0.48)",
         "ref_into_mount",
-        "above the collision threshold",
+        FaultKind.COLLISION,
         ref=(0.55, 0.0, 0.0),
     ),
     Case(
         "stall",
         "daemon stalled: SIGSTOP 200 ms, then SIGCONT",
         "sigstop_daemon",
-        "deadlines missed in one stall",
+        STALL,
         length=200,
     ),
     Case(
         "sim_killed",
         "emulator killed (SIGKILL), started again after a refused fault-reset",
         "sigkill_sim",
-        "TPDO missing",
+        FaultKind.TPDO_MISSING,
     ),
 )
+
+
+def status_fault_kinds(status: dict) -> frozenset[FaultKind]:
+    """The kinds of the daemon's present fault in a status reply (``fault_kinds``)."""
+    return fault_kinds_of(status.get("fault_kinds", []))
+
+
+def stall_came_first(case: Case, kinds: frozenset[FaultKind]) -> bool:
+    """The daemon's fault after the injection is a stall of the whole VM, not the fault
+    under test: the run measured nothing (made again afresh)."""
+    return STALL in kinds and case.expect not in kinds
 
 
 @dataclass
@@ -210,8 +237,9 @@ class Result:
     injection_cycle: int | None = None
     start_state_ok: bool | None = None  #: the BEFORE cycles before the injection in the setup's mode
     fault_cycle: int | None = None
-    fault_text: str = ""  #: the daemon's fault (status ``fault``) after the injection
-    expected_cause: bool = False  #: fault_text contains the case's ``expect``
+    fault_text: str = ""  #: the daemon's fault (status ``fault``) after the injection, for people
+    fault_kinds: list[str] = field(default_factory=list)  #: its kinds (status ``fault_kinds``)
+    expected_cause: bool = False  #: fault_kinds has the case's ``expect``
     detected_after: int | None = None
     zero_torque_after: int | None = None
     daemon_alive: bool | None = None
@@ -501,6 +529,11 @@ class _Run:
             reply.setdefault("error", f"no reply in {timeout:g} s")
         return rc, reply
 
+    def in_fault(self) -> bool:
+        """The daemon's status says it is in fault (a request it refused may have been
+        refused for that: its mode, not its refusal's sentence, says so)."""
+        return self.command("status").get("mode") == "fault"
+
     def daemon_alive(self) -> bool:
         return self.daemon is not None and self.daemon.popen.poll() is None
 
@@ -651,7 +684,7 @@ class _Run:
                 if r.get("ok"):
                     sent["position"] = cyc
                     log.info("  position at cycle %d", cyc)
-                elif "in fault" not in r.get("error", ""):  # a fault: reset in the next round
+                elif not self.in_fault():  # a fault: reset in the next round
                     raise CaseError(f"position refused: {r}")
             elif (
                 self.case.setup == "force"
@@ -663,7 +696,7 @@ class _Run:
                 if r.get("ok"):
                     sent["force"] = cyc
                     log.info("  force on at %g N at cycle %d", FX, cyc)
-                elif not any(m in r.get("error", "") for m in ("not settled", "in fault")):
+                elif "not settled" not in r.get("error", "") and not self.in_fault():
                     raise CaseError(f"force_on refused: {r}")
             time.sleep(0.1)
 
@@ -805,14 +838,16 @@ def _run(case: Case, run: _Run, res: Result) -> None:
     fault = next((s for s in after if s.mode == "fault"), None)
     st = run.command("status")
     text = st.get("fault", "") if fault is not None else ""
-    if STALL in text and case.expect not in text:  # the VM froze before the fault under test
+    kinds = status_fault_kinds(st) if fault is not None else frozenset()
+    if stall_came_first(case, kinds):  # the VM froze before the fault under test
         raise SpoiledError(f"a stall fault came first, at cycle {fault.cycle}: {text}")  # type: ignore[union-attr]
     res.daemon_alive = run.daemon_alive()
     if fault is not None:
         res.fault_cycle = fault.cycle
         res.detected_after = fault.cycle - inj
         res.fault_text = text
-        res.expected_cause = case.expect in text
+        res.fault_kinds = sorted(kinds)
+        res.expected_cause = case.expect in kinds
         zero = next((s for s in after if s.cycle >= fault.cycle and s.tau == (0.0, 0.0, 0.0)), None)
         res.zero_torque_after = zero.cycle - inj if zero is not None else None
         log.info("  fault at cycle %d (+%d): %s", fault.cycle, res.detected_after, text)
@@ -897,16 +932,17 @@ def _position_after_reset(run: _Run, res: Result, tries: int) -> tuple[bool, str
                     f"fault-reset ok, position accepted, but the status said {st.get('mode')}, not idle",
                 )
             return True, text
-        m = re.search(r"in fault \((.*)\); send fault_reset first", r.get("error", ""))
-        if m is None:
+        now = run.command("status")
+        if now.get("mode") != "fault":  # refused for another reason than a new fault
             return False, f"fault-reset ok, status {st.get('mode')}; position refused: {r.get('error')}"
-        new.append(m.group(1))
-        res.notes.append(f"a new fault between the reset and position: {m.group(1)}")
-        log.warning("  a new fault between the reset and position: %s; resetting it", m.group(1))
+        fault = f"{now.get('fault', '')} [{', '.join(sorted(status_fault_kinds(now)))}]"
+        new.append(fault)
+        res.notes.append(f"a new fault between the reset and position: {fault}")
+        log.warning("  a new fault between the reset and position: %s; resetting it", fault)
         ok, _, replies = run.fault_reset()
         res.reset_replies += replies
         if not ok:
-            return False, f"fault-reset ok, then a new fault ({m.group(1)}) not reset: {replies[-1]}"
+            return False, f"fault-reset ok, then a new fault ({fault}) not reset: {replies[-1]}"
     return False, f"fault-reset ok, but {len(new)} new faults before position: {'; '.join(new)}"
 
 
@@ -983,10 +1019,12 @@ def _case_notes(case: Case, run: _Run, res: Result, inj: int, st: dict) -> None:
         f = [s.force for s in window]
         res.notes.append(f"force (low-passed, telemetry) over the window: {min(f):.2f} to {max(f):.2f} N")
     if res.fault_cycle is not None and not res.expected_cause:
-        res.notes.append(f"expected a fault with {case.expect!r}")
+        res.notes.append(f"expected a fault of kind {case.expect}, got {', '.join(res.fault_kinds)}")
     if res.fault_cycle is None:
         causes = st.get("causes")
-        res.notes.append(f"no fault: mode {st.get('mode')}, causes {causes} (expected {case.expect!r})")
+        res.notes.append(
+            f"no fault: mode {st.get('mode')}, causes {causes} (expected a fault of kind {case.expect})"
+        )
 
 
 def _first_above(run: _Run, fault_cycle: int, limit: float) -> int | None:

@@ -84,8 +84,16 @@ MODULES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
         _t("control_contracts", "ik"),
     ),
     "supervisor": (
-        ("hpfc_hil/loop/supervisor.py", "hpfc_hil/loop/requests.py"),
-        _t("supervisor_contracts", "supervisor", "requests", "boundaries", "oracles", "command_robustness"),
+        ("hpfc_hil/loop/supervisor.py", "hpfc_hil/loop/requests.py", "hpfc_hil/loop/faults.py"),
+        _t(
+            "supervisor_contracts",
+            "supervisor",
+            "requests",
+            "fault_kinds",
+            "boundaries",
+            "oracles",
+            "command_robustness",
+        ),
     ),
     "commands": (
         ("hpfc_hil/service/commands.py",),

@@ -89,6 +89,7 @@ from hpfc_hil.config import RobotConfig
 from hpfc_hil.config.service import SupervisorLimits
 from hpfc_hil.control import References, RefMode
 from hpfc_hil.control.saturation import saturate
+from hpfc_hil.loop.faults import UNTRUSTED_STATE, FaultKind
 from hpfc_hil.loop.requests import (
     MOTION,
     REFERENCES,
@@ -151,12 +152,6 @@ class Mode(StrEnum):
     HOLD = "hold"
     FAULT = "fault"
     STOPPED = "stopped"
-
-
-#: fault kinds after which the state cannot be trusted for braking, and the bus must be
-#: brought up again before a fault reset (see :mod:`hpfc_hil.service.recovery`)
-BUS_FAULTS = frozenset({"tpdo_missing", "drive_fault"})
-UNTRUSTED_STATE = BUS_FAULTS | {"non_finite"}
 
 
 @dataclass(frozen=True)
@@ -222,8 +217,8 @@ class Supervisor:
         self.refs = References(RefMode.JOINT, q=q0_ref)
         self.fault_reason = ""
         self.causes: list[str] = []  #: fault causes seen in the last cycle
-        self.cause_kinds: frozenset[str] = frozenset()  #: their kinds (tpdo_missing, collision, …)
-        self.fault_kinds: frozenset[str] = frozenset()  #: the kinds that caused the present fault
+        self.cause_kinds: frozenset[FaultKind] = frozenset()  #: their kinds
+        self.fault_kinds: frozenset[FaultKind] = frozenset()  #: the kinds that caused the present fault
         self.reaction = ""  #: "zero torque" or "quick stop": how the present fault was met
         self._brake_cycles = 0  # pragma: no mutate (equivalent: only read in fault, and _fault sets it)
         self.braked = False  #: this cycle's torque came from the quick stop
@@ -493,7 +488,7 @@ class Supervisor:
         """A fault whose only present cause is the tip outside the workspace box, with the arm
         at rest: a reset may start a recovery (the arm coasted out at zero torque and
         nothing else could bring it back)."""
-        return self.cause_kinds == {"workspace"} and self._at_rest
+        return self.cause_kinds == {FaultKind.WORKSPACE} and self._at_rest
 
     @property
     def recovering(self) -> bool:
@@ -602,10 +597,10 @@ class Supervisor:
             self.mode = Mode.IDLE
         elif kind == RequestKind.FAULT_RESET:  # validated: the cause is gone, or a recoverable one
             self.mode, self.fault_reason, self.fault_kinds, self.reaction = Mode.IDLE, "", frozenset(), ""
-            if self.cause_kinds == {"workspace"}:
+            if self.cause_kinds == {FaultKind.WORKSPACE}:
                 self._recovery = list(self._excess)
 
-    def _fault(self, reason: str, kinds: frozenset[str]) -> None:
+    def _fault(self, reason: str, kinds: frozenset[FaultKind]) -> None:
         self.excitation = None  # a fault ends an excitation at once
         if self.mode != Mode.FAULT:
             self.mode, self.fault_reason, self.fault_kinds = Mode.FAULT, reason, kinds
@@ -618,9 +613,9 @@ class Supervisor:
         """Check this cycle for faults and return the torque to send."""
         lim, w = self.limits, self._watch
         causes: list[str] = []
-        kinds: set[str] = set()
+        kinds: set[FaultKind] = set()
 
-        def cause(kind: str, text: str) -> None:
+        def cause(kind: FaultKind, text: str) -> None:
             causes.append(text)
             kinds.add(kind)
 
@@ -628,20 +623,20 @@ class Supervisor:
             w.missing[i] = 0 if inp.fresh[i] else w.missing[i] + 1
             if w.missing[i] >= lim.missing_cycles:
                 node = "load cell" if i == 3 else f"drive {i + 1}"
-                cause("tpdo_missing", f"{node} TPDO missing {w.missing[i]} cycles")
+                cause(FaultKind.TPDO_MISSING, f"{node} TPDO missing {w.missing[i]} cycles")
         for i in range(3):
             if inp.drive_fault[i]:
-                cause("drive_fault", f"drive {i + 1} in fault")
+                cause(FaultKind.DRIVE_FAULT, f"drive {i + 1} in fault")
         if not math.isfinite(inp.force):
-            cause("force_non_finite", "load-cell force is not finite")
+            cause(FaultKind.FORCE_NON_FINITE, "load-cell force is not finite")
         elif abs(inp.force) > lim.collision_force:
             cause(
-                "collision",
+                FaultKind.COLLISION,
                 f"load-cell force {inp.force:.1f} N above the collision threshold {lim.collision_force:g} N",
             )
         elif inp.force < -lim.tension_force:
             cause(
-                "cell_tension",
+                FaultKind.CELL_TENSION,
                 f"load-cell force {inp.force:.2f} N: pulled, not pressed (limit -{lim.tension_force:g} N)",
             )
         if inp.fresh[3] and inp.cell_counter is not None:
@@ -649,14 +644,14 @@ class Supervisor:
             w.cell_counter = inp.cell_counter
         if inp.cell_frozen or w.cell_same >= lim.cell_stale_cycles:
             why = "its status: not updated" if inp.cell_frozen else f"counter unchanged {w.cell_same} times"
-            cause("cell_stale", f"load cell frozen ({why})")
+            cause(FaultKind.CELL_STALE, f"load cell frozen ({why})")
         if inp.cell_overload:
-            cause("cell_overload", "load cell overloaded (its status: beyond its range)")
+            cause(FaultKind.CELL_OVERLOAD, "load cell overloaded (its status: beyond its range)")
         if self._command_path_lost:
-            cause("command_path", f"command path lost: {self._command_path_lost}")
+            cause(FaultKind.COMMAND_PATH, f"command path lost: {self._command_path_lost}")
         X = None  # pragma: no mutate (equivalent: read only in hold, where a finite state has set it)
         if not all(math.isfinite(x) for x in (*inp.q, *inp.dq, *tau)):
-            cause("non_finite", "a non-finite value in the state or the torque")
+            cause(FaultKind.NON_FINITE, "a non-finite value in the state or the torque")
         else:
             X = self.arm.fk(inp.q)
             excess = self._excess = self._excess_of(X)
@@ -664,12 +659,12 @@ class Supervisor:
             if not any(excess):
                 self._recovery = None  # inside (a recovery ends: the normal check from now on)
             elif rec is None:
-                cause("workspace", f"tip at {_where(X)} outside the workspace limits")
+                cause(FaultKind.WORKSPACE, f"tip at {_where(X)} outside the workspace limits")
             else:
                 for i, e in enumerate(excess):
                     if e > rec[i] + RECOVERY_MARGIN[i]:
                         why = "moved further out of the workspace while recovering"
-                        cause("workspace", f"tip at {_where(X)} {why}")
+                        cause(FaultKind.WORKSPACE, f"tip at {_where(X)} {why}")
                         break
                     rec[i] = min(rec[i], e)
         ex = self.excitation
@@ -677,7 +672,7 @@ class Supervisor:
             for i, rate in enumerate(inp.dq):
                 if abs(rate) > EXCITE_MAX_SPEED:
                     cause(
-                        "speed",
+                        FaultKind.SPEED,
                         f"joint {i + 1} at {rate:.2f} rad/s while exciting joint {ex.joint} "
                         f"(limit {EXCITE_MAX_SPEED:g} rad/s)",
                     )
@@ -690,12 +685,12 @@ class Supervisor:
             w.overrun_tripped = False
         if w.overrun_tripped:
             if inp.missed >= lim.missed_limit:
-                cause("overruns", f"{inp.missed} deadlines missed in one stall")
+                cause(FaultKind.OVERRUNS, f"{inp.missed} deadlines missed in one stall")
             elif w.overruns >= lim.overrun_limit:
-                cause("overruns", f"{w.overruns} deadline overruns in a row")
+                cause(FaultKind.OVERRUNS, f"{w.overruns} deadline overruns in a row")
             else:
                 left = lim.overrun_clear_cycles - w.on_time
-                cause("overruns", f"loop not yet on time again ({left} more on-time cycles needed)")
+                cause(FaultKind.OVERRUNS, f"loop not yet on time again ({left} more on-time cycles needed)")
         self.causes = causes
         self.cause_kinds = frozenset(kinds)
         if causes:

@@ -3,7 +3,7 @@ changes. Served over Zenoh as ``hpfc/cmd/<name>`` (see :mod:`hpfc_hil.service.ze
 
 | name | payload | effect |
 |---|---|---|
-| status | — | mode, fault, loop and telemetry counters |
+| status | — | mode, fault (its reason, causes and kinds), loop and telemetry counters |
 | position | — | joint move to q0_ref |
 | ref | ``{"x": m, "y": m, "phi": rad}`` | workspace reference (hold, or y/φ in force mode) |
 | ref_joint | ``{"q": [q1, q2, q3]}`` | joint reference [rad] |
@@ -171,12 +171,19 @@ def deadline_met_share(overruns: int, cycles: int) -> float:
     return 1.0 - overruns / cycles if cycles else 1.0
 
 
+def fault_kinds(sup) -> list[str]:
+    """The kinds of the present fault, sorted, as the status carries them: what a client
+    decides on (``fault`` and ``causes`` are sentences for people)."""
+    return sorted(str(k) for k in sup.fault_kinds)
+
+
 def status(loop) -> dict[str, Any]:
     s, sup = loop.stats, loop.supervisor
     out = {
         "mode": sup.mode.value,
         "fault": sup.fault_reason,
         "causes": list(sup.causes),
+        "fault_kinds": fault_kinds(sup),
         "reaction": sup.reaction,
         "recovering": sup.recovering,
         "stop_latched": sup.stop_latched,

@@ -32,8 +32,9 @@ from dataclasses import dataclass, field
 from drivers import cia402 as ds
 from drivers.bring_up import BringUpError, Master, fault_reset
 from hpfc_hil.loop.control_loop import ControlLoop
+from hpfc_hil.loop.faults import BUS_FAULTS
 from hpfc_hil.loop.requests import Request, RequestKind
-from hpfc_hil.loop.supervisor import BUS_FAULTS, Mode
+from hpfc_hil.loop.supervisor import Mode
 
 log = logging.getLogger(__name__)
 

@@ -90,7 +90,7 @@ class MailboxTarget:
     def status(self) -> dict[str, Any]:
         st = self.reader.read()
         if st is None:
-            st = {"mode": "starting", "fault": "", "causes": [], "cycles": 0}
+            st = {"mode": "starting", "fault": "", "causes": [], "fault_kinds": [], "cycles": 0}
         st["telemetry"] = {
             "queued": st.pop("_telemetry_written", 0),
             "published": self.published,

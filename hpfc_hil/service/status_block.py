@@ -3,7 +3,7 @@ read whole by the service process for ``status`` and ``hpfc/status``.
 
 One :class:`~hpfc_hil.service.shm_ring.ShmBlock` holding :data:`STATUS`: the counters as
 fixed-width numbers (packed in place every cycle: no allocation), then the text fields
-(fault reason, causes, reaction, fault files) as JSON, encoded again only when one of them
+(fault reason, causes, fault kinds, reaction, fault files) as JSON, encoded again only when one of them
 changed (a fault, a cause that clears, a dump written), so that a normal cycle packs
 numbers only. :func:`decode_status` gives the same dictionary as
 :func:`hpfc_hil.service.commands.status` does for an in-process loop, so a client cannot
@@ -18,7 +18,7 @@ import struct
 import time
 from typing import Any
 
-from hpfc_hil.service.commands import deadline_met_share
+from hpfc_hil.service.commands import deadline_met_share, fault_kinds
 from hpfc_hil.service.shm_ring import ShmBlock
 from hpfc_hil.service.telemetry import MODES
 
@@ -31,9 +31,13 @@ STALE_AFTER = 0.5  #: s without a new status: the loop is not completing cycles
 READ_PATIENCE = 0.05  #: s a status read retries while a write is under way
 
 
-def _encode_text(fault: str, causes: list[str], reaction: str, files: list[str]) -> bytes:
+def _encode_text(
+    fault: str, causes: list[str], reaction: str, files: list[str], kinds: list[str] | None = None
+) -> bytes:
     """The text fields as JSON of at most TEXT_BYTES: shortened field by field (the
-    oldest files first, then the texts), never cut mid-JSON."""
+    oldest files first, then the texts), never cut mid-JSON; the fault's ``kinds`` (at
+    most a dozen short names) always whole."""
+    kinds = kinds or []
     for n_files, limit in ((len(files), None), (4, None), (1, 400), (0, 200)):
         kept = files[len(files) - n_files :] if n_files else []
         cut = (lambda t: t) if limit is None else (lambda t, n=limit: t if len(t) <= n else t[:n] + "…")
@@ -41,13 +45,15 @@ def _encode_text(fault: str, causes: list[str], reaction: str, files: list[str])
             {
                 "fault": cut(fault),
                 "causes": [cut(c) for c in causes[:8]],
+                "fault_kinds": kinds,
                 "reaction": reaction,
                 "fault_files": kept,
             }
         ).encode()
         if len(text) <= TEXT_BYTES:
             return text
-    return json.dumps({"fault": fault[:100], "causes": [], "reaction": reaction, "fault_files": []}).encode()
+    last = {"fault": fault[:100], "causes": [], "fault_kinds": kinds, "reaction": reaction, "fault_files": []}
+    return json.dumps(last).encode()
 
 
 class StatusWriter:
@@ -64,11 +70,18 @@ class StatusWriter:
         dumps = loop.dumps
         files = dumps.files if dumps is not None else []
         # the newest file too: once fault_dumps_keep files exist the count stays the same
-        key = (sup.fault_reason, sup.causes, sup.reaction, len(files), files[-1] if files else None)
+        key = (
+            sup.fault_reason,
+            sup.causes,
+            sup.reaction,
+            len(files),
+            files[-1] if files else None,
+            sup.fault_kinds,
+        )
         if key != self._key:
             self._key = (*key[:1], list(sup.causes), *key[2:])
             self._text = _encode_text(
-                sup.fault_reason, list(sup.causes), sup.reaction, [str(p) for p in files]
+                sup.fault_reason, list(sup.causes), sup.reaction, [str(p) for p in files], fault_kinds(sup)
             )
         return self._text
 
@@ -130,6 +143,7 @@ def decode_status(raw: bytes) -> dict[str, Any]:
         "mode": MODES[mode] if mode < len(MODES) else f"unknown ({mode})",
         "fault": t.get("fault", ""),
         "causes": t.get("causes", []),
+        "fault_kinds": t.get("fault_kinds", []),
         "reaction": t.get("reaction", ""),
         "recovering": bool(flags & 1),
         "stop_latched": bool(flags & 2),
