@@ -19,7 +19,9 @@ import pytest
 from bus_helpers import buses, supervised_lockstep
 
 from hpfc_hil.control import make_controller
+from hpfc_hil.loop import requests
 from hpfc_hil.loop.control_loop import LoopStats
+from hpfc_hil.loop.faults import FaultKind
 from hpfc_hil.loop.supervisor import CycleInput, Mode, Request, Supervisor, SupervisorLimits
 from hpfc_hil.paper import q0_reference
 from hpfc_hil.service import commands
@@ -293,9 +295,9 @@ def test_tref_values_are_checked_as_a_vector_named_t_ref(lp):
 
 
 def test_integers_are_numbers_and_become_floats():
-    assert commands._number("fx", 2) == 2.0 and type(commands._number("fx", 2)) is float
-    assert commands._number("fx", -0.5) == -0.5
-    v = commands._vector("q", [1, -2, 0.25])
+    assert requests.number("fx", 2) == 2.0 and type(requests.number("fx", 2)) is float
+    assert requests.number("fx", -0.5) == -0.5
+    v = requests.vector("q", [1, -2, 0.25])
     assert v == (1.0, -2.0, 0.25) and all(type(x) is float for x in v)
 
 
@@ -303,21 +305,21 @@ def test_an_integer_too_large_for_a_float_is_refused_as_not_finite():
     with pytest.raises(
         ValueError, match=r"^fx = 1" + "0" * 39 + r"… \(401 characters\); accepted: a finite number$"
     ):
-        commands._number("fx", 10**400)
+        requests.number("fx", 10**400)
     # too long even to print (sys.set_int_max_str_digits): not repeated, not an exception
     with pytest.raises(
         ValueError, match=r"^fx = an integer of more than 40 digits; accepted: a finite number$"
     ):
-        commands._number("fx", 10**5000)
+        requests.number("fx", 10**5000)
 
 
 def test_a_value_is_shown_in_full_up_to_40_characters_and_cut_after():
     exactly = "x" * 38  # repr: 40 characters with the quotes
-    assert commands._show(exactly) == repr(exactly)
+    assert requests.show(exactly) == repr(exactly)
     longer = "x" * 39  # repr: 41 characters
-    assert commands._show(longer) == "'" + "x" * 39 + "… (41 characters)"
-    assert commands._show("ab", limit=3) == "'ab… (4 characters)"
-    assert commands._show("a", limit=3) == "'a'"
+    assert requests.show(longer) == "'" + "x" * 39 + "… (41 characters)"
+    assert requests.show("ab", limit=3) == "'ab… (4 characters)"
+    assert requests.show("a", limit=3) == "'a'"
 
 
 def test_the_value_in_an_error_is_untruncated_at_exactly_the_limit(lp):
@@ -502,6 +504,7 @@ def _status_loop(**extra):
         mode=Mode.FAULT,
         fault_reason="drive 2 in fault",
         causes=("drive 2 in fault", "TPDO missing 3 cycles"),
+        fault_kinds=frozenset({FaultKind.TPDO_MISSING, FaultKind.DRIVE_FAULT}),
         reaction="quick stop",
         recovering=True,
         stop_latched=True,
@@ -520,6 +523,7 @@ BASE_STATUS = {
     "mode": "fault",
     "fault": "drive 2 in fault",
     "causes": ["drive 2 in fault", "TPDO missing 3 cycles"],
+    "fault_kinds": ["drive_fault", "tpdo_missing"],  # sorted; plain strings, as JSON has them
     "reaction": "quick stop",
     "recovering": True,
     "stop_latched": True,
@@ -551,6 +555,7 @@ def test_status_has_every_key_with_its_own_counter():
     assert list(st) == list(BASE_STATUS)
     assert _same(st, BASE_STATUS)
     assert type(st["causes"]) is list and all(type(p) is str for p in st["fault_files"])
+    assert all(type(k) is str for k in st["fault_kinds"])
     json.dumps(st)  # serialisable as it is
 
 
@@ -588,6 +593,7 @@ def test_status_of_the_running_loop(robot, ctrl_cfg):
         "mode": "position",
         "fault": "",
         "causes": [],
+        "fault_kinds": [],
         "reaction": "",
         "recovering": False,
         "stop_latched": False,

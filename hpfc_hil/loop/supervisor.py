@@ -18,7 +18,8 @@ The request queue (what a stop must never wait behind):
   fault empties the queue too.
 * A stop **latches** (the restart rule of stop functions, IEC 60204-1 §9.2.5.3: resetting
   a stop must not itself restart motion). From the moment it is accepted every motion
-  request (:data:`MOTION`: a reference, ``force_on``, ``force_off``; the loop refuses
+  request (:data:`~hpfc_hil.loop.requests.MOTION`: a reference, ``force_on``, ``force_off``,
+  ``excite``; the loop refuses
   ``tref`` by the same flag, :attr:`Supervisor.stop_latched`) is refused with "stopped:
   send resume first", and one accepted just before it but not yet applied is dropped at its
   boundary. Only ``resume``, an operator's explicit request, clears the latch; it moves
@@ -27,7 +28,8 @@ The request queue (what a stop must never wait behind):
 * A newer reference replaces a queued one of its kind (``position``/``joint`` are one kind,
   joint references; ``workspace`` the other), and so do ``force_on`` and ``force_off``;
   ``force_off`` cancels a queued ``force_on``, so a stale ``force_on`` can never put the
-  arm back into force mode. ``force_on`` is refused while a reference is still queued.
+  arm back into force mode (:attr:`~hpfc_hil.loop.requests.RequestSpec.replaces`).
+  ``force_on`` is refused while a reference is still queued.
 * One request is applied per cycle, in order; one that is no longer valid when its
   boundary comes (the mode changed) is dropped, logged and counted (``dropped``).
 * The loop side never blocks: it takes the queue's lock with a try (a command thread
@@ -87,32 +89,17 @@ from hpfc_hil.config import RobotConfig
 from hpfc_hil.config.service import SupervisorLimits
 from hpfc_hil.control import References, RefMode
 from hpfc_hil.control.saturation import saturate
+from hpfc_hil.loop.faults import UNTRUSTED_STATE, FaultKind
+from hpfc_hil.loop.requests import (
+    MOTION,
+    REFERENCES,
+    SUPERVISOR_KINDS,
+    Request,
+    RequestKind,
+    spec_of,
+)
 
 log = logging.getLogger(__name__)
-
-
-#: request kinds that set a reference, and the kinds a newer one replaces in the queue
-REFERENCES = frozenset({"position", "joint", "workspace"})
-#: request kinds that can move the arm: refused while a stop is latched
-MOTION = REFERENCES | {"force_on", "force_off", "excite"}
-#: every request kind the supervisor takes
-KINDS = (
-    "position",
-    "joint",
-    "workspace",
-    "force_on",
-    "force_off",
-    "stop",
-    "resume",
-    "fault_reset",
-    "excite",
-)
-_FAMILY: dict[str, set[str]] = {
-    "position": {"position", "joint"},
-    "joint": {"position", "joint"},
-    "workspace": {"workspace"},
-    "force_on": {"force_on"},
-}
 
 
 #: the safe range of an ``excite`` request (docs/identify.md): the largest joint-reference
@@ -167,20 +154,6 @@ class Mode(StrEnum):
     STOPPED = "stopped"
 
 
-#: fault kinds after which the state cannot be trusted for braking, and the bus must be
-#: brought up again before a fault reset (see :mod:`hpfc_hil.service.recovery`)
-BUS_FAULTS = frozenset({"tpdo_missing", "drive_fault"})
-UNTRUSTED_STATE = BUS_FAULTS | {"non_finite"}
-
-
-@dataclass(frozen=True)
-class Request:
-    """An operator request. ``kind``: one of :data:`KINDS`."""
-
-    kind: str
-    values: tuple[float, ...] = ()
-
-
 @dataclass(frozen=True)
 class Verdict:
     ok: bool
@@ -225,18 +198,10 @@ def _where(X: Vec3) -> str:
     return f"({X[0]:.3f}, {X[1]:.3f}, {X[2]:.3f})"
 
 
-#: the names of a request's values, for messages
-_VALUE_NAMES = {
-    "joint": ("q1", "q2", "q3"),
-    "workspace": ("x", "y", "phi"),
-    "force_on": ("fx",),
-    "excite": ("joint", "amplitude", "f_start", "f_stop", "duration"),
-}
-
-
 def _named_values(kind: str, v: tuple[float, ...]) -> str:
     """The request's values that are not finite, by name: ``fx = inf``, ``q2 = nan``."""
-    names = _VALUE_NAMES.get(kind, ())
+    spec = spec_of(kind)
+    names = spec.value_names if spec is not None else ()
     if len(names) != len(v):
         names = tuple(f"value {i + 1}" for i in range(len(v)))
     return ", ".join(f"{n} = {x:g}" for n, x in zip(names, v, strict=True) if not math.isfinite(x))
@@ -252,8 +217,8 @@ class Supervisor:
         self.refs = References(RefMode.JOINT, q=q0_ref)
         self.fault_reason = ""
         self.causes: list[str] = []  #: fault causes seen in the last cycle
-        self.cause_kinds: frozenset[str] = frozenset()  #: their kinds (tpdo_missing, collision, …)
-        self.fault_kinds: frozenset[str] = frozenset()  #: the kinds that caused the present fault
+        self.cause_kinds: frozenset[FaultKind] = frozenset()  #: their kinds
+        self.fault_kinds: frozenset[FaultKind] = frozenset()  #: the kinds that caused the present fault
         self.reaction = ""  #: "zero torque" or "quick stop": how the present fault was met
         self._brake_cycles = 0  # pragma: no mutate (equivalent: only read in fault, and _fault sets it)
         self.braked = False  #: this cycle's torque came from the quick stop
@@ -285,7 +250,8 @@ class Supervisor:
         """Validate ``req`` now; if accepted, it takes effect at the next cycle boundary.
 
         Called from command threads (any number); never from the loop."""
-        if req.kind == "stop":
+        kind = req.kind
+        if kind == RequestKind.STOP:
             self.stop_latched = True  # before the flag: a request validated after this is refused
             self.stops += 1
             self._stop_flag = True  # read first at the next boundary, lock or no lock
@@ -296,21 +262,13 @@ class Supervisor:
             if self._flush:  # a fault the loop has not flushed for yet: what was queued before it
                 self._queue.clear()  # goes now, so that this request (after it) is not lost
                 self._flush = False
-            err = self._validate(req)
-            if not err and req.kind == "excite" and any(r.kind == "excite" for r in self._queue):
-                err = "excite: another excitation is queued; one at a time"
-            if not err and req.kind == "force_on" and any(r.kind in REFERENCES for r in self._queue):
-                err = (
-                    "force_on: a new reference is still queued; force control starts from a settled position"
-                )
+            err = self._validate(req) or self._queue_error(kind)
             if err:
                 return Verdict(False, err)
-            family = _FAMILY.get(req.kind)
             q = self._queue
-            if family is not None or req.kind == "force_off":
-                cancel = {req.kind} | (family or set())
-                if req.kind == "force_off":
-                    cancel.add("force_on")
+            spec = spec_of(kind)  # a kind: _validate refuses any other
+            cancel = spec.replaces if spec is not None else frozenset()
+            if cancel:  # its family: a newer request replaces those queued
                 kept = [r for r in q if r.kind not in cancel]
                 if len(kept) != len(q):
                     q.clear()
@@ -318,10 +276,19 @@ class Supervisor:
             if len(q) >= self.limits.request_queue:
                 n = self.limits.request_queue
                 return Verdict(
-                    False, f"{req.kind}: busy: {n} requests are waiting for a cycle boundary; try again"
+                    False, f"{kind}: busy: {n} requests are waiting for a cycle boundary; try again"
                 )
             q.append(req)
             return Verdict(True)
+
+    def _queue_error(self, kind: RequestKind | str) -> str:
+        """Why a valid request of ``kind`` may not join the queue as it is now ("": it may).
+        Called with the lock held."""
+        if kind == RequestKind.EXCITE and any(r.kind == RequestKind.EXCITE for r in self._queue):
+            return "excite: another excitation is queued; one at a time"
+        if kind == RequestKind.FORCE_ON and any(r.kind in REFERENCES for r in self._queue):
+            return "force_on: a new reference is still queued; force control starts from a settled position"
+        return ""
 
     @property
     def queued(self) -> int:
@@ -348,71 +315,91 @@ class Supervisor:
         return ""
 
     def _validate(self, req: Request) -> str:
-        v = req.values
+        """Why ``req`` may not be applied now ("": it may): its values, then the stop latch
+        and a fault, then the checks of its kind."""
+        v, kind, mode = req.values, req.kind, self.mode
         if any(not math.isfinite(x) for x in v):
-            return f"{req.kind}: {_named_values(req.kind, v)} is not finite; accepted: finite numbers"
-        mode = self.mode
-        if req.kind == "fault_reset":
-            if mode != Mode.FAULT:
-                return f"fault_reset: mode is {mode.value}, not fault"
-            if self.causes and not self._recoverable():
-                return f"fault_reset: the cause is still present ({'; '.join(self.causes)})"
-            if self.braking:
-                return "fault_reset: the quick stop is still braking the arm; wait until it is at rest"
-            return ""
-        if req.kind == "resume":
-            if not self.stop_latched:
-                return "resume: no stop to resume from (resume clears a stop)"
-            if mode == Mode.FAULT:
-                return f"resume: the supervisor is in fault ({self.fault_reason}); send fault_reset first"
-            if self._stop_flag:
-                return "resume: a stop is being applied at this cycle boundary; try again"
-            return ""
-        if req.kind in MOTION and self.stop_latched:
-            return f"{req.kind}: stopped: send resume first"
+            return f"{kind}: {_named_values(kind, v)} is not finite; accepted: finite numbers"
+        if kind == RequestKind.FAULT_RESET:
+            return self._fault_reset_error()
+        if kind == RequestKind.RESUME:
+            return self._resume_error()
+        if kind in MOTION and self.stop_latched:
+            return f"{kind}: stopped: send resume first"
         if mode == Mode.FAULT:
-            return f"{req.kind}: the supervisor is in fault ({self.fault_reason}); send fault_reset first"
-        if req.kind == "position":
+            return f"{kind}: the supervisor is in fault ({self.fault_reason}); send fault_reset first"
+        if kind == RequestKind.POSITION:
             return "" if not v else "position: takes no values"
-        if req.kind == "joint":
-            if len(v) != 3:
-                return f"joint: {len(v)} values; accepted: 3 joint angles [rad]"
-            jl = self.robot.joint_limits
-            for i, x in enumerate(v):
-                if not jl.lower[i] <= x <= jl.upper[i]:
-                    return f"joint: q{i + 1} = {x:g}; accepted: [{jl.lower[i]:g}, {jl.upper[i]:g}] rad"
-            outside = self._outside_limits(self.arm.fk((v[0], v[1], v[2])))
-            if outside:  # the arm would fault on its own at the end of the move
-                return f"joint: the tip would leave the workspace limits there ({outside})"
-            return "" if mode in (Mode.POSITION, Mode.HOLD, Mode.IDLE) else f"joint: not in {mode.value} mode"
-        if req.kind == "workspace":
-            if len(v) != 3:
-                return f"workspace: {len(v)} values; accepted: x, y [m], phi [rad]"
-            err = self._workspace_error(v)  # type: ignore[arg-type]
-            if err:
-                return f"workspace: {err}"
-            if mode not in (Mode.POSITION, Mode.HOLD, Mode.FORCE):
-                return f"workspace: not in {mode.value} mode"
-            return ""
-        if req.kind == "excite":
+        if kind == RequestKind.JOINT:
+            return self._joint_error(v)
+        if kind == RequestKind.WORKSPACE:
+            return self._workspace_request_error(v)
+        if kind == RequestKind.EXCITE:
             return self._excite_error(v)
-        if req.kind == "force_on":
-            if self.excitation is not None:
-                return "force_on: an excitation is running; wait for it to end"
-            if len(v) != 1 or not 0.0 < v[0] <= self.limits.max_force_reference:
-                hi = self.limits.max_force_reference
-                got = ", ".join(f"{x:g}" for x in v) or "nothing"
-                return f"force_on: fx = {got}; accepted: one value in (0, {hi:g}] N"
-            if mode == Mode.FORCE:
-                return ""
-            if mode not in (Mode.POSITION, Mode.HOLD):
-                return f"force_on: mode is {mode.value}; force control starts from a settled position"
-            if self._watch.settled < self.limits.settle_cycles:
-                return "force_on: the position has not settled yet; wait and try again"
-            return ""
-        if req.kind == "force_off":
+        if kind == RequestKind.FORCE_ON:
+            return self._force_on_error(v)
+        if kind == RequestKind.FORCE_OFF:
             return "" if mode == Mode.FORCE else f"force_off: mode is {mode.value}, not force"
-        return f"unknown request {req.kind!r}; accepted: {', '.join(KINDS)}"
+        return f"unknown request {str(kind)!r}; accepted: {', '.join(SUPERVISOR_KINDS)}"
+
+    def _fault_reset_error(self) -> str:
+        mode = self.mode
+        if mode != Mode.FAULT:
+            return f"fault_reset: mode is {mode.value}, not fault"
+        if self.causes and not self._recoverable():
+            return f"fault_reset: the cause is still present ({'; '.join(self.causes)})"
+        if self.braking:
+            return "fault_reset: the quick stop is still braking the arm; wait until it is at rest"
+        return ""
+
+    def _resume_error(self) -> str:
+        if not self.stop_latched:
+            return "resume: no stop to resume from (resume clears a stop)"
+        if self.mode == Mode.FAULT:
+            return f"resume: the supervisor is in fault ({self.fault_reason}); send fault_reset first"
+        if self._stop_flag:
+            return "resume: a stop is being applied at this cycle boundary; try again"
+        return ""
+
+    def _joint_error(self, v: tuple[float, ...]) -> str:
+        mode = self.mode
+        if len(v) != 3:
+            return f"joint: {len(v)} values; accepted: 3 joint angles [rad]"
+        jl = self.robot.joint_limits
+        for i, x in enumerate(v):
+            if not jl.lower[i] <= x <= jl.upper[i]:
+                return f"joint: q{i + 1} = {x:g}; accepted: [{jl.lower[i]:g}, {jl.upper[i]:g}] rad"
+        outside = self._outside_limits(self.arm.fk((v[0], v[1], v[2])))
+        if outside:  # the arm would fault on its own at the end of the move
+            return f"joint: the tip would leave the workspace limits there ({outside})"
+        return "" if mode in (Mode.POSITION, Mode.HOLD, Mode.IDLE) else f"joint: not in {mode.value} mode"
+
+    def _workspace_request_error(self, v: tuple[float, ...]) -> str:
+        mode = self.mode
+        if len(v) != 3:
+            return f"workspace: {len(v)} values; accepted: x, y [m], phi [rad]"
+        err = self._workspace_error(v)  # type: ignore[arg-type]
+        if err:
+            return f"workspace: {err}"
+        if mode not in (Mode.POSITION, Mode.HOLD, Mode.FORCE):
+            return f"workspace: not in {mode.value} mode"
+        return ""
+
+    def _force_on_error(self, v: tuple[float, ...]) -> str:
+        mode = self.mode
+        if self.excitation is not None:
+            return "force_on: an excitation is running; wait for it to end"
+        if len(v) != 1 or not 0.0 < v[0] <= self.limits.max_force_reference:
+            hi = self.limits.max_force_reference
+            got = ", ".join(f"{x:g}" for x in v) or "nothing"
+            return f"force_on: fx = {got}; accepted: one value in (0, {hi:g}] N"
+        if mode == Mode.FORCE:
+            return ""
+        if mode not in (Mode.POSITION, Mode.HOLD):
+            return f"force_on: mode is {mode.value}; force control starts from a settled position"
+        if self._watch.settled < self.limits.settle_cycles:
+            return "force_on: the position has not settled yet; wait and try again"
+        return ""
 
     def _excite_error(self, v: tuple[float, ...]) -> str:
         """The checks of an ``excite`` request (module text), "" if it may run."""
@@ -501,7 +488,7 @@ class Supervisor:
         """A fault whose only present cause is the tip outside the workspace box, with the arm
         at rest: a reset may start a recovery (the arm coasted out at zero torque and
         nothing else could bring it back)."""
-        return self.cause_kinds == {"workspace"} and self._at_rest
+        return self.cause_kinds == {FaultKind.WORKSPACE} and self._at_rest
 
     @property
     def recovering(self) -> bool:
@@ -537,7 +524,7 @@ class Supervisor:
         self.cycle += 1
         if self._stop_flag:
             self._stop_flag = False
-            self._apply(Request("stop"))  # the queue was emptied when the stop was accepted
+            self._apply(Request(RequestKind.STOP))  # the queue was emptied when the stop was accepted
         if (self._queue or self._flush) and self._lock.acquire(blocking=False):
             try:
                 if self._flush:
@@ -569,8 +556,9 @@ class Supervisor:
         return self.refs
 
     def _apply(self, req: Request) -> None:
-        v = req.values
-        if req.kind == "excite":  # validated: holding q0_ref, settled, in the safe range
+        """Apply a validated request: the mode and the references it sets."""
+        v, kind = req.values, req.kind
+        if kind == RequestKind.EXCITE:  # validated: holding q0_ref, settled, in the safe range
             self.excitation = Excitation(
                 int(v[0]), v[1], v[2], v[3], round(v[4] / self.robot.sample_time), self.robot.sample_time
             )
@@ -579,40 +567,40 @@ class Supervisor:
             return
         if self.excitation is not None:  # any other request ends it at once
             ex = self.excitation
-            log.info("excitation of joint %d ended at cycle %d by %s", ex.joint, self.cycle, req.kind)
+            log.info("excitation of joint %d ended at cycle %d by %s", ex.joint, self.cycle, kind)
             self.excitation = None
-        if req.kind == "position":
+        if kind == RequestKind.POSITION:
             self.mode, self.refs = Mode.POSITION, References(RefMode.JOINT, q=self.q0_ref)
             self._watch.settled = 0
-        elif req.kind == "joint":
+        elif kind == RequestKind.JOINT:
             self.mode, self.refs = Mode.POSITION, References(RefMode.JOINT, q=(v[0], v[1], v[2]))
             self._watch.settled = 0
-        elif req.kind == "workspace":
+        elif kind == RequestKind.WORKSPACE:
             X = (v[0], v[1], v[2])
             if self.mode == Mode.FORCE:
                 self.refs = References(RefMode.FORCE, X=X, fx=self.refs.fx)
             else:
                 self.mode, self.refs = Mode.HOLD, References(RefMode.WORKSPACE, X=X)
             self._watch.settled = 0
-        elif req.kind == "force_on":
+        elif kind == RequestKind.FORCE_ON:
             X = self.refs.X if self.refs.mode != RefMode.JOINT else self.arm.fk(self.refs.q)
             self.mode, self.refs = Mode.FORCE, References(RefMode.FORCE, X=X, fx=v[0])
-        elif req.kind == "force_off":
+        elif kind == RequestKind.FORCE_OFF:
             self.mode, self.refs = Mode.HOLD, References(RefMode.WORKSPACE, X=self.refs.X)
             self._watch.settled = 0
-        elif req.kind == "stop":
+        elif kind == RequestKind.STOP:
             self.stop_latched = True  # again: a resume applied since it was accepted must not undo it
             if self.mode != Mode.FAULT:  # a fault stays until reset
                 self.mode = Mode.STOPPED
-        elif req.kind == "resume":  # validated: latched, not in fault; nothing moves
+        elif kind == RequestKind.RESUME:  # validated: latched, not in fault; nothing moves
             self.stop_latched = False
             self.mode = Mode.IDLE
-        elif req.kind == "fault_reset":  # validated: the cause is gone, or a recoverable one
+        elif kind == RequestKind.FAULT_RESET:  # validated: the cause is gone, or a recoverable one
             self.mode, self.fault_reason, self.fault_kinds, self.reaction = Mode.IDLE, "", frozenset(), ""
-            if self.cause_kinds == {"workspace"}:
+            if self.cause_kinds == {FaultKind.WORKSPACE}:
                 self._recovery = list(self._excess)
 
-    def _fault(self, reason: str, kinds: frozenset[str]) -> None:
+    def _fault(self, reason: str, kinds: frozenset[FaultKind]) -> None:
         self.excitation = None  # a fault ends an excitation at once
         if self.mode != Mode.FAULT:
             self.mode, self.fault_reason, self.fault_kinds = Mode.FAULT, reason, kinds
@@ -625,9 +613,9 @@ class Supervisor:
         """Check this cycle for faults and return the torque to send."""
         lim, w = self.limits, self._watch
         causes: list[str] = []
-        kinds: set[str] = set()
+        kinds: set[FaultKind] = set()
 
-        def cause(kind: str, text: str) -> None:
+        def cause(kind: FaultKind, text: str) -> None:
             causes.append(text)
             kinds.add(kind)
 
@@ -635,20 +623,20 @@ class Supervisor:
             w.missing[i] = 0 if inp.fresh[i] else w.missing[i] + 1
             if w.missing[i] >= lim.missing_cycles:
                 node = "load cell" if i == 3 else f"drive {i + 1}"
-                cause("tpdo_missing", f"{node} TPDO missing {w.missing[i]} cycles")
+                cause(FaultKind.TPDO_MISSING, f"{node} TPDO missing {w.missing[i]} cycles")
         for i in range(3):
             if inp.drive_fault[i]:
-                cause("drive_fault", f"drive {i + 1} in fault")
+                cause(FaultKind.DRIVE_FAULT, f"drive {i + 1} in fault")
         if not math.isfinite(inp.force):
-            cause("force_non_finite", "load-cell force is not finite")
+            cause(FaultKind.FORCE_NON_FINITE, "load-cell force is not finite")
         elif abs(inp.force) > lim.collision_force:
             cause(
-                "collision",
+                FaultKind.COLLISION,
                 f"load-cell force {inp.force:.1f} N above the collision threshold {lim.collision_force:g} N",
             )
         elif inp.force < -lim.tension_force:
             cause(
-                "cell_tension",
+                FaultKind.CELL_TENSION,
                 f"load-cell force {inp.force:.2f} N: pulled, not pressed (limit -{lim.tension_force:g} N)",
             )
         if inp.fresh[3] and inp.cell_counter is not None:
@@ -656,14 +644,14 @@ class Supervisor:
             w.cell_counter = inp.cell_counter
         if inp.cell_frozen or w.cell_same >= lim.cell_stale_cycles:
             why = "its status: not updated" if inp.cell_frozen else f"counter unchanged {w.cell_same} times"
-            cause("cell_stale", f"load cell frozen ({why})")
+            cause(FaultKind.CELL_STALE, f"load cell frozen ({why})")
         if inp.cell_overload:
-            cause("cell_overload", "load cell overloaded (its status: beyond its range)")
+            cause(FaultKind.CELL_OVERLOAD, "load cell overloaded (its status: beyond its range)")
         if self._command_path_lost:
-            cause("command_path", f"command path lost: {self._command_path_lost}")
+            cause(FaultKind.COMMAND_PATH, f"command path lost: {self._command_path_lost}")
         X = None  # pragma: no mutate (equivalent: read only in hold, where a finite state has set it)
         if not all(math.isfinite(x) for x in (*inp.q, *inp.dq, *tau)):
-            cause("non_finite", "a non-finite value in the state or the torque")
+            cause(FaultKind.NON_FINITE, "a non-finite value in the state or the torque")
         else:
             X = self.arm.fk(inp.q)
             excess = self._excess = self._excess_of(X)
@@ -671,12 +659,12 @@ class Supervisor:
             if not any(excess):
                 self._recovery = None  # inside (a recovery ends: the normal check from now on)
             elif rec is None:
-                cause("workspace", f"tip at {_where(X)} outside the workspace limits")
+                cause(FaultKind.WORKSPACE, f"tip at {_where(X)} outside the workspace limits")
             else:
                 for i, e in enumerate(excess):
                     if e > rec[i] + RECOVERY_MARGIN[i]:
                         why = "moved further out of the workspace while recovering"
-                        cause("workspace", f"tip at {_where(X)} {why}")
+                        cause(FaultKind.WORKSPACE, f"tip at {_where(X)} {why}")
                         break
                     rec[i] = min(rec[i], e)
         ex = self.excitation
@@ -684,7 +672,7 @@ class Supervisor:
             for i, rate in enumerate(inp.dq):
                 if abs(rate) > EXCITE_MAX_SPEED:
                     cause(
-                        "speed",
+                        FaultKind.SPEED,
                         f"joint {i + 1} at {rate:.2f} rad/s while exciting joint {ex.joint} "
                         f"(limit {EXCITE_MAX_SPEED:g} rad/s)",
                     )
@@ -697,12 +685,12 @@ class Supervisor:
             w.overrun_tripped = False
         if w.overrun_tripped:
             if inp.missed >= lim.missed_limit:
-                cause("overruns", f"{inp.missed} deadlines missed in one stall")
+                cause(FaultKind.OVERRUNS, f"{inp.missed} deadlines missed in one stall")
             elif w.overruns >= lim.overrun_limit:
-                cause("overruns", f"{w.overruns} deadline overruns in a row")
+                cause(FaultKind.OVERRUNS, f"{w.overruns} deadline overruns in a row")
             else:
                 left = lim.overrun_clear_cycles - w.on_time
-                cause("overruns", f"loop not yet on time again ({left} more on-time cycles needed)")
+                cause(FaultKind.OVERRUNS, f"loop not yet on time again ({left} more on-time cycles needed)")
         self.causes = causes
         self.cause_kinds = frozenset(kinds)
         if causes:
