@@ -10,5 +10,5 @@ The project's packages depend one way only::
 
 ``hpfc_base`` imports none of them, ``drivers`` (frames, units, bring-up) only
 ``hpfc_base``, ``sim_bus`` (the emulator) ``drivers`` and ``hpfc_base``, and ``hpfc_hil``
-(control, the loop, the service, the CLI) any of them. ``tests/test_layers.py`` keeps it so.
+(control, the loop, the service, the CLI) any of them. ``tests/project/test_layers.py`` keeps it so.
 """

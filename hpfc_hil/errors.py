@@ -1,7 +1,7 @@
 """The exit codes of every ``hpfc`` verb and the error that carries one: one table for the
 CLI, the daemon, the service process and the bus tools. ``hpfc --help`` prints it,
 docs/cli.md shows it, and the daemon's and the service process's docstrings list their
-codes from it (tests/test_cli.py checks all three against :data:`EXIT_TABLE`)."""
+codes from it (tests/cli/test_cli.py checks all three against :data:`EXIT_TABLE`)."""
 
 from __future__ import annotations
 

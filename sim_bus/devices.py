@@ -54,7 +54,7 @@ EMCY_INJECTED = 0x5000  #: "device hardware" — a fault raised by a scenario
 
 ERROR_REGISTER = 0x1001  #: CiA 301 error register; bit 0: generic error (any fault)
 
-#: the device types the shipped EDS files declare (tests/test_eds.py checks them)
+#: the device types the shipped EDS files declare (tests/drivers/test_eds.py checks them)
 DRIVE_DEVICE_TYPE = 0x00020192  #: CiA 402, servo drive
 LOAD_CELL_DEVICE_TYPE = 0x00000194  #: CiA 404 measuring device
 

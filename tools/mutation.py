@@ -45,11 +45,16 @@ WORK = ROOT / ".mutation"
 PACKAGES = ("hpfc_base", "hpfc_hil", "drivers", "sim_bus")
 COPY = (*PACKAGES, "tests", "config")
 
-T = "tests/test_"
-
 
 def _t(*names: str) -> tuple[str, ...]:
-    return tuple(f"{T}{n}.py" for n in names)
+    """The test files ``tests/<layer>/test_<name>.py`` of ``names`` (relative to the root)."""
+    out = []
+    for n in names:
+        found = sorted((ROOT / "tests").glob(f"*/test_{n}.py"))
+        if len(found) != 1:
+            raise SystemExit(f"mutation.py: test_{n}.py: {len(found)} files in tests/*/, expected one")
+        out.append(str(found[0].relative_to(ROOT)))
+    return tuple(out)
 
 
 #: module -> (files mutated, fast test files that exercise them). Read from the tests'

@@ -6,7 +6,7 @@ Two loops (``simulation.loop``):
 * ``direct``: the emulator's PyBullet plant and the controller without the bus, with
   what the bus does to the values applied: the encoder's counts, the drive's per-mille
   torque (rounded, clamped at 0x6072) latched one cycle late (at the next SYNC), and the
-  load cell's counts. About twice as fast as the bus; ``tests/test_calibration.py``
+  load cell's counts. About twice as fast as the bus; ``tests/experiments/test_calibration.py``
   checks that it gives the bus's figures;
 * ``bus``: the whole CAN stack in lockstep (:func:`hpfc_hil.loop.lockstep.run_over_bus`),
   as ``hpfc reproduce`` runs it.

@@ -69,7 +69,7 @@ PROG = "hpfc identify"
 SIM_PROFILE = "soft"
 
 #: what each of identify's exit codes means for it (the codes: hpfc_hil.errors.EXIT_TABLE's rows
-#: naming identify, tests/test_identify.py)
+#: naming identify, tests/cli/test_identify.py)
 EXIT_TEXT = (
     (EXIT_OK, "identified"),
     (EXIT_REFUSED, "refused before anything moved: not idle, in fault, stop latched, torque limits unset"),

@@ -13,7 +13,7 @@ Every row becomes one message on each of the :data:`TOPICS` (``/hpfc/joints``,
 file's time range is the run's. Mode changes seen in the rows, and the texts given to
 :meth:`McapSink.event` (fault reasons, accepted commands), go to ``/hpfc/events`` as
 ``foxglove.Log`` messages — the lines of the Rerun text log. Fields and units:
-docs/telemetry.md, whose tables are :func:`schema_tables` (tests/test_mcap.py checks).
+docs/telemetry.md, whose tables are :func:`schema_tables` (tests/dashboard/test_mcap.py checks).
 
 A value that is not finite (NaN: a reproduction CSV of an older format has no ``q_ref``)
 is left out of its message rather than written as the invalid JSON ``NaN``; the field is

@@ -13,7 +13,7 @@ it, the driver clamps it at 0x6072), and nothing faults. That is what the paper'
 experiments need — the baselines are run as the paper ran them, past the daemon's
 collision threshold (DRAC peaks above 100 N on the stiff mount) — and what the bus
 tests assert against. The daemon's supervisor (modes, requests, faults) is tested on the
-same loop with the real :class:`~hpfc_hil.loop.supervisor.Supervisor` (tests/test_rt_loop.py).
+same loop with the real :class:`~hpfc_hil.loop.supervisor.Supervisor` (tests/loop/test_rt_loop.py).
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-TOOL = Path(__file__).resolve().parents[1] / "tools" / "stop_flood_stress.py"
+TOOL = Path(__file__).resolve().parents[2] / "tools" / "stop_flood_stress.py"
 sys.path.insert(0, str(TOOL.parent))
 import stop_flood_stress as sfs  # noqa: E402
 

@@ -14,7 +14,7 @@ import processes
 import pytest
 from processes import group_alive, spawn, wait_until
 
-TESTS = Path(__file__).resolve().parent
+TESTS = Path(__file__).resolve().parents[1]
 
 
 def _gone(pgid: int) -> bool:

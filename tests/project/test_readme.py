@@ -26,7 +26,7 @@ import pytest
 
 from hpfc_hil.cli import build_parser
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
 #: the pages whose ```sh blocks are checked: the README and every page of docs/
 PAGES = (README, *sorted((ROOT / "docs").glob("*.md")))

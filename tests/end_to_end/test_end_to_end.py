@@ -50,7 +50,7 @@ def _start_daemon(procs, cwd, endpoint: str, config_dir=None) -> Proc:
     """`hpfc daemon` on the same bus, answering on ``endpoint``; returns once it does.
 
     These tests are about the force experiment and bus recovery, not the timing policy
-    (tests/test_daemon_failsafe.py, test_rt_loop.py, the fault campaign): late cycles,
+    (tests/service/test_daemon_failsafe.py, test_rt_loop.py, the fault campaign): late cycles,
     stalls and late frames of a loaded machine must not fault them. The emulator's time is
     counted in SYNCs, so a stall of the daemon stalls the plant too. ``config_dir``:
     ``hpfc --config-dir`` (default: the shipped config)."""

@@ -1,7 +1,7 @@
 """The three controllers closed around the in-process nominal plant (numpy rigid body
 arm with a spring wall; no bus yet): the IV-B sequence in short.
 
-Margins are stated against what was measured (tests/test_controllers.py, this run):
+Margins are stated against what was measured (tests/control/test_controllers.py, this run):
 X error after the 3 s joint move 0.19-0.42 mm; mean force error over the last second of
 10 s of force control at round-off for the baselines and 0.0033 / 0.0094 N (2 N / 5 N)
 for the proposed method with the adaptive K_f, its standard deviation <= 0.001 N; y

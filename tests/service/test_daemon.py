@@ -19,7 +19,7 @@ from command_channel import runtime_env
 
 from hpfc_hil.service.sd_notify import Notifier
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_notify_sends_datagrams_to_the_socket(tmp_path):

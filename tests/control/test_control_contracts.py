@@ -661,7 +661,7 @@ def test_proposed_workspace_mode_takes_one_lm_step_from_the_estimate(robot3, ctr
 
 def test_proposed_force_mode_x_from_the_force_law_y_phi_from_the_reference(robot3, ctrl_cfg):
     """With the constant law (K_f = 10 F_x^ref = 30 N/m); the adaptive law has its own
-    tests (tests/test_adaptive_force_gain.py)."""
+    tests (tests/control/test_adaptive_force_gain.py)."""
     cfg = proposed_cfg(ctrl_cfg)
     cfg = cfg.with_force(law="constant")
     ctrl = primed(ProposedController(robot3, cfg), Q, DQ, TD)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-TOOLS = Path(__file__).resolve().parents[1] / "tools"
+TOOLS = Path(__file__).resolve().parents[2] / "tools"
 #: the scripts with a command line (harness.py is what the others import)
 SCRIPTS = sorted(p.name for p in TOOLS.glob("*.py") if "ArgumentParser(" in p.read_text())
 HELP_TIMEOUT = 120.0  #: [s] importing PyBullet, Zenoh and Rerun on a loaded 2-core machine

@@ -28,7 +28,7 @@ from hpfc_hil.experiments.scenario import load_experiment
 from hpfc_hil.paper import q0_reference
 from sim_bus.plant_profiles import load_profile, plant_options
 
-TOOLS = Path(__file__).resolve().parents[1] / "tools"
+TOOLS = Path(__file__).resolve().parents[2] / "tools"
 
 TINY_SCENARIO = """\
 name: tiny

@@ -389,7 +389,7 @@ def test_help_lists_every_exit_code(capsys):
 
 
 def test_docs_cli_shows_the_exit_table_as_it_is():
-    text = (Path(__file__).resolve().parents[1] / "docs" / "cli.md").read_text(encoding="utf-8")
+    text = (Path(__file__).resolve().parents[2] / "docs" / "cli.md").read_text(encoding="utf-8")
     assert exit_table_markdown() in text, (
         "docs/cli.md's exit-code table differs from hpfc_hil.errors.EXIT_TABLE"
     )

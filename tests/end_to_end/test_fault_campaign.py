@@ -6,7 +6,7 @@ telemetry stream checked. Runs where the suite runs in a private network namespa
 skips elsewhere, saying why.
 
 The daemon runs at SCHED_FIFO 80 as config/hpfc.service runs it (the emulator at 70),
-with ``--missing-cycles 50`` as in tests/test_end_to_end.py and ``--missed-limit 50``: on
+with ``--missing-cycles 50`` as in tests/end_to_end/test_end_to_end.py and ``--missed-limit 50``: on
 a loaded 2-core VM the emulator's frames come more than the shipped 3 cycles late now and
 then, and the hypervisor freezes the whole VM for a second or so every ten (steal time),
 and these tests are about the fault table, not those two limits (the tool's own run uses
@@ -24,7 +24,7 @@ import pytest
 from drivers.bus_open import only_loopback
 from hpfc_hil.loop.faults import FaultKind
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
 import fault_campaign as fc  # tools/fault_campaign.py
 
 needs_netns = pytest.mark.skipif(

@@ -744,7 +744,7 @@ def test_critical_damping_is_twice_the_square_root():
 def test_the_default_config_dir_is_the_checkouts_config(monkeypatch):
     monkeypatch.delenv("HPFC_CONFIG_DIR", raising=False)
     d = default_config_dir()
-    assert d == Path(__file__).resolve().parents[1] / "config"  # tests/ and config/ are siblings
+    assert d == Path(__file__).resolve().parents[2] / "config"  # tests/ and config/ are siblings
     assert {"controller.yaml", "robot.yaml", "service.yaml"} <= {p.name for p in d.glob("*.yaml")}
     monkeypatch.setenv("HPFC_CONFIG_DIR", "")  # empty: not set
     assert default_config_dir() == d

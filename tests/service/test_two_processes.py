@@ -148,7 +148,7 @@ def test_the_loop_process_dies_the_service_process_reports_it_and_the_watchdog_f
 def test_a_service_process_asked_to_stop_alone_is_started_again_and_the_loop_runs_on(daemon):
     """SIGTERM to the service process alone (exit 0) is not the daemon's stop — only the
     loop's own shutdown ends the service process: a new one answers, and the
-    loop is not affected (tests/test_command_path.py has the whole supervision)."""
+    loop is not affected (tests/service/test_command_path.py has the whole supervision)."""
     d, client, _srv = daemon
     assert command(client, "position")["ok"]
     st = wait_until(

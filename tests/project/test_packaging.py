@@ -11,7 +11,7 @@ from pathlib import Path
 
 from hpfc_base import paths
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_the_data_files_cover_every_config_file():

@@ -27,7 +27,7 @@ from hpfc_hil.paper import q0_reference
 T_F = 0.05  #: controller.yaml force.lowpass_time_constant [s]
 ZETA = 0.7  #: controller.yaml force.damping_ratio
 #: the law's v_a when nobody sets one (AdaptiveGainParams' default; the controller sets
-#: the derived one when force control starts, tests/test_contact_reflex.py)
+#: the derived one when force control starts, tests/control/test_contact_reflex.py)
 V_A = 0.002
 
 

@@ -14,7 +14,7 @@ import pytest
 from hpfc_hil.cli import EXTRA_MODULES, build_parser, extras_needed, main
 from hpfc_hil.errors import EXIT_CONFIG
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _pyproject() -> dict:

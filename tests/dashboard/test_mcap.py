@@ -28,7 +28,7 @@ from hpfc_hil.dashboard.offline import convert, to_mcap
 from hpfc_hil.service.telemetry import DTYPE, MODES, SAMPLE, VERSION, decode
 from hpfc_hil.service.zenoh_io import AUDIT_KEY, STATUS_KEY, TELEMETRY_KEY, session_config
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PER_CYCLE = [t.topic for t in TOPICS]
 F32 = dict(rel=1e-6, abs=1e-9)  #: a value stored as float32 in the telemetry record
 

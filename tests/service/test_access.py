@@ -1,7 +1,7 @@
 """Who can reach the daemon : the default channel is the daemon's
 Unix socket in a directory only its user can write; an impostor on that path stops the
 daemon before any drive is touched; listening off loopback without mTLS and access
-control is refused at start. (The unit's `systemd-analyze security`: tests/test_daemon.py.)
+control is refused at start. (The unit's `systemd-analyze security`: tests/service/test_daemon.py.)
 
 Real processes (``hpfc daemon --sim``, the ``hpfc`` CLI), real Unix sockets; each
 process is killed with its group at the end (``procs``), every wait is bounded."""
@@ -21,7 +21,7 @@ from processes import wait_until
 
 from hpfc_hil.service.loopback import free_port
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 START = 90  #: seconds a daemon may take to load PyBullet and bring the bus up on a loaded machine
 
 

@@ -304,7 +304,7 @@ def test_stop_over_zenoh_amid_10000_requests_is_applied_within_2_cycles(procs, t
     samples: list[tuple[int, str]] = []
     session = zenoh.open(session_config(connect=[endpoint]))
     # telemetry on a session of its own: a reader that falls behind 1 kHz delays only the
-    # replies on its own link (tests/test_slow_reader.py), never the flood's
+    # replies on its own link (tests/service/test_slow_reader.py), never the flood's
     watcher = zenoh.open(session_config(connect=[endpoint]))
     try:
 
