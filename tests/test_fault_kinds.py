@@ -10,8 +10,33 @@ import math
 
 import pytest
 
-from hpfc_hil.loop.faults import BUS_FAULTS, FAULTS, UNTRUSTED_STATE, FaultKind, fault_kinds_of
-from hpfc_hil.loop.supervisor import CycleInput, Excitation, Mode, Supervisor, SupervisorLimits
+from hpfc_hil.loop.faults import (
+    BUS_FAULTS,
+    FAULTS,
+    UNTRUSTED_STATE,
+    FaultKind,
+    detect_cell_overload,
+    detect_cell_stale,
+    detect_command_path,
+    detect_drive_fault,
+    detect_force,
+    detect_non_finite,
+    detect_overruns,
+    detect_speed,
+    detect_tpdo_missing,
+    detect_workspace,
+    fault_kinds_of,
+    overrun_tripped,
+    recovery_after,
+)
+from hpfc_hil.loop.supervisor import (
+    RECOVERY_MARGIN,
+    CycleInput,
+    Excitation,
+    Mode,
+    Supervisor,
+    SupervisorLimits,
+)
 from hpfc_hil.paper import q0_reference
 
 OK = (True, True, True, True)
@@ -107,3 +132,70 @@ def test_a_status_names_its_kinds_as_strings_and_they_read_back_as_kinds():
     assert fault_kinds_of([]) == frozenset()
     with pytest.raises(ValueError, match=r"^fault kind 'stall'; accepted: tpdo_missing, drive_fault, "):
         fault_kinds_of(["stall"])
+
+
+# --- the detectors, one by one ----------------------------------------------------------------
+LIM = SupervisorLimits()  # missing 3, collision 30 N, tension 1 N, cell stale 3, missed 5, ...
+MARGIN = RECOVERY_MARGIN  # 5 mm, 5 mm, 0.05 rad
+
+
+def test_each_detector_says_nothing_on_a_good_cycle():
+    zero = (0.0, 0.0, 0.0)
+    assert detect_tpdo_missing(0, LIM.missing_cycles - 1, LIM.missing_cycles) is None
+    assert detect_drive_fault(1, False) is None
+    assert detect_force(LIM.collision_force, LIM) is None and detect_force(-LIM.tension_force, LIM) is None
+    assert detect_cell_stale(False, LIM.cell_stale_cycles - 1, LIM.cell_stale_cycles) is None
+    assert detect_cell_overload(False) is None
+    assert detect_command_path("") is None
+    assert detect_non_finite(zero, zero, zero) is None
+    assert detect_workspace((0.45, 0.0, 0.0), zero, None, MARGIN) is None
+    assert detect_speed((9.0, 9.0, 9.0), None, 3.0) is None  # no excitation: no speed limit
+    assert detect_speed((3.0, -3.0, 0.0), 2, 3.0) is None  # at the limit
+    assert detect_overruns(False, 100, 100, 0, LIM) is None  # not tripped: nothing
+
+
+@pytest.mark.parametrize(
+    ("cause", "kind", "fragment"),
+    [
+        (detect_tpdo_missing(3, 3, 3), F.TPDO_MISSING, "load cell"),
+        (detect_tpdo_missing(1, 4, 3), F.TPDO_MISSING, "drive 2"),
+        (detect_drive_fault(2, True), F.DRIVE_FAULT, "drive 3"),
+        (detect_force(math.inf, LIM), F.FORCE_NON_FINITE, "not finite"),
+        (detect_force(-45.0, LIM), F.COLLISION, "-45.0 N"),  # |F|: beyond the collision force first
+        (detect_force(-1.5, LIM), F.CELL_TENSION, "-1.50 N"),
+        (detect_cell_stale(True, 0, 3), F.CELL_STALE, "its status"),
+        (detect_cell_stale(False, 3, 3), F.CELL_STALE, "3 times"),
+        (detect_cell_overload(True), F.CELL_OVERLOAD, "overloaded"),
+        (detect_command_path("gone"), F.COMMAND_PATH, "gone"),
+        (detect_non_finite((0.0,) * 3, (0.0, math.nan, 0.0), (0.0,) * 3), F.NON_FINITE, "non-finite"),
+        (detect_speed((0.0, -3.5, 4.0), 1, 3.0), F.SPEED, "joint 2 at -3.50 rad/s"),  # the first one
+        (detect_overruns(True, 5, 0, 0, LIM), F.OVERRUNS, "5 deadlines missed"),
+        (detect_overruns(True, 0, LIM.overrun_limit, 0, LIM), F.OVERRUNS, "overruns in a row"),
+        (detect_overruns(True, 0, 0, 10, LIM), F.OVERRUNS, "more on-time cycles"),
+    ],
+)
+def test_each_detector_names_its_kind(cause, kind, fragment):
+    assert cause is not None and cause.kind is kind and fragment in cause.reason
+
+
+def test_the_workspace_detector_and_the_recovery_bound():
+    X, out = (0.1, 0.41, 1.2), (0.0, 0.01, 0.0)
+    first = detect_workspace(X, out, None, MARGIN)
+    assert first is not None and first.kind is F.WORKSPACE and "outside" in first.reason
+    assert recovery_after(out, None, MARGIN) is None  # not recovering: stays so
+    # recovering from 10 mm out: up to the margin further is no fault, beyond it is
+    assert detect_workspace(X, (0.0, 0.0149, 0.0), [0.0, 0.01, 0.0], MARGIN) is None
+    c = detect_workspace(X, (0.0, 0.0151, 0.0), [0.0, 0.01, 0.0], MARGIN)
+    assert c is not None and c.kind is F.WORKSPACE and "while recovering" in c.reason
+    # the closest so far comes down coordinate by coordinate, up to one that got too far out
+    assert recovery_after((0.0, 0.008, 0.0), [0.0, 0.01, 0.0], MARGIN) == [0.0, 0.008, 0.0]
+    assert recovery_after((0.001, 0.02, 0.0), [0.002, 0.01, 0.3], MARGIN) == [0.001, 0.01, 0.3]
+    assert recovery_after((0.0, 0.0, 0.0), [0.0, 0.01, 0.0], MARGIN) is None  # inside: it ends
+
+
+def test_the_overrun_cause_trips_and_clears_as_configured():
+    lim = SupervisorLimits(overrun_limit=2, missed_limit=3, overrun_clear_cycles=4)
+    assert overrun_tripped(False, 2, 0, 0, lim) and overrun_tripped(False, 0, 0, 3, lim)
+    assert not overrun_tripped(False, 1, 0, 2, lim)
+    assert overrun_tripped(True, 0, 3, 0, lim)  # not yet on time long enough
+    assert not overrun_tripped(True, 0, 4, 0, lim)

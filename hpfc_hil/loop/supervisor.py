@@ -89,7 +89,23 @@ from hpfc_hil.config import RobotConfig
 from hpfc_hil.config.service import SupervisorLimits
 from hpfc_hil.control import References, RefMode
 from hpfc_hil.control.saturation import saturate
-from hpfc_hil.loop.faults import UNTRUSTED_STATE, FaultKind
+from hpfc_hil.loop.faults import (
+    UNTRUSTED_STATE,
+    Cause,
+    FaultKind,
+    detect_cell_overload,
+    detect_cell_stale,
+    detect_command_path,
+    detect_drive_fault,
+    detect_force,
+    detect_non_finite,
+    detect_overruns,
+    detect_speed,
+    detect_tpdo_missing,
+    detect_workspace,
+    overrun_tripped,
+    recovery_after,
+)
 from hpfc_hil.loop.requests import (
     MOTION,
     REFERENCES,
@@ -192,10 +208,6 @@ class _Watch:
 #: Recovery after a workspace fault (see :meth:`Supervisor.recovering`): how much further out
 #: than the closest it has come back the tip may get before it faults again [m, m, rad].
 RECOVERY_MARGIN: Vec3 = (0.005, 0.005, 0.05)
-
-
-def _where(X: Vec3) -> str:
-    return f"({X[0]:.3f}, {X[1]:.3f}, {X[2]:.3f})"
 
 
 def _named_values(kind: str, v: tuple[float, ...]) -> str:
@@ -610,94 +622,63 @@ class Supervisor:
             self._brake_cycles = round(self.limits.quick_stop_time / self.robot.sample_time) if brake else 0
 
     def end_cycle(self, inp: CycleInput, tau: Vec3) -> Vec3:
-        """Check this cycle for faults and return the torque to send."""
+        """Check this cycle for faults and return the torque to send: the causes of this
+        cycle (:meth:`_causes`) fault the supervisor, "settled" is tracked, and the torque
+        gate (:meth:`_gate`) decides what goes to the drives."""
+        causes, X = self._causes(inp, tau)
+        if causes:
+            reasons = [c.reason for c in causes]
+            kinds = frozenset(c.kind for c in causes)
+            self.causes, self.cause_kinds = reasons, kinds
+            if self.mode == Mode.FAULT and kinds & UNTRUSTED_STATE:
+                self._brake_cycles = 0  # a quick stop in progress ends once the state is not trusted
+            self._fault("; ".join(reasons), kinds)
+        else:
+            self.causes, self.cause_kinds = [], frozenset()
+        self._track_settled(inp, X)
+        return self._gate(inp.dq, tau)
+
+    def _causes(self, inp: CycleInput, tau: Vec3) -> tuple[list[Cause], Vec3 | None]:
+        """This cycle's fault causes, in the order they are checked (the detectors of
+        :mod:`hpfc_hil.loop.faults`), and the tip's pose (None: the state is not finite).
+        Updates the counters the detectors read: the TPDOs missing in a row, the load
+        cell's counter, the recovery's closest, the overrun watch."""
         lim, w = self.limits, self._watch
-        causes: list[str] = []
-        kinds: set[FaultKind] = set()
-
-        def cause(kind: FaultKind, text: str) -> None:
-            causes.append(text)
-            kinds.add(kind)
-
+        found: list[Cause | None] = []
         for i in range(4):
             w.missing[i] = 0 if inp.fresh[i] else w.missing[i] + 1
-            if w.missing[i] >= lim.missing_cycles:
-                node = "load cell" if i == 3 else f"drive {i + 1}"
-                cause(FaultKind.TPDO_MISSING, f"{node} TPDO missing {w.missing[i]} cycles")
+            found.append(detect_tpdo_missing(i, w.missing[i], lim.missing_cycles))
         for i in range(3):
-            if inp.drive_fault[i]:
-                cause(FaultKind.DRIVE_FAULT, f"drive {i + 1} in fault")
-        if not math.isfinite(inp.force):
-            cause(FaultKind.FORCE_NON_FINITE, "load-cell force is not finite")
-        elif abs(inp.force) > lim.collision_force:
-            cause(
-                FaultKind.COLLISION,
-                f"load-cell force {inp.force:.1f} N above the collision threshold {lim.collision_force:g} N",
-            )
-        elif inp.force < -lim.tension_force:
-            cause(
-                FaultKind.CELL_TENSION,
-                f"load-cell force {inp.force:.2f} N: pulled, not pressed (limit -{lim.tension_force:g} N)",
-            )
+            found.append(detect_drive_fault(i, inp.drive_fault[i]))
+        found.append(detect_force(inp.force, lim))
         if inp.fresh[3] and inp.cell_counter is not None:
             w.cell_same = w.cell_same + 1 if inp.cell_counter == w.cell_counter else 0
             w.cell_counter = inp.cell_counter
-        if inp.cell_frozen or w.cell_same >= lim.cell_stale_cycles:
-            why = "its status: not updated" if inp.cell_frozen else f"counter unchanged {w.cell_same} times"
-            cause(FaultKind.CELL_STALE, f"load cell frozen ({why})")
-        if inp.cell_overload:
-            cause(FaultKind.CELL_OVERLOAD, "load cell overloaded (its status: beyond its range)")
-        if self._command_path_lost:
-            cause(FaultKind.COMMAND_PATH, f"command path lost: {self._command_path_lost}")
+        found.append(detect_cell_stale(inp.cell_frozen, w.cell_same, lim.cell_stale_cycles))
+        found.append(detect_cell_overload(inp.cell_overload))
+        found.append(detect_command_path(self._command_path_lost))
         X = None  # pragma: no mutate (equivalent: read only in hold, where a finite state has set it)
-        if not all(math.isfinite(x) for x in (*inp.q, *inp.dq, *tau)):
-            cause(FaultKind.NON_FINITE, "a non-finite value in the state or the torque")
+        bad = detect_non_finite(inp.q, inp.dq, tau)
+        if bad is not None:
+            found.append(bad)
         else:
             X = self.arm.fk(inp.q)
             excess = self._excess = self._excess_of(X)
-            rec = self._recovery
-            if not any(excess):
-                self._recovery = None  # inside (a recovery ends: the normal check from now on)
-            elif rec is None:
-                cause(FaultKind.WORKSPACE, f"tip at {_where(X)} outside the workspace limits")
-            else:
-                for i, e in enumerate(excess):
-                    if e > rec[i] + RECOVERY_MARGIN[i]:
-                        why = "moved further out of the workspace while recovering"
-                        cause(FaultKind.WORKSPACE, f"tip at {_where(X)} {why}")
-                        break
-                    rec[i] = min(rec[i], e)
+            found.append(detect_workspace(X, excess, self._recovery, RECOVERY_MARGIN))
+            # inside, a recovery ends: the normal check from now on
+            self._recovery = recovery_after(excess, self._recovery, RECOVERY_MARGIN)
         ex = self.excitation
-        if ex is not None:
-            for i, rate in enumerate(inp.dq):
-                if abs(rate) > EXCITE_MAX_SPEED:
-                    cause(
-                        FaultKind.SPEED,
-                        f"joint {i + 1} at {rate:.2f} rad/s while exciting joint {ex.joint} "
-                        f"(limit {EXCITE_MAX_SPEED:g} rad/s)",
-                    )
-                    break
+        found.append(detect_speed(inp.dq, ex.joint if ex is not None else None, EXCITE_MAX_SPEED))
         w.overruns = w.overruns + 1 if inp.overrun else 0
         w.on_time = 0 if inp.overrun or inp.missed else w.on_time + 1
-        if w.overruns >= lim.overrun_limit or inp.missed >= lim.missed_limit:
-            w.overrun_tripped = True
-        elif w.on_time >= lim.overrun_clear_cycles:
-            w.overrun_tripped = False
-        if w.overrun_tripped:
-            if inp.missed >= lim.missed_limit:
-                cause(FaultKind.OVERRUNS, f"{inp.missed} deadlines missed in one stall")
-            elif w.overruns >= lim.overrun_limit:
-                cause(FaultKind.OVERRUNS, f"{w.overruns} deadline overruns in a row")
-            else:
-                left = lim.overrun_clear_cycles - w.on_time
-                cause(FaultKind.OVERRUNS, f"loop not yet on time again ({left} more on-time cycles needed)")
-        self.causes = causes
-        self.cause_kinds = frozenset(kinds)
-        if causes:
-            if self.mode == Mode.FAULT and kinds & UNTRUSTED_STATE:
-                self._brake_cycles = 0  # a quick stop in progress ends once the state is not trusted
-            self._fault("; ".join(causes), frozenset(kinds))
-        # settled gates force_on in position and hold only, and entering either restarts it
+        w.overrun_tripped = overrun_tripped(w.overrun_tripped, w.overruns, w.on_time, inp.missed, lim)
+        found.append(detect_overruns(w.overrun_tripped, inp.missed, w.overruns, w.on_time, lim))
+        return [c for c in found if c is not None], X
+
+    def _track_settled(self, inp: CycleInput, X: Vec3 | None) -> None:
+        """Count the cycles the arm has stayed at its reference and slow: "settled" gates
+        force_on in position and hold only, and entering either restarts it."""
+        lim, w = self.limits, self._watch
         if self.excitation is not None:
             near = False  # a moving reference: settled only once it is held again
         elif self.mode == Mode.POSITION:  # position mode always follows a joint reference
@@ -710,9 +691,14 @@ class Supervisor:
         slow = all(abs(x) < lim.settle_velocity for x in inp.dq)
         self._at_rest = slow
         w.settled = w.settled + 1 if near and slow else 0
+
+    def _gate(self, dq: Vec3, tau: Vec3) -> Vec3:
+        """The torque gate: the quick stop while it brakes; zero in idle, fault and stopped;
+        else the controller's torque inside the limits, rate-limited if asked."""
+        lim = self.limits
         self.braked = self.mode == Mode.FAULT and self._brake_cycles > 0
         if self.braked:
-            out = self._quick_stop(inp.dq)
+            out = self._quick_stop(dq)
         elif self.mode in (Mode.IDLE, Mode.FAULT, Mode.STOPPED):
             out = (0.0, 0.0, 0.0)
         else:
