@@ -28,11 +28,13 @@ from hpfc_hil.errors import (
     EXIT_USAGE,
     HpfcError,
 )
+from hpfc_hil.loop.requests import BY_VERB, RequestKind
 
 log = logging.getLogger("hpfc")
 
 
-#: the client verbs: one command to the daemon each (``watch``: status twice a second)
+#: the client verbs: one command to the daemon each (``watch``: status twice a second); the
+#: requests' verbs are the request table's (tests/cli/test_cli.py checks the two agree)
 CLIENT_VERBS = ("status", "position", "stop", "resume", "fault-reset", "ref", "force", "tref", "watch")
 
 
@@ -148,25 +150,33 @@ def daemon_answers(endpoint: str, timeout: float = 2.0, user_password=None) -> b
         session.close()
 
 
-def request_of(args: argparse.Namespace) -> tuple[str, dict | None]:
-    """The daemon command a client verb sends and its payload; HpfcError for ``force on``
-    without ``--fx``."""
+def verb_of(args: argparse.Namespace) -> str:
+    """The client verb as the request table spells it (``ref --joint``, ``force on``)."""
     if args.command == "ref":
-        v = args.values
-        return ("ref_joint", {"q": v}) if args.joint else ("ref", {"x": v[0], "y": v[1], "phi": v[2]})
+        return "ref --joint" if args.joint else "ref"
     if args.command == "force":
-        if args.state == "on" and args.fx is None:
+        return f"force {args.state}"
+    return args.command
+
+
+def request_of(args: argparse.Namespace) -> tuple[str, dict | None]:
+    """The daemon command a client verb sends and its payload (the request table,
+    :data:`hpfc_hil.loop.requests.BY_VERB`); HpfcError for ``force on`` without ``--fx``."""
+    if args.command in ("status", "watch"):
+        return "status", None  # a query, not a request
+    spec = BY_VERB[verb_of(args)]
+    if spec.kind is RequestKind.FORCE_ON:
+        if args.fx is None:
             raise HpfcError(EXIT_USAGE, "hpfc force on: --fx is required (F_x^ref in N)")
-        return ("force_on", {"fx": args.fx}) if args.state == "on" else ("force_off", None)
-    return {
-        "status": ("status", None),
-        "position": ("position", None),
-        "stop": ("stop", None),
-        "resume": ("resume", None),
-        "fault-reset": ("fault_reset", None),
-        "tref": ("tref", {"t_ref": getattr(args, "values", None)}),
-        "watch": ("status", None),
-    }[args.command]
+        values = [args.fx]
+    else:
+        values = list(getattr(args, "values", None) or ())
+    assert spec.command is not None  # every client verb's kind is a command
+    if not spec.fields:
+        return spec.command, None
+    if len(spec.fields) == len(values):  # one field per value: ref's x, y, phi
+        return spec.command, dict(zip(spec.fields, values, strict=True))
+    return spec.command, {spec.fields[0]: values}  # one list: ref --joint's q, tref's t_ref
 
 
 def run(args: argparse.Namespace, robot, cfg) -> int:

@@ -5,8 +5,8 @@ One request has several names: ``hpfc ref --joint`` on the command line, the com
 ``ref_joint`` on Zenoh (JSON, :mod:`hpfc_hil.service.commands`), the supervisor's kind
 ``joint`` (the enum's value: what messages and logs say), and code 1 in a request record
 of the mailbox between the two processes (:mod:`hpfc_hil.service.shm_mailbox`). Every one
-of them but the command line's is read from the table, so that a kind cannot be added
-to one list and forgotten in another.
+of them is read from the table (the command line's too: :mod:`hpfc_hil.cli.client`), so
+that a kind cannot be added to one list and forgotten in another.
 
 :class:`RequestKind` is a :class:`~enum.StrEnum`: a member equals its value, so the JSON
 on the wire, the status and the mailbox's bytes are what they were when the kinds were
@@ -109,6 +109,8 @@ class RequestSpec:
     #: the kind's code in a mailbox request record; None: it does not travel in the ring
     #: (``stop``: the mailbox's control word; ``excite``: in-process only)
     code: int | None
+    #: the ``hpfc`` verb that sends it (with its argument or flag where one verb sends two)
+    verb: str | None = None
     #: how many numbers the request carries (checked again by the loop's process)
     values: int = 0
     #: the fields of the command's JSON payload
@@ -133,10 +135,17 @@ _JOINT_REFERENCES = frozenset({_K.POSITION, _K.JOINT})  #: one family: joint ref
 #: every request kind, in the order of the command table (module text)
 SPECS: tuple[RequestSpec, ...] = (
     RequestSpec(
-        _K.POSITION, command="position", code=0, reference=True, motion=True, replaces=_JOINT_REFERENCES
+        _K.POSITION,
+        verb="position",
+        command="position",
+        code=0,
+        reference=True,
+        motion=True,
+        replaces=_JOINT_REFERENCES,
     ),
     RequestSpec(
         _K.WORKSPACE,
+        verb="ref",
         command="ref",
         code=2,
         values=3,
@@ -149,6 +158,7 @@ SPECS: tuple[RequestSpec, ...] = (
     ),
     RequestSpec(
         _K.JOINT,
+        verb="ref --joint",
         command="ref_joint",
         code=1,
         values=3,
@@ -161,6 +171,7 @@ SPECS: tuple[RequestSpec, ...] = (
     ),
     RequestSpec(
         _K.FORCE_ON,
+        verb="force on",
         command="force_on",
         code=3,
         values=1,
@@ -173,19 +184,28 @@ SPECS: tuple[RequestSpec, ...] = (
     # force_off cancels a queued force_on: a stale force_on never puts the arm back into force
     RequestSpec(
         _K.FORCE_OFF,
+        verb="force off",
         command="force_off",
         code=4,
         motion=True,
         replaces=frozenset({_K.FORCE_OFF, _K.FORCE_ON}),
     ),
     RequestSpec(
-        _K.TREF, command="tref", code=6, values=3, fields=("t_ref",), read=_t_ref_values, supervisor=False
+        _K.TREF,
+        verb="tref",
+        command="tref",
+        code=6,
+        values=3,
+        fields=("t_ref",),
+        read=_t_ref_values,
+        supervisor=False,
     ),
-    RequestSpec(_K.STOP, command="stop", code=None),  # the mailbox's control word, not the ring
-    RequestSpec(_K.RESUME, command="resume", code=7),
-    RequestSpec(_K.FAULT_RESET, command="fault_reset", code=5),
+    RequestSpec(_K.STOP, verb="stop", command="stop", code=None),  # the mailbox's control word, not the ring
+    RequestSpec(_K.RESUME, verb="resume", command="resume", code=7),
+    RequestSpec(_K.FAULT_RESET, verb="fault-reset", command="fault_reset", code=5),
     RequestSpec(
         _K.EXCITE,  # what hpfc identify submits in its own process: no command, no code
+        verb="identify",
         command=None,
         code=None,
         values=5,
@@ -198,6 +218,8 @@ SPECS: tuple[RequestSpec, ...] = (
 SPEC: dict[RequestKind, RequestSpec] = {s.kind: s for s in SPECS}
 #: command name → spec, in the order of the command table
 BY_COMMAND: dict[str, RequestSpec] = {s.command: s for s in SPECS if s.command is not None}
+#: ``hpfc`` verb (as :attr:`RequestSpec.verb` spells it) → spec
+BY_VERB: dict[str, RequestSpec] = {s.verb: s for s in SPECS if s.verb is not None}
 
 
 def _mailbox_kinds(specs: tuple[RequestSpec, ...]) -> tuple[RequestKind, ...]:

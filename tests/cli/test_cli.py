@@ -423,3 +423,34 @@ def test_as_a_process_a_bad_flag_exits_2_without_a_traceback(argv, needle):
     script = Path(sys.executable).parent / "hpfc"
     r = subprocess.run([str(script), *argv], capture_output=True, text=True, timeout=60, check=False)
     assert r.returncode == EXIT_USAGE and needle in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize(
+    "argv, command, payload",
+    [
+        (["status"], "status", None),
+        (["watch"], "status", None),
+        (["position"], "position", None),
+        (["stop"], "stop", None),
+        (["resume"], "resume", None),
+        (["fault-reset"], "fault_reset", None),
+        (["ref", "0.45", "0", "0.1"], "ref", {"x": 0.45, "y": 0.0, "phi": 0.1}),
+        (["ref", "--joint", "0.1", "0.2", "0.3"], "ref_joint", {"q": [0.1, 0.2, 0.3]}),
+        (["force", "on", "--fx", "2"], "force_on", {"fx": 2.0}),
+        (["force", "off"], "force_off", None),
+        (["tref", "1", "0.5", "0.5"], "tref", {"t_ref": [1.0, 0.5, 0.5]}),
+    ],
+)
+def test_each_client_verb_sends_the_command_and_payload_of_its_request(argv, command, payload):
+    from hpfc_hil.cli.client import request_of  # noqa: PLC0415
+
+    assert request_of(build_parser().parse_args(argv)) == (command, payload)
+
+
+def test_the_client_verbs_are_those_of_the_request_table():
+    from hpfc_hil.cli.client import CLIENT_VERBS  # noqa: PLC0415
+    from hpfc_hil.loop.requests import SPECS  # noqa: PLC0415
+
+    sent = {s.verb.split()[0] for s in SPECS if s.command is not None}
+    assert sent | {"status", "watch"} == set(CLIENT_VERBS)
+    assert all(s.verb is not None for s in SPECS)
