@@ -55,12 +55,12 @@ def assert_reached_x0_then_held(trace, fx: float, force_tol: float, x0_tol: floa
 
 
 def supervised_lockstep(
-    robot, ctrl_cfg, mbus, ebus, plant=None, limits=None, plan=None, fault_dir=None
+    robot, ctrl_cfg, mbus, ebus, plant=None, limits=None, plan=None, fault_dir=None, telemetry=None
 ) -> tuple[ControlLoop, Supervisor, ArmEmulator]:
     """The daemon's loop in lockstep against the emulated arm on an in-process bus,
     brought up and started: the proposed controller, a supervisor with ``limits``, the
     emulator pumped after each SYNC. ``plant`` defaults to the nominal plant at q0_ref
-    without a wall; ``plan`` is the emulator's fault plan."""
+    without a wall; ``plan`` is the emulator's fault plan; ``telemetry`` the loop's sink."""
     cfg = load_bus()
     q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
     plant = plant or RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_x=None))
@@ -68,7 +68,9 @@ def supervised_lockstep(
     bring_up(mbus, emu, cfg)
     sup = Supervisor(robot, q0, limits or SupervisorLimits(settle_cycles=100))
     ctrl = make_controller("proposed", robot, ctrl_cfg)
-    loop = ControlLoop(ArmIO(mbus, cfg), ctrl, sup, LockstepClock(pump=emu.service), fault_dir=fault_dir)
+    loop = ControlLoop(
+        ArmIO(mbus, cfg), ctrl, sup, LockstepClock(pump=emu.service), fault_dir=fault_dir, telemetry=telemetry
+    )
     loop.start(q0)
     return loop, sup, emu
 
@@ -82,8 +84,9 @@ def lockstep_telemetry(robot, ctrl_cfg, cycles: int, force_at: int | None = None
         RigidArmPlant(robot, PlantOptions(reference_pose=q0, wall_from=force_at * 1e-3)) if force_at else None
     )
     with buses(2) as (mbus, ebus):
-        loop, sup, _ = supervised_lockstep(robot, ctrl_cfg, mbus, ebus, plant)
-        loop.telemetry = TelemetryQueue(capacity=cycles + 1)
+        loop, sup, _ = supervised_lockstep(
+            robot, ctrl_cfg, mbus, ebus, plant, telemetry=TelemetryQueue(capacity=cycles + 1)
+        )
         loop.run(200)
         sup.submit(Request("position"))
         if force_at:

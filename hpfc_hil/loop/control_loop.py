@@ -61,10 +61,11 @@ from drivers.arm_io import ArmIO, ArmReading
 from hpfc_base.kinematics import Vec3
 from hpfc_hil.config.service import RealtimeSettings
 from hpfc_hil.control import Command, Controller, Measurement, References
+from hpfc_hil.loop.ports import Boundary, TelemetrySink
 from hpfc_hil.loop.supervisor import CycleInput, Mode, Supervisor
 from hpfc_hil.loop.trace import column_views
 from hpfc_hil.service.fault_dumps import FaultDumpWriter, Snapshot, now_utc
-from hpfc_hil.service.telemetry import TelemetryQueue, TelemetrySample, encode
+from hpfc_hil.service.telemetry import TelemetrySample, encode
 
 log = logging.getLogger(__name__)
 
@@ -266,6 +267,8 @@ class ControlLoop:
         ring: int = 500,
         fault_dumps_keep: int = 20,
         period: float | None = None,
+        telemetry: TelemetrySink | None = None,
+        boundary: Boundary | None = None,
     ):
         self.io, self.controller, self.supervisor, self.clock = io, controller, supervisor, clock
         #: the last ``ring`` cycles for a fault dump; None with ``ring=0`` (a scripted run: no faults)
@@ -278,7 +281,7 @@ class ControlLoop:
         #: PFC designs made by the ``tref`` command, swapped in at the next cycle boundary
         self.pending_pfc: tuple | None = None
         #: where each cycle's telemetry sample goes (None: nowhere)
-        self.telemetry: TelemetryQueue | None = None
+        self.telemetry: TelemetrySink | None = telemetry
         #: the last cycle's reading (statusword, freshness) for the command thread
         self.last_reading: ArmReading | None = None
         #: the last cycle's measurement, command and references (a recorder's, after step)
@@ -289,7 +292,7 @@ class ControlLoop:
         self.fault_reset_slot = None
         #: called at every cycle boundary, before the supervisor's ``begin_cycle`` (the
         #: daemon: the shared-memory mailbox, :mod:`hpfc_hil.service.loop_channels`)
-        self.boundary: Callable[[ControlLoop], None] | None = None
+        self.boundary: Boundary | None = boundary
 
     @property
     def fault_files(self) -> list[Path]:

@@ -405,9 +405,9 @@ def _run_on_bus(setup: _Setup, bus: can.BusABC, sim: _Sim | None) -> int:
             clock,
             fault_dir=Path(svc.fault_dir),
             fault_dumps_keep=svc.fault_dumps_keep,
+            telemetry=channels.telemetry,  # a lossy ring in shared memory
+            boundary=channels.boundary,  # the mailbox: stops and requests at the boundary
         )
-        loop.boundary = channels.boundary
-        loop.telemetry = channels.telemetry  # type: ignore[assignment]  # a lossy ring: push(bytes)
         apply_realtime(svc.realtime)  # this thread alone: every other thread was made before
         notifier.notify(READY=1, STATUS="drives enabled; mode idle")
         log.info(

@@ -147,8 +147,9 @@ def test_no_saturation_is_reported_while_the_torque_is_off(robot, ctrl_cfg):
     """Telemetry marks a joint at its limit only in the modes whose torque is the
     controller's; a big joint move saturates (so the mark can show), a stop cuts it."""
     with buses(2) as (mbus, ebus):
-        loop, sup, _ = supervised_lockstep(robot, ctrl_cfg, mbus, ebus)
-        loop.telemetry = TelemetryQueue(capacity=5000)
+        loop, sup, _ = supervised_lockstep(
+            robot, ctrl_cfg, mbus, ebus, telemetry=TelemetryQueue(capacity=5000)
+        )
         q0 = q0_reference(robot, ctrl_cfg.ik.elbow)
         assert sup.submit(Request("joint", (q0[0] + 1.0, q0[1] - 1.0, q0[2]))).ok
         loop.run(600)
