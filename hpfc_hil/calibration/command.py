@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from hpfc_base.schema import ConfigError
-from hpfc_hil.errors import EXIT_CLUSTER, EXIT_CONFIG, EXIT_OK, EXIT_USAGE
+from hpfc_hil.errors import EXIT_CLUSTER, EXIT_CONFIG, EXIT_OK, EXIT_USAGE, HpfcError
 
 log = logging.getLogger(__name__)
 
@@ -71,66 +71,38 @@ def add_parser(sub, positive_int, no_progress_help: str) -> None:
     c.add_argument("--no-progress", action="store_true", help=no_progress_help)
 
 
-def _fail(code: int, text: str) -> int:
-    print(f"hpfc calibrate: {text}", file=sys.stderr)
-    return code
+def _error(code: int, text: str) -> HpfcError:
+    """The error that ends ``hpfc calibrate`` with ``code`` (printed by the CLI's guard)."""
+    return HpfcError(code, f"hpfc calibrate: {text}")
 
 
 def run(args: argparse.Namespace, robot, cfg, bus_path: Path | None) -> int:
+    """``hpfc calibrate``: the spec and flags checked, the fit run (resumed when its study
+    exists), then the profile and the reports written. Errors: :class:`HpfcError`."""
     from drivers.bus_config import load_bus  # noqa: PLC0415 - PyBullet loads only here
     from hpfc_hil.calibration.evaluate import Configs  # noqa: PLC0415
-    from hpfc_hil.calibration.fit import (  # noqa: PLC0415
-        StudyMismatchError,
-        fit,
-        storage_problem,
-        uncertainty,
-        whole_batches,
-    )
-    from hpfc_hil.calibration.report import (  # noqa: PLC0415
-        parameter_table,
-        profile_yaml,
-        residual_table,
-        write_outputs,
-    )
+    from hpfc_hil.calibration.fit import whole_batches  # noqa: PLC0415
     from hpfc_hil.calibration.spec import load_spec  # noqa: PLC0415
     from hpfc_hil.experiments.engine import Engine, EngineError, EngineSpec  # noqa: PLC0415
-    from hpfc_hil.experiments.progress import Progress  # noqa: PLC0415
     from sim_bus.plant_profiles import profile_dirs  # noqa: PLC0415
 
     try:
         cal = load_spec(args.spec)
         bus = load_bus(bus_path)
     except ConfigError as e:
-        return _fail(EXIT_CONFIG, f"config error: {e}")
-    if args.jobs and args.cluster:
-        return _fail(
-            EXIT_USAGE, "--jobs and --cluster together; accepted: one of them (a cluster has its own workers)"
-        )
-    if args.fresh and args.storage:
-        return _fail(
-            EXIT_USAGE, "--fresh deletes the default storage only; accepted: --fresh without --storage"
-        )
-    out = args.out or Path("runs") / "calibrate" / cal.spec.name
-    if out.exists() and not out.is_dir():
-        return _fail(EXIT_USAGE, f"--out {out} is not a directory; accepted: a directory")
+        raise _error(EXIT_CONFIG, f"config error: {e}") from None
+    out = _checked_out(args, cal)
     try:
         engine = Engine(EngineSpec(args.jobs, args.cluster))  # before anything is written or deleted
     except EngineError as e:
-        return _fail(EXIT_CLUSTER, str(e))
+        raise _error(EXIT_CLUSTER, str(e)) from None
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        if args.fresh:
-            (out / "study.db").unlink(missing_ok=True)
-    except OSError as e:
+        storage = _prepared_storage(args, out)
+    except HpfcError:
         engine.close()
-        return _fail(EXIT_USAGE, f"--out {out}: {e.strerror}; accepted: a directory this user can write")
-    storage = args.storage or f"sqlite:///{(out / 'study.db').resolve()}"
+        raise
     profile_out = args.profile_out or profile_dirs()[-1] / f"{cal.spec.name}.yaml"
     total = whole_batches(cal, args.trials)
-    problem = storage_problem(storage)
-    if problem:
-        engine.close()
-        return _fail(EXIT_USAGE, f"--storage {storage}: {problem}")
     cfgs = Configs(robot, cfg, bus)
     where = engine.spec.describe()
     print(
@@ -140,6 +112,53 @@ def run(args: argparse.Namespace, robot, cfg, bus_path: Path | None) -> int:
         file=sys.stderr,
         flush=True,
     )
+    res = _fitted(args, cal, cfgs, engine, storage, total)
+    _write_results(args, cal, res, out, profile_out, storage, where)
+    return EXIT_OK
+
+
+def _checked_out(args: argparse.Namespace, cal) -> Path:
+    """The output directory, once the flags that exclude each other are not both given."""
+    if args.jobs and args.cluster:
+        raise _error(
+            EXIT_USAGE, "--jobs and --cluster together; accepted: one of them (a cluster has its own workers)"
+        )
+    if args.fresh and args.storage:
+        raise _error(
+            EXIT_USAGE, "--fresh deletes the default storage only; accepted: --fresh without --storage"
+        )
+    out = args.out or Path("runs") / "calibrate" / cal.spec.name
+    if out.exists() and not out.is_dir():
+        raise _error(EXIT_USAGE, f"--out {out} is not a directory; accepted: a directory")
+    return out
+
+
+def _prepared_storage(args: argparse.Namespace, out: Path) -> str:
+    """``out`` made (``--fresh``: its study deleted) and the study's storage URL, checked."""
+    from hpfc_hil.calibration.fit import storage_problem  # noqa: PLC0415
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        if args.fresh:
+            (out / "study.db").unlink(missing_ok=True)
+    except OSError as e:
+        raise _error(
+            EXIT_USAGE, f"--out {out}: {e.strerror}; accepted: a directory this user can write"
+        ) from None
+    storage = args.storage or f"sqlite:///{(out / 'study.db').resolve()}"
+    problem = storage_problem(storage)
+    if problem:
+        raise _error(EXIT_USAGE, f"--storage {storage}: {problem}")
+    return storage
+
+
+def _fitted(args: argparse.Namespace, cal, cfgs, engine, storage: str, total: int):
+    """The fit's result (with the Gauss-Newton σ unless ``--no-uncertainty``); the engine
+    closed on the way out."""
+    from hpfc_hil.calibration.fit import StudyMismatchError, fit, uncertainty  # noqa: PLC0415
+    from hpfc_hil.experiments.engine import EngineError  # noqa: PLC0415
+    from hpfc_hil.experiments.progress import Progress  # noqa: PLC0415
+
     try:
         with (
             engine,
@@ -152,23 +171,35 @@ def run(args: argparse.Namespace, robot, cfg, bus_path: Path | None) -> int:
             try:
                 res = fit(cal, cfgs, engine, storage, total, on_batch=batch)
             except StudyMismatchError as e:
-                return _fail(EXIT_USAGE, str(e))
+                raise _error(EXIT_USAGE, str(e)) from None
             if not args.no_uncertainty:
                 bar.to(bar.done, "uncertainty")
                 res = _with_uncertainty(res, uncertainty(cal, cfgs, engine, res.best))
     except EngineError as e:
-        return _fail(EXIT_CLUSTER, str(e))
+        raise _error(EXIT_CLUSTER, str(e)) from None
+    return res
+
+
+def _write_results(args, cal, res, out: Path, profile_out: Path, storage: str, where: str) -> None:
+    """The fitted profile, the reports in ``out``, the residual and parameter tables."""
+    from hpfc_hil.calibration.report import (  # noqa: PLC0415
+        parameter_table,
+        profile_yaml,
+        residual_table,
+        write_outputs,
+    )
+
     command = f"hpfc calibrate {shlex.quote(args.spec)}"
     try:
         profile_out.parent.mkdir(parents=True, exist_ok=True)
         profile_out.write_text(profile_yaml(cal, res, command))
         paths = write_outputs(out, cal, res, where)
     except OSError as e:  # an installed, read-only config dir; a full disk
-        return _fail(
+        raise _error(
             EXIT_USAGE,
             f"cannot write {e.filename or profile_out} ({e.strerror}); accepted: a writable --profile-out "
             f"and --out (the fit is kept in {storage}: the same command writes them without fitting again)",
-        )
+        ) from None
     print(residual_table(res.best.residuals))
     print()
     print(parameter_table(cal, res))
@@ -177,7 +208,6 @@ def run(args: argparse.Namespace, robot, cfg, bus_path: Path | None) -> int:
         f"{', '.join(str(p) for p in paths.values())}",
         file=sys.stderr,
     )
-    return EXIT_OK
 
 
 def _with_uncertainty(res, u):
