@@ -1,6 +1,7 @@
 """What every layer shares, and nothing else: the YAML schema (checked fields, errors
 that name the value and the accepted range), the config directory, the arm's description
-(``robot.yaml``) and its kinematics.
+(``robot.yaml``), its kinematics, and the process-group helper the tools and the tests
+start processes with (``process_group``).
 
 The project's packages depend one way only::
 

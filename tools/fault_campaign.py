@@ -95,6 +95,7 @@ sys.path.insert(0, str(ROOT))
 from harness import PY, reexec_in_netns  # noqa: E402 - tools/harness.py
 
 from drivers.bus_open import only_loopback  # noqa: E402
+from hpfc_base.process_group import Proc, ProcessTimeoutError  # noqa: E402
 from hpfc_hil.config.service import SupervisorLimits, load_service  # noqa: E402
 from hpfc_hil.experiments.progress import Progress  # noqa: E402
 from hpfc_hil.loop.faults import FaultKind, fault_kinds_of  # noqa: E402
@@ -282,8 +283,9 @@ class NotReadyError(SpoiledError):
 
 # --- processes ---------------------------------------------------------------------------
 class ProcLike(Protocol):
-    """What the runner needs of a started process: this module's :class:`Proc`, or
-    tests/processes.py's (so that the ``procs`` fixture kills what a test started)."""
+    """What the runner needs of a started process: :class:`hpfc_base.process_group.Proc`,
+    started by this module's :func:`spawn` or by tests/processes.py's (so that the
+    ``procs`` fixture kills what a test started)."""
 
     pid: int
     popen: subprocess.Popen
@@ -304,90 +306,6 @@ class ProcLike(Protocol):
 
 
 Spawn = Callable[..., ProcLike]  #: spawn(args, cwd=...): a started process
-
-
-class Proc:
-    """A process in a session (and process group) of its own, its output drained by
-    threads into lists of lines."""
-
-    def __init__(self, args: Sequence[str], *, cwd: Path | None = None, env: dict | None = None):
-        self.args = [str(a) for a in args]
-        self.out_lines: list[str] = []
-        self.err_lines: list[str] = []
-        self._cond = threading.Condition()
-        self.popen = subprocess.Popen(
-            self.args,
-            cwd=cwd,
-            env=env,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            errors="replace",
-            bufsize=1,
-            start_new_session=True,
-        )
-        self.pid = self.popen.pid
-        self._gone = False  #: reaped after its group was killed: the pgid may be reused
-        self._threads = [
-            threading.Thread(target=self._drain, args=(s, lines), daemon=True)
-            for s, lines in ((self.popen.stdout, self.out_lines), (self.popen.stderr, self.err_lines))
-        ]
-        for t in self._threads:
-            t.start()
-
-    def _drain(self, stream, lines: list[str]) -> None:
-        with contextlib.suppress(OSError, ValueError):
-            for line in stream:
-                with self._cond:
-                    lines.append(line)
-                    self._cond.notify_all()
-
-    @property
-    def stdout_text(self) -> str:
-        with self._cond:
-            return "".join(self.out_lines)
-
-    @property
-    def stderr_text(self) -> str:
-        with self._cond:
-            return "".join(self.err_lines)
-
-    def wait_for_line(self, substring: str, timeout: float) -> bool:
-        """Whether a line of its output contains ``substring`` within ``timeout`` seconds."""
-        deadline = time.monotonic() + timeout
-        while True:
-            with self._cond:
-                if any(substring in x for x in (*self.err_lines, *self.out_lines)):
-                    return True
-                if self.popen.poll() is not None and not any(t.is_alive() for t in self._threads):
-                    return False
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self._cond.wait(min(left, 0.5))
-
-    def signal(self, sig: int) -> None:
-        if self.popen.poll() is None:
-            self.popen.send_signal(sig)
-
-    def wait(self, timeout: float) -> int:
-        rc = self.popen.wait(timeout=timeout)
-        for t in self._threads:
-            t.join(timeout=5)
-        return rc
-
-    def kill_group(self) -> None:
-        """SIGKILL the whole group (a stopped process too) and reap the process; once."""
-        if self._gone:
-            return
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(self.pid, signal.SIGKILL)
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            self.popen.wait(timeout=10)
-        self._gone = self.popen.returncode is not None
-        for t in self._threads:
-            t.join(timeout=5)
 
 
 _started: list[Proc] = []  #: what :func:`spawn` started, for :func:`kill_all`
@@ -415,7 +333,7 @@ def _wait(p: ProcLike, timeout: float) -> int | None:
     """``p``'s exit status within ``timeout`` seconds, or None."""
     try:
         return p.wait(timeout)
-    except (subprocess.TimeoutExpired, TimeoutError, AssertionError):  # tests/processes.py: AssertionError
+    except (subprocess.TimeoutExpired, TimeoutError, ProcessTimeoutError):
         return None
 
 
