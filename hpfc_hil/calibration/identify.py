@@ -65,7 +65,7 @@ from hpfc_hil.config import ControllerConfig, RobotConfig
 from hpfc_hil.control.inertia_margin import largest_inertia_ratio, smallest_inertia_ratio
 from hpfc_hil.control.pfc import design_pfc
 from hpfc_hil.errors import EXIT_ABORTED, EXIT_REFUSED
-from hpfc_hil.loop.control_loop import ControlLoop
+from hpfc_hil.loop.control_loop import ControlLoop, CycleResult
 from hpfc_hil.loop.requests import Request, RequestKind
 from hpfc_hil.loop.supervisor import (
     EXCITE_DURATION,
@@ -347,14 +347,16 @@ class _Runner:
         self.cycles = 0
         self._stop_sent = False
 
-    def step(self) -> None:
+    def step(self) -> CycleResult:
+        """One cycle of the loop (a stop asked for by a signal submitted first); what it
+        read and sent. IdentifyAbortedError once the supervisor is in fault or stopped."""
         lp = self.loop
         if self.stop_requested is not None and not self._stop_sent and self.stop_requested():
             # a signal asked for it: submitted here, in the loop's thread, never from the
             # handler (which could interrupt this thread inside the supervisor's lock)
             lp.supervisor.submit(Request(RequestKind.STOP))
             self._stop_sent = True
-        lp.step()
+        res = lp.step()
         self.cycles += 1
         if self.on_cycle is not None:
             self.on_cycle(lp)
@@ -365,6 +367,7 @@ class _Runner:
             )
         if sup.mode == Mode.STOPPED:
             raise IdentifyAbortedError(f"aborted at cycle {sup.cycle}: stopped; torque off (send resume)")
+        return res
 
     def settle(self, timeout: float, what: str) -> None:
         sup = self.loop.supervisor
@@ -389,12 +392,10 @@ class _Runner:
         self.submit(Request(RequestKind.EXCITE, values))
         k = 0
         for _ in range(n + 8):
-            self.step()
+            res = self.step()
             if sup.exciting or sup.excitations > done:
-                r = self.loop.last_reading
-                assert r is not None
-                q[k] = r.q
-                u[k] = np.asarray(self.loop.last_permille) * self.scale
+                q[k] = res.reading.q
+                u[k] = np.asarray(res.permille) * self.scale
                 k += 1
             if sup.excitations > done:
                 break

@@ -284,10 +284,6 @@ class ControlLoop:
         self.telemetry: TelemetrySink | None = telemetry
         #: the last cycle's reading (statusword, freshness) for the command thread
         self.last_reading: ArmReading | None = None
-        #: the last cycle's measurement, command and references (a recorder's, after step)
-        self.last_cycle: tuple[Measurement, Command, References] | None = None
-        #: what the last cycle's RPDO(s) carried [per mille of rated torque]
-        self.last_permille: tuple[int, int, int] = (0, 0, 0)
         #: set by the daemon: fault resets that need the bus brought up again
         self.fault_reset_slot = None
         #: called at every cycle boundary, before the supervisor's ``begin_cycle`` (the
@@ -384,8 +380,7 @@ class ControlLoop:
         )
         tau = sup.end_cycle(inp, cmd.tau)
         self.controller.torque_applied(tau)
-        permille = self.last_permille = io.write(tau)
-        self.last_cycle = (meas, cmd, refs)
+        permille = io.write(tau)
         io.heartbeat_if_due(self.period)
         compute = self.clock.done()  # wake-up → RPDO sent: the cycle's work, TPDO wait included
         overrun = late or compute > self.period  # a skip (missed > 0) is always late too
