@@ -165,7 +165,7 @@ class Proc:
         self.popen.send_signal(sig)
 
     def wait(self, timeout: float) -> int:
-        """Its exit status within ``timeout`` seconds; AssertionError with the log if not."""
+        """Its exit status within ``timeout`` seconds; :class:`ProcessTimeoutError` with the log if not."""
         try:
             rc = self.popen.wait(timeout=timeout)
         except subprocess.TimeoutExpired:

@@ -85,7 +85,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import yaml
 
@@ -282,30 +282,9 @@ class NotReadyError(SpoiledError):
 
 
 # --- processes ---------------------------------------------------------------------------
-class ProcLike(Protocol):
-    """What the runner needs of a started process: :class:`hpfc_base.process_group.Proc`,
-    started by this module's :func:`spawn` or by tests/processes.py's (so that the
-    ``procs`` fixture kills what a test started)."""
-
-    pid: int
-    popen: subprocess.Popen
-
-    @property
-    def stdout_text(self) -> str: ...
-
-    @property
-    def stderr_text(self) -> str: ...
-
-    def wait_for_line(self, substring: str, timeout: float) -> bool: ...
-
-    def signal(self, sig: int) -> None: ...
-
-    def wait(self, timeout: float) -> int: ...
-
-    def kill_group(self) -> None: ...
-
-
-Spawn = Callable[..., ProcLike]  #: spawn(args, cwd=...): a started process
+#: spawn(args, cwd=...): a started process (this module's spawn, or tests/processes.py's:
+#: the same Proc either way)
+Spawn = Callable[..., Proc]
 
 
 _started: list[Proc] = []  #: what :func:`spawn` started, for :func:`kill_all`
@@ -329,7 +308,7 @@ def kill_all() -> None:
         p.kill_group()
 
 
-def _wait(p: ProcLike, timeout: float) -> int | None:
+def _wait(p: Proc, timeout: float) -> int | None:
     """``p``'s exit status within ``timeout`` seconds, or None."""
     try:
         return p.wait(timeout)
@@ -377,9 +356,9 @@ class _Run:
         # run's own (0700; a socket path has at most 107 bytes, a --workdir may be longer)
         self.runtime_dir = Path(tempfile.mkdtemp(prefix="hpfc-rt-"))
         self.endpoint = f"unixsock-stream/{self.runtime_dir / 'zenoh.sock'}"
-        self.procs: list[ProcLike] = []
-        self.sims: list[ProcLike] = []
-        self.daemon: ProcLike | None = None
+        self.procs: list[Proc] = []
+        self.sims: list[Proc] = []
+        self.daemon: Proc | None = None
         self.stopped = False  #: the daemon is SIGSTOPped
         self.samples: list[TelemetrySample] = []
         self.spurious: list[str] = []
@@ -389,7 +368,7 @@ class _Run:
         self.reset_sent_at = 0  #: the last cycle seen before the last fault-reset was sent
 
     # processes
-    def start_sim(self, scenario: Path | None) -> ProcLike:
+    def start_sim(self, scenario: Path | None) -> Proc:
         # soft: the profile of the README's table (the faults, not the contact, are the point)
         args = [*PY, "sim", "--interface", "udp_multicast", "--profile", "soft"]
         if scenario is not None:
@@ -465,7 +444,7 @@ class _Run:
             self.daemon.signal(signal.SIGCONT)
             self.stopped = False
 
-    def stop(self, p: ProcLike | None, what: str) -> int | None:
+    def stop(self, p: Proc | None, what: str) -> int | None:
         """SIGTERM, then its exit status (bounded); SIGKILL to the group if it hangs."""
         if p is None:
             return None

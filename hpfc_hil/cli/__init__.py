@@ -25,8 +25,6 @@ from hpfc_hil.cli.identify import add_identify_parser, run_identify
 from hpfc_hil.config import ConfigError, ControllerConfig, RobotConfig, load_controller, load_robot
 from hpfc_hil.errors import EXIT_CONFIG, EXIT_NO_DAEMON, EXIT_OK, EXIT_TABLE, HpfcError
 
-log = logging.getLogger("hpfc")
-
 
 def _epilog() -> str:
     """The table of exit codes for ``hpfc --help`` (:data:`hpfc_hil.errors.EXIT_TABLE`)."""

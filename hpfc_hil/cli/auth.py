@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from pathlib import Path
 
@@ -12,8 +11,6 @@ from hpfc_hil.errors import (
     EXIT_OK,
     EXIT_USAGE,
 )
-
-log = logging.getLogger("hpfc")
 
 
 def add_parser(sub) -> None:

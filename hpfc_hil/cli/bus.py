@@ -18,7 +18,6 @@ Each error is one line on stderr, never a traceback.
 from __future__ import annotations
 
 import argparse
-import logging
 import math
 import sys
 from pathlib import Path
@@ -26,8 +25,6 @@ from typing import Any
 
 from drivers.bus_config import INTERFACES
 from hpfc_hil.errors import EXIT_BUS, EXIT_CONFIG, EXIT_OK, EXIT_REFUSED, EXIT_USAGE
-
-log = logging.getLogger(__name__)
 
 #: accepted ``--timeout`` of ``bus scan`` [s]
 SCAN_TIMEOUT_MAX = 60.0

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
 import time
 from pathlib import Path
@@ -29,9 +28,6 @@ from hpfc_hil.errors import (
     HpfcError,
 )
 from hpfc_hil.loop.requests import BY_VERB, RequestKind
-
-log = logging.getLogger("hpfc")
-
 
 #: the client verbs: one command to the daemon each (``watch``: status twice a second); the
 #: requests' verbs are the request table's (tests/cli/test_cli.py checks the two agree)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import logging
 import sys
 from pathlib import Path
 
@@ -22,8 +21,6 @@ from hpfc_hil.errors import (
     EXIT_CONFIG,
 )
 from sim_bus.plant_profiles import DEFAULT_PROFILE, profile_argument
-
-log = logging.getLogger("hpfc")
 
 
 def add_parser(sub) -> None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 import signal
 import threading
@@ -16,8 +15,6 @@ from hpfc_hil.cli.args import (
 )
 from hpfc_hil.cli.client import daemon_answers, zenoh_file
 from hpfc_hil.errors import EXIT_CONFIG, EXIT_NO_DAEMON, EXIT_OK, EXIT_REFUSED, EXIT_USAGE, HpfcError
-
-log = logging.getLogger("hpfc")
 
 
 def add_parser(sub) -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import math
 import sys
 
@@ -18,8 +17,6 @@ from hpfc_hil.errors import (
     EXIT_USAGE,
 )
 from hpfc_hil.experiments.demo import demo, demo_over_bus
-
-log = logging.getLogger("hpfc")
 
 
 def add_parser(sub) -> None:

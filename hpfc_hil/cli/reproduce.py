@@ -17,8 +17,6 @@ from hpfc_hil.cli.args import (
 from hpfc_hil.errors import EXIT_CLUSTER, EXIT_OK, EXIT_USAGE, HpfcError
 from sim_bus.plant_profiles import profile_argument
 
-log = logging.getLogger("hpfc")
-
 
 def add_parser(sub) -> None:
     """The ``reproduce`` verb on ``sub``."""

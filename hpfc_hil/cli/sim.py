@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from pathlib import Path
 
@@ -21,8 +20,6 @@ from hpfc_hil.errors import (
     EXIT_USAGE,
 )
 from sim_bus.plant_profiles import DEFAULT_PROFILE, profile_argument
-
-log = logging.getLogger("hpfc")
 
 
 def add_parser(sub) -> None:
